@@ -1,0 +1,37 @@
+"""fjmpc_lab: MPC at the two time scales of a flexible joint (Iskandar et al., RA-L 2022).
+
+Headless use::
+
+    from fjmpc_lab import simulate
+    tr = simulate("mpc-fast", "chirp")
+    print(tr.metrics["pos_rmse"])
+"""
+
+from fjmpc_lab.controllers import CONTROLLERS, make_controller
+from fjmpc_lab.disturbances import PendulumImpact
+from fjmpc_lab.errors import FjmpcLabError, ParameterError, SolverError
+from fjmpc_lab.params import PRESETS, Gains, JointParams
+from fjmpc_lab.references import REFERENCES, make_reference
+from fjmpc_lab.safety import SafetyEnvelope
+from fjmpc_lab.simulate import Runner, simulate
+from fjmpc_lab.trajectory import Trajectory
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CONTROLLERS",
+    "PRESETS",
+    "REFERENCES",
+    "FjmpcLabError",
+    "Gains",
+    "JointParams",
+    "ParameterError",
+    "PendulumImpact",
+    "Runner",
+    "SafetyEnvelope",
+    "SolverError",
+    "Trajectory",
+    "make_controller",
+    "make_reference",
+    "simulate",
+]

@@ -1,0 +1,32 @@
+"""Motor-side PD, the baseline: τ_m = K_p(θ_d − θ) + D_p(q̇_d − θ̇) + g(q_d).
+
+Gains from the rigid model (eq. 6): K_p = (M + B)·ω_n², D_p = 2ζω_n(M + B); the motor
+target θ_d = q_d + g(q_d)/K includes the static deflection. Only motor-side signals are
+fed back, so the joint's flexibility is ignored, as in the paper's baseline.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fjmpc_lab.controllers.base import STATUS_OK, ControlOutput, Controller
+from fjmpc_lab.params import Gains, JointParams
+
+
+class MotorPD(Controller):
+    """Classical motor-side PD with gravity compensation at the desired position."""
+
+    name = "motor-pd"
+
+    def __init__(self, joint: JointParams, gains: Gains) -> None:
+        super().__init__(joint, gains)
+        inertia = joint.M + joint.B
+        self.K_p = inertia * gains.omega_n**2
+        self.D_p = 2.0 * gains.zeta * gains.omega_n * inertia
+
+    def compute(self, x: np.ndarray, r: np.ndarray) -> ControlOutput:
+        _, _, th, dth = x.tolist()
+        qd, dqd, _ = r[0].tolist()
+        g = self.joint.gravity(qd)
+        tau_m = self.K_p * (qd + g / self.joint.K - th) + self.D_p * (dqd - dth) + g
+        return ControlOutput(tau_m, tau_m, 0.0, 0.0, STATUS_OK)

@@ -1,0 +1,121 @@
+"""Condensed linear MPC shared by the three structures: prediction (27), cost (24)-(26).
+
+Model z⁺ = A_d z + B_d u (the ZOH discretisation of (22)), outputs y = C z. Over the
+prediction horizon N_P the input is the decision vector U ∈ R^{N_C}, held after N_C
+(u_j = U_min(j, N_C−1)). The stacked predicted states are Z = Φ z_k + Γ U and the cost is
+
+    Σ_{j=1..N_P} (z_j − z_ref,j)ᵀ W_j (z_j − z_ref,j) + Q_u Σ U_i²,   W_j = Cᵀ diag(Q_y) C,
+
+where z_ref,j = S r_j maps the reference row r_j = [q_d, q̇_d, q̈_d] at step k + j to a
+state, so only C z_ref matters. With ``terminal`` the last weight W_{N_P} is the solution
+P of the discrete algebraic Riccati equation for (A_d, B_d, CᵀQ_yC, Q_u), the standard
+remedy that makes a short horizon stabilising. The QP
+
+    min ½ Uᵀ H U + fᵀ U   s.t.  lb ≤ U ≤ ub,   H = 2(ΓᵀWΓ + Q_u I),  f = F_z z + F_r R
+
+has a fixed H: it is built once here and only f and the bounds change per step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from fjmpc_lab.controllers.base import STATUS_FALLBACK, STATUS_OK
+from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.solvers import make_backend
+
+
+def prediction_matrices(
+    Ad: np.ndarray, Bd: np.ndarray, N_P: int, N_C: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Φ (N_P·n × n) and Γ (N_P·n × N_C) with the input held after N_C steps."""
+    n = Ad.shape[0]
+    powers = [np.eye(n)]
+    for _ in range(N_P):
+        powers.append(Ad @ powers[-1])
+    Phi = np.vstack(powers[1:])
+    impulse = [powers[m] @ Bd[:, 0] for m in range(N_P)]  # A^m B
+    Gamma = np.zeros((N_P * n, N_C))
+    for j in range(1, N_P + 1):  # predicted state z_j
+        for s in range(j):  # input applied at step s reaches z_j through A^(j-1-s) B
+            Gamma[(j - 1) * n : j * n, min(s, N_C - 1)] += impulse[j - 1 - s]
+    return Phi, Gamma
+
+
+class CondensedMPC:
+    """The QP of one MPC structure, built once per parameter change.
+
+    Args:
+        Ad, Bd: discrete model, shapes (n, n) and (n, 1).
+        C: output matrix (n_y, n); ``Q_y`` has n_y weights.
+        Q_y, Q_u: weights of (25) and (26); Q_u has 1 or N_C entries.
+        N_P, N_C: prediction and control horizon [steps].
+        S: (n, 3) map from a reference row [q_d, q̇_d, q̈_d] to a reference state, or None
+            for a zero reference.
+        terminal: use the Riccati terminal weight.
+        solver: QP backend name.
+    """
+
+    def __init__(
+        self,
+        Ad: np.ndarray,
+        Bd: np.ndarray,
+        C: np.ndarray,
+        *,
+        Q_y: tuple[float, ...],
+        Q_u: tuple[float, ...],
+        N_P: int,
+        N_C: int,
+        S: np.ndarray | None,
+        terminal: bool,
+        solver: str,
+    ) -> None:
+        n = Ad.shape[0]
+        if len(Q_y) != C.shape[0]:
+            raise ParameterError("Q_y", f"a list of {C.shape[0]} weights for this controller", Q_y)
+        if len(Q_u) not in (1, N_C):
+            raise ParameterError("Q_u", f"1 or N_C={N_C} weights", Q_u)
+        Wy = C.T @ np.diag(Q_y) @ C
+        R = np.diag(np.broadcast_to(np.asarray(Q_u, float), (N_C,)))
+        self.P = None
+        if terminal:
+            try:
+                self.P = solve_discrete_are(Ad, Bd, Wy, np.array([[float(Q_u[-1])]]))
+            except (ValueError, np.linalg.LinAlgError):
+                raise ParameterError(
+                    "Q_y", "weights for which the Riccati terminal cost exists (or terminal_cost=false)", Q_y
+                ) from None
+        Phi, Gamma = prediction_matrices(Ad, Bd, N_P, N_C)
+        W = np.kron(np.eye(N_P), Wy)
+        if self.P is not None:
+            W[-n:, -n:] = self.P
+        GtW = Gamma.T @ W
+        self.H = 2.0 * (GtW @ Gamma + R)
+        self.H = 0.5 * (self.H + self.H.T)
+        self.Fz = 2.0 * GtW @ Phi
+        self.Fr = None if S is None else -2.0 * GtW @ np.kron(np.eye(N_P), S)
+        self.H_inv = np.linalg.inv(self.H)
+        self.N_C, self.N_P, self.n = N_C, N_P, n
+        self.Phi, self.Gamma, self.W, self.S = Phi, Gamma, W, S
+        self.solver = solver
+        self.backend = make_backend(solver, self.H)
+        self.lb = np.empty(N_C)
+        self.ub = np.empty(N_C)
+
+    def linear_term(self, z: np.ndarray, r_future: np.ndarray | None) -> np.ndarray:
+        """f for state z and the flattened reference rows r_1..r_{N_P}."""
+        f = self.Fz @ z
+        if self.Fr is not None:
+            f += self.Fr @ r_future
+        return f
+
+    def solve(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, float, int]:
+        """U, solve time [s] and status; on failure U = clip(−H⁻¹f, lb, ub), status FALLBACK."""
+        try:
+            x, seconds = self.backend.solve(f, lb, ub)
+        except Exception:  # a backend may raise on a degenerate problem; the loop must go on
+            x, seconds = None, 0.0
+        if x is None or not np.all(np.isfinite(x)):
+            return np.clip(-(self.H_inv @ f), lb, ub), seconds, STATUS_FALLBACK
+        return x, seconds, STATUS_OK

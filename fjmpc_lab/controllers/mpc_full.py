@@ -1,0 +1,47 @@
+"""MPC-full: MPC on the full joint model (21), giving the total motor torque directly.
+
+State z = [q, q̇, θ, θ̇]. Decision (README "Model notes"): the three Table I weights
+Q_y = [60, 2e-2, 5e-4] weigh the outputs y = [q, q̇, τ] with τ = K(θ − q), tracked to
+[q_d, q̇_d, M q̈_d] (the joint torque that moves the link along the reference). The input
+is τ_m − g(q), gravity compensated outside the model; its bounds keep τ_m within ±τ_max.
+This controller has no slow/fast split: the whole command is reported as slow.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fjmpc_lab.controllers.base import ControlOutput, Controller
+from fjmpc_lab.controllers.mpc import CondensedMPC
+from fjmpc_lab.params import Gains, JointParams
+from fjmpc_lab.plant import continuous_model, zoh
+
+
+class MPCFull(Controller):
+    """MPC on the four-state flexible joint (21)."""
+
+    name = "mpc-full"
+
+    def __init__(self, joint: JointParams, gains: Gains) -> None:
+        super().__init__(joint, gains)
+        A, E = continuous_model(joint)
+        Ad, Bd = zoh(A, E[:, :1], joint.Ts)
+        K, M = joint.K, joint.M
+        C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [-K, 0.0, K, 0.0]])
+        # reference state: link on q_d, motor ahead by the deflection M q̈_d / K
+        S = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, M / K], [0.0, 1.0, 0.0]])
+        self.mpc = CondensedMPC(
+            Ad, Bd, C, Q_y=gains.Q_y, Q_u=gains.Q_u, N_P=gains.N_P, N_C=gains.N_C,
+            S=S, terminal=gains.terminal_cost, solver=gains.solver,
+        )  # fmt: skip
+        self.preview = gains.N_P
+
+    def compute(self, x: np.ndarray, r: np.ndarray) -> ControlOutput:
+        mpc, tau_max = self.mpc, self.joint.tau_max
+        g = self.joint.gravity(float(x[0]))
+        f = mpc.linear_term(x, r[1:].ravel())
+        mpc.lb.fill(-tau_max - g)
+        mpc.ub.fill(tau_max - g)
+        U, seconds, status = mpc.solve(f, mpc.lb, mpc.ub)
+        tau_m = float(U[0]) + g
+        return ControlOutput(tau_m, tau_m, 0.0, seconds, status)

@@ -1,0 +1,149 @@
+"""The closed loop at the control rate: ``Runner`` steps it, ``simulate`` runs it whole.
+
+Data flow: parameters → plant + controller → ``Runner.advance`` → ``Block`` of logged
+arrays → ``Trajectory`` (metrics, CSV) or the lab's ring buffers. Each step k logs the
+state x_k, the command computed from it and the torque the drive then holds over
+[t_k, t_k + Ts).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from fjmpc_lab.controllers import Controller, make_controller
+from fjmpc_lab.disturbances import PendulumImpact
+from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.params import PRESETS, Gains, JointParams, Spec, check_number
+from fjmpc_lab.plant import Plant
+from fjmpc_lab.references import Reference, make_reference
+from fjmpc_lab.safety import SafetyEnvelope, SafetyStop
+from fjmpc_lab.trajectory import LOG_COLUMNS, Trajectory
+
+MAX_STEPS = 10_000_000  # one run: 10⁷ steps (about 2.8 h at 1 kHz)
+_DURATION = Spec("float", 0.0, 3600.0, "s", "Duration", lo_open=True)
+
+
+class Block(NamedTuple):
+    """Logged arrays of consecutive steps: time [s], reference (n, 3), τ_ext [N·m], log."""
+
+    t: np.ndarray
+    r: np.ndarray
+    tau_ext: np.ndarray
+    log: np.ndarray  # columns LOG_COLUMNS
+    stop: SafetyStop | None
+
+
+class Runner:
+    """A running closed loop: plant, controller, reference, disturbance, safety envelope.
+
+    Parameters may be swapped between calls of ``advance`` (``set_controller``,
+    ``set_joint``); the state and the time carry on.
+    """
+
+    def __init__(
+        self,
+        controller: Controller,
+        reference: Reference,
+        *,
+        disturbance: PendulumImpact | None = None,
+        safety: SafetyEnvelope | None = None,
+        x0: np.ndarray | None = None,
+    ) -> None:
+        self.controller = controller
+        self.plant = Plant(controller.joint)
+        self.reference = reference
+        self.disturbance = disturbance
+        self.safety = safety or SafetyEnvelope()
+        self.x = np.zeros(4) if x0 is None else np.array(x0, dtype=float)
+        self.k = 0
+        self.stop: SafetyStop | None = None
+
+    @property
+    def t(self) -> float:
+        """Simulated time [s]."""
+        return self.k * self.plant.params.Ts
+
+    def set_controller(self, controller: Controller) -> None:
+        """Use ``controller`` (and its joint parameters for the plant) from the next step on."""
+        if controller.joint != self.plant.params:
+            # keep simulated time continuous when Ts changes
+            t = self.t
+            self.plant = Plant(controller.joint)
+            self.k = round(t / controller.joint.Ts)
+        self.controller = controller
+
+    def advance(self, n: int) -> Block:
+        """Run n steps (fewer if the safety stop trips) and return their log."""
+        ctrl, plant, safety = self.controller, self.plant, self.safety
+        Ts, tau_max, M = plant.params.Ts, plant.params.tau_max, plant.params.M
+        P = ctrl.preview
+        t = (self.k + np.arange(n + P + 1)) * Ts
+        R = self.reference.evaluate(t)
+        d = self.disturbance
+        tau_ext = d.torque(t[:n], Ts, M) if d is not None else np.zeros(n)
+        log = np.empty((n, len(LOG_COLUMNS)))
+        x, compute, step, violation = self.x, ctrl.compute, plant.step, safety.violation
+        stop = None
+        i = 0
+        while i < n and self.stop is None:
+            out = compute(x, R[i : i + P + 1])
+            cmd = out[0]
+            tm = cmd if -tau_max <= cmd <= tau_max else (tau_max if cmd > 0 else -tau_max)
+            if cmd != cmd:  # NaN command: the drive outputs nothing
+                tm = 0.0
+            row = log[i]
+            row[:4] = x
+            row[4:9] = out
+            row[9] = tm
+            x = step(x, tm, tau_ext[i])
+            i += 1
+            why = violation(x[0], x[1], x[2])
+            if why is not None:
+                stop = self.stop = SafetyStop((self.k + i) * Ts, why)
+        self.x = x
+        self.k += i
+        return Block(t[:i], R[:i], tau_ext[:i], log[:i], stop)
+
+
+def _as_int_steps(duration: float, Ts: float) -> int:
+    duration = check_number("duration", duration, _DURATION)
+    n = round(duration / Ts)
+    if not 1 <= n <= MAX_STEPS:
+        raise ParameterError("duration", f"between Ts and {MAX_STEPS:g}·Ts (= {MAX_STEPS * Ts:g} s)", duration)
+    return n
+
+
+def simulate(
+    controller: str | Controller = "mpc-fast",
+    reference: str | Reference = "septic",
+    *,
+    joint: JointParams | None = None,
+    gains: Gains | None = None,
+    duration: float | None = None,
+    disturbance: PendulumImpact | None = None,
+    safety: SafetyEnvelope | None = None,
+    x0: np.ndarray | None = None,
+) -> Trajectory:
+    """Run one closed-loop experiment and return its trajectory.
+
+    Args:
+        controller: a name (motor-pd, sp, mpc-fast, mpc-slow, mpc-full) or a Controller.
+        reference: a name (step, septic, chirp, sine, hold) or a reference object.
+        joint: joint parameters (paper defaults if None); ignored for a Controller.
+        gains: controller gains (the controller's Table I preset if None).
+        duration: run length [s]; the reference's own duration if None.
+        disturbance: e.g. ``PendulumImpact()`` for the Fig. 9 experiment.
+        safety: safety envelope (default: ``SafetyEnvelope()``, on).
+        x0: initial state [q, q̇, θ, θ̇] (rest at zero if None).
+    """
+    if isinstance(controller, str):
+        if controller not in PRESETS:
+            raise ParameterError("controller", "one of " + ", ".join(PRESETS), controller)
+        controller = make_controller(controller, joint or JointParams(), gains or PRESETS[controller])
+    ref = make_reference(reference) if isinstance(reference, str) else reference
+    n = _as_int_steps(ref.duration if duration is None else duration, controller.joint.Ts)
+    runner = Runner(controller, ref, disturbance=disturbance, safety=safety, x0=x0)
+    block = runner.advance(n)
+    return Trajectory.from_block(block, controller, ref)
