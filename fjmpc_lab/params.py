@@ -52,7 +52,7 @@ SPECS: dict[str, Spec] = {
     "Q_u": Spec("weights", 1e-12, 1e12, "", "Input weight Q_u"),
     "solver": Spec("choice", label="QP solver"),
     "terminal_cost": Spec("bool", label="Riccati terminal cost"),
-    "slow_inertia": Spec("choice", label="MPC-slow model inertia", choices=("shaped", "natural")),
+    "slow_inertia": Spec("choice", label="MPC-slow model inertia", choices=("natural", "shaped")),
 }
 
 
@@ -143,7 +143,7 @@ class Gains:
         Q_u: input weight (one value, the same at every step of N_C).
         solver: QP backend name (see ``fjmpc_lab.solvers``).
         terminal_cost: add the discrete-Riccati cost on the last predicted state.
-        slow_inertia: MPC-slow model inertia, "shaped" M + B_d or "natural" M + B (eq. 20).
+        slow_inertia: MPC-slow reading, "natural" (MPC commands τ_m,slow, model M + B as in (20)) or "shaped" (MPC commands τ_d of (3), model M + B_d).
     """
 
     omega_n: float = 15.0
@@ -156,7 +156,7 @@ class Gains:
     Q_u: tuple[float, ...] = (1.3,)
     solver: str = "daqp"
     terminal_cost: bool = True
-    slow_inertia: str = "shaped"
+    slow_inertia: str = "natural"
 
     def __post_init__(self) -> None:
         for name in ("omega_n", "zeta", "gamma_rf", "zeta_f"):

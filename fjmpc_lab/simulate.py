@@ -56,7 +56,7 @@ class Runner:
         self.reference = reference
         self.disturbance = disturbance
         self.safety = safety or SafetyEnvelope()
-        self.x = np.zeros(4) if x0 is None else np.array(x0, dtype=float)
+        self.x: tuple[float, ...] = (0.0,) * 4 if x0 is None else tuple(float(v) for v in x0)
         self.k = 0
         self.stop: SafetyStop | None = None
 
@@ -79,32 +79,39 @@ class Runner:
         ctrl, plant, safety = self.controller, self.plant, self.safety
         Ts, tau_max, M = plant.params.Ts, plant.params.tau_max, plant.params.M
         P = ctrl.preview
+        # inside these the envelope holds; the full check (with its message) runs only outside
+        dq_ok, defl_ok = (safety.dq_max, safety.deflection_max) if safety.enabled else (1e5, 1e5)
         t = (self.k + np.arange(n + P + 1)) * Ts
         R = self.reference.evaluate(t)
         d = self.disturbance
         tau_ext = d.torque(t[:n], Ts, M) if d is not None else np.zeros(n)
-        log = np.empty((n, len(LOG_COLUMNS)))
+        rows: list[tuple[float, ...]] = []
+        append = rows.append
         x, compute, step, violation = self.x, ctrl.compute, plant.step, safety.violation
-        stop = None
+        ext = tau_ext.tolist()
+        # controllers that look at most one row ahead get list rows: cheaper to index
+        Rw = R.tolist() if P <= 1 else R
+        stop = self.stop
         i = 0
-        while i < n and self.stop is None:
-            out = compute(x, R[i : i + P + 1])
+        while i < n and stop is None:
+            out = compute(x, Rw[i : i + P + 1])
             cmd = out[0]
             tm = cmd if -tau_max <= cmd <= tau_max else (tau_max if cmd > 0 else -tau_max)
             if cmd != cmd:  # NaN command: the drive outputs nothing
                 tm = 0.0
-            row = log[i]
-            row[:4] = x
-            row[4:9] = out
-            row[9] = tm
-            x = step(x, tm, tau_ext[i])
+            append((*x, *out, tm))
+            x = step(x, tm, ext[i])
             i += 1
-            why = violation(x[0], x[1], x[2])
-            if why is not None:
-                stop = self.stop = SafetyStop((self.k + i) * Ts, why)
+            q, dq, th, _ = x
+            if not (-dq_ok < dq < dq_ok and -defl_ok < th - q < defl_ok):
+                why = violation(q, dq, th)
+                if why is not None:
+                    stop = SafetyStop((self.k + i) * Ts, why)
+        self.stop = stop
         self.x = x
         self.k += i
-        return Block(t[:i], R[:i], tau_ext[:i], log[:i], stop)
+        log = np.array(rows, dtype=float).reshape(i, len(LOG_COLUMNS))
+        return Block(t[:i], R[:i], tau_ext[:i], log, stop)
 
 
 def _as_int_steps(duration: float, Ts: float) -> int:

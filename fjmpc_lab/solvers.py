@@ -62,11 +62,12 @@ class DaqpBackend:
             raise ParameterError("Q_u", "large enough to keep the MPC Hessian positive definite")
 
     def solve(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> QPResult:
-        t0 = time.perf_counter()
-        self._model.update(f=f, bupper=ub, blower=lb)
-        x, _, flag, _ = self._model.solve()
-        dt = time.perf_counter() - t0
-        return QPResult(x if flag > 0 else None, dt)
+        clock = time.perf_counter
+        t0 = clock()
+        model = self._model
+        model.update(f=f, bupper=ub, blower=lb)
+        x, _, flag, _ = model.solve()
+        return QPResult(x if flag > 0 else None, clock() - t0)
 
 
 class QpsolversBackend:
@@ -84,7 +85,8 @@ class QpsolversBackend:
         t0 = time.perf_counter()
         sol = qp.solve_problem(qp.Problem(self._H, f, lb=lb, ub=ub), solver=self._name)
         dt = time.perf_counter() - t0
-        return QPResult(sol.x if sol.found else None, dt)
+        ok = sol.found and sol.x is not None and bool(np.all(np.isfinite(sol.x)))
+        return QPResult(sol.x if ok else None, dt)
 
 
 def make_backend(name: str, H: np.ndarray) -> DaqpBackend | QpsolversBackend:

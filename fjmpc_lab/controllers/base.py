@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from abc import ABC, abstractmethod
 from typing import ClassVar, NamedTuple
 
@@ -26,7 +28,7 @@ class ControlOutput(NamedTuple):
 class Controller(ABC):
     """A joint controller stepped at the control period Ts of ``joint``.
 
-    ``compute(x, r)`` takes the measured state x = [q, q̇, θ, θ̇] and the reference rows
+    ``compute(x, r)`` takes the measured state x = (q, q̇, θ, θ̇) (any sequence) and the reference rows
     r[j] = [q_d, q̇_d, q̈_d] at t_k + j·Ts for j = 0..preview, and returns the command.
     """
 
@@ -38,8 +40,8 @@ class Controller(ABC):
         self.gains = gains
 
     @abstractmethod
-    def compute(self, x: np.ndarray, r: np.ndarray) -> ControlOutput:
-        """Command for the state ``x`` and reference window ``r`` (shape (preview + 1, 3))."""
+    def compute(self, x: Sequence[float], r: np.ndarray | Sequence[Sequence[float]]) -> ControlOutput:
+        """Command for the state ``x`` and reference window ``r`` (preview + 1 rows of 3)."""
 
     def reset(self) -> None:
         """Forget any internal state (none by default)."""

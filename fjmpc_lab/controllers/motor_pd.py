@@ -7,6 +7,8 @@ fed back, so the joint's flexibility is ignored, as in the paper's baseline.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from fjmpc_lab.controllers.base import STATUS_OK, ControlOutput, Controller
@@ -24,9 +26,9 @@ class MotorPD(Controller):
         self.K_p = inertia * gains.omega_n**2
         self.D_p = 2.0 * gains.zeta * gains.omega_n * inertia
 
-    def compute(self, x: np.ndarray, r: np.ndarray) -> ControlOutput:
-        _, _, th, dth = x.tolist()
-        qd, dqd, _ = r[0].tolist()
+    def compute(self, x: Sequence[float], r: Sequence[Sequence[float]]) -> ControlOutput:
+        _, _, th, dth = x
+        qd, dqd, _ = r[0]
         g = self.joint.gravity(qd)
         tau_m = self.K_p * (qd + g / self.joint.K - th) + self.D_p * (dqd - dth) + g
         return ControlOutput(tau_m, tau_m, 0.0, 0.0, STATUS_OK)

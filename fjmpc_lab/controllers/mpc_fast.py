@@ -9,11 +9,14 @@ one step. Eq. (16) drops τ̇_slow (it vanishes as ε → 0); at K = 362 N·m/ra
 the link-side D_q feeds the vibration back and the loop is left with damping ratio 0.03.
 The MPC regulates z to zero with input τ_m,fast; the bounds keep the total
 τ_m,slow + τ_m,fast within ±τ_max at every step of N_C (τ_m,slow held over the horizon).
+
+This is the controller of the lab's 1 kHz loop, so ``compute`` is written flat.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -22,6 +25,9 @@ from fjmpc_lab.controllers.mpc import CondensedMPC
 from fjmpc_lab.controllers.singular_perturbation import SPLaw
 from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.plant import zoh
+
+
+_new = tuple.__new__
 
 
 def fast_model(joint: JointParams) -> tuple[np.ndarray, np.ndarray]:
@@ -39,35 +45,32 @@ class MPCFast(Controller):
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)
-        self.law = SPLaw(joint, gains)
+        self.law = law = SPLaw(joint, gains)
         Ad, Bd = zoh(*fast_model(joint), joint.Ts)
         self.mpc = CondensedMPC(
             Ad, Bd, np.eye(2), Q_y=gains.Q_y, Q_u=gains.Q_u, N_P=gains.N_P, N_C=gains.N_C,
             S=None, terminal=gains.terminal_cost, solver=gains.solver,
         )  # fmt: skip
-        self._z = np.zeros(2)
-        self.preview = 1  # one row ahead for the reference jerk
+        self.preview = 1  # one row ahead for the reference's jerk
+        # constants of the flat compute, in one tuple
+        self._c = (
+            joint.K, joint.M, joint.Ts, joint.d_q, joint.mgl, joint.tau_max,
+            law.inertia, law.K_q, law.D_q, law.B_d, law.gamma, law.K_T,
+        )  # fmt: skip
 
-    def compute(self, x: np.ndarray, r: np.ndarray) -> ControlOutput:
-        q, dq, th, dth = x.tolist()
-        qd, dqd, ddqd = r[0].tolist()
-        j = self.joint
-        K, law, mpc = j.K, self.law, self.mpc
+    def compute(self, x: Sequence[float], r: Sequence[Sequence[float]]) -> ControlOutput:
+        q, dq, th, dth = x
+        qd, dqd, ddqd = r[0]
+        K, M, Ts, d_q, mgl, tau_max, I, K_q, D_q, B_d, gamma, K_T = self._c
         tau, dtau = K * (th - q), K * (dth - dq)
-        tau_d = law.tau_d(q, dq, qd, dqd, ddqd)
-        tau_slow = law.tau_slow(tau_d, q)
-        slow = law.gamma * tau_d - law.K_T * tau_slow
-        # time derivatives of (10) and (14); g'(q) = mgl·cos q
-        dg = j.mgl * math.cos(q) * dq if j.mgl else 0.0
-        ddq = (tau - j.gravity(q) - j.d_q * dq) / j.M
-        dddqd = (float(r[1, 2]) - ddqd) / j.Ts
-        dtau_d = dg + law.inertia * dddqd - law.K_q * (dq - dqd) - law.D_q * (ddq - ddqd)
-        z = self._z
-        z[0] = tau - tau_slow
-        z[1] = dtau - (j.M * dtau_d + law.B_d * dg) / law.inertia
-        tau_max = self.joint.tau_max
-        mpc.lb.fill(-tau_max - slow)
-        mpc.ub.fill(tau_max - slow)
-        U, seconds, status = mpc.solve(mpc.Fz @ z, mpc.lb, mpc.ub)
-        fast = float(U[0])
-        return ControlOutput(slow + fast, slow, fast, seconds, status)
+        g, dg = (mgl * math.sin(q), mgl * math.cos(q) * dq) if mgl else (0.0, 0.0)
+        tau_d = g + I * ddqd - K_q * (q - qd) - D_q * (dq - dqd)  # (10)
+        tau_slow = (M * tau_d + B_d * g) / I  # (14) with (8)
+        slow = gamma * tau_d - K_T * tau_slow
+        # time derivatives of (10) and (14) along the measured motion
+        ddq = (tau - g - d_q * dq) / M
+        dtau_d = dg + I * (r[1][2] - ddqd) / Ts - K_q * (dq - dqd) - D_q * (ddq - ddqd)
+        z = (tau - tau_slow, dtau - (M * dtau_d + B_d * dg) / I)
+        fast, seconds, status = self.mpc.solve_state(z, -tau_max - slow, tau_max - slow)
+        # tuple.__new__ skips NamedTuple's Python-level __new__ (0.4 µs a step)
+        return _new(ControlOutput, (slow + fast, slow, fast, seconds, status))

@@ -9,6 +9,8 @@ This controller has no slow/fast split: the whole command is reported as slow.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from fjmpc_lab.controllers.base import ControlOutput, Controller
@@ -36,10 +38,10 @@ class MPCFull(Controller):
         )  # fmt: skip
         self.preview = gains.N_P
 
-    def compute(self, x: np.ndarray, r: np.ndarray) -> ControlOutput:
+    def compute(self, x: Sequence[float], r: np.ndarray) -> ControlOutput:
         mpc, tau_max = self.mpc, self.joint.tau_max
         g = self.joint.gravity(float(x[0]))
-        f = mpc.linear_term(x, r[1:].ravel())
+        f = mpc.linear_term(np.asarray(x, dtype=float), r[1:].ravel())
         mpc.lb.fill(-tau_max - g)
         mpc.ub.fill(tau_max - g)
         U, seconds, status = mpc.solve(f, mpc.lb, mpc.ub)

@@ -1,14 +1,22 @@
 """MPC-slow: MPC on the slow link dynamics (20) as outer loop, SP torque loop (3) inside.
 
-The MPC state is z = [q, q̇], tracked to [q_d, q̇_d]; its input is the desired torque
-τ_d − g(q) handed to the torque loop (3). Decision (README "Model notes"): the model's
-inertia is the one the inner loop produces, M + B_d (``slow_inertia="shaped"``, default);
-``"natural"`` uses M + B as printed in (20). Bounds: the first input is bounded so that
-the torque loop's actual command γτ_d − K_Tτ − εK_Sτ̇ stays within ±τ_max; later inputs
-by the quasi-steady motor torque (M + B)/(M + B_d)·(τ_d − g) + g.
+The MPC state is z = [q, q̇], tracked to [q_d, q̇_d] (gravity compensated outside the
+model). Two readings of the paper's cascade (README "Model notes"), by ``slow_inertia``:
+
+- ``"natural"`` (default): the MPC commands the slow motor torque τ_m,slow of (8) with
+  model (20) as printed, inertia M + B ("the MPC is responsible for the slow component in
+  the commanded motor torque"); the SP law adds its fast component
+  K_T(τ_slow − τ) − εK_Sτ̇, τ_slow from (14).
+- ``"shaped"``: the MPC commands τ_d into the whole law (3), which shapes the inertia to
+  M + B_d (9), so the model uses M + B_d.
+
+Bounds: the first input is bounded so that the actual command (slow plus fast component)
+stays within ±τ_max; later inputs by the quasi-steady motor torque.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -28,39 +36,51 @@ def slow_model(joint: JointParams, inertia: float) -> tuple[np.ndarray, np.ndarr
 
 
 class MPCSlow(Controller):
-    """MPC on the rigid link model (20); the SP torque loop (3) realises its torque."""
+    """MPC on the rigid link model (20); the SP torque loop (3) closes the fast part."""
 
     name = "mpc-slow"
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)
         self.law = law = SPLaw(joint, gains)
-        inertia = law.inertia if gains.slow_inertia == "shaped" else joint.M + joint.B
-        Ad, Bd = zoh(*slow_model(joint, inertia), joint.Ts)
+        self.shaped = gains.slow_inertia == "shaped"
+        M, B = joint.M, joint.B
+        Ad, Bd = zoh(*slow_model(joint, law.inertia if self.shaped else M + B), joint.Ts)
         S = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
         self.mpc = CondensedMPC(
             Ad, Bd, np.eye(2), Q_y=gains.Q_y, Q_u=gains.Q_u, N_P=gains.N_P, N_C=gains.N_C,
             S=S, terminal=gains.terminal_cost, solver=gains.solver,
         )  # fmt: skip
         self.preview = gains.N_P
-        self._rho = (joint.M + joint.B) / law.inertia  # quasi-steady τ_m per unit τ_d
+        if self.shaped:  # τ_m = γ(u + g) − K_Tτ − εK_Sτ̇; quasi-steady τ_m = ρu + g
+            self._a, self._rho = law.gamma, (M + B) / law.inertia
+        else:  # τ_m = a(u + g) + K_T B g/(M + B) − K_Tτ − εK_Sτ̇; quasi-steady τ_m = u + g
+            self._a, self._rho = 1.0 + law.K_T * M / (M + B), 1.0
         self._z = np.zeros(2)
 
-    def compute(self, x: np.ndarray, r: np.ndarray) -> ControlOutput:
-        q, dq, th, dth = x.tolist()
-        K, law, mpc, tau_max = self.joint.K, self.law, self.mpc, self.joint.tau_max
+    def compute(self, x: Sequence[float], r: np.ndarray) -> ControlOutput:
+        q, dq, th, dth = x
+        j, law, mpc = self.joint, self.law, self.mpc
+        K, M, B, tau_max = j.K, j.M, j.B, j.tau_max
         tau, dtau = K * (th - q), K * (dth - dq)
-        g = self.joint.gravity(q)
+        g = j.gravity(q)
         z = self._z
         z[0] = q
         z[1] = dq
         f = mpc.linear_term(z, r[1:].ravel())
-        inner = law.K_T * tau + law.eps_K_S * dtau  # what the torque loop adds to γτ_d
-        mpc.lb.fill((-tau_max - g) / self._rho)
-        mpc.ub.fill((tau_max - g) / self._rho)
-        mpc.lb[0] = (-tau_max + inner) / law.gamma - g
-        mpc.ub[0] = (tau_max + inner) / law.gamma - g
+        inner = law.K_T * tau + law.eps_K_S * dtau  # what the torque loop subtracts
+        if not self.shaped:
+            inner -= law.K_T * B * g / (M + B)
+        a, rho = self._a, self._rho
+        mpc.lb.fill((-tau_max - g) / rho)
+        mpc.ub.fill((tau_max - g) / rho)
+        mpc.lb[0] = (-tau_max + inner) / a - g
+        mpc.ub[0] = (tau_max + inner) / a - g
         U, seconds, status = mpc.solve(f, mpc.lb, mpc.ub)
-        tau_d = float(U[0]) + g
-        slow, fast = law.split(tau_d, q, tau, dtau)
+        u = float(U[0]) + g
+        if self.shaped:
+            slow, fast = law.split(u, q, tau, dtau)
+        else:
+            tau_slow = (M * u + B * g) / (M + B)  # (14)
+            slow, fast = u, law.K_T * (tau_slow - tau) - law.eps_K_S * dtau
         return ControlOutput(slow + fast, slow, fast, seconds, status)

@@ -10,6 +10,8 @@ the torque loop, B K⁻¹ τ̈ + ε K_S τ̇ + (γ_rf + B/M) τ = γ_rf τ_d, ha
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import math
 
 import numpy as np
@@ -66,9 +68,9 @@ class SingularPerturbation(Controller):
         super().__init__(joint, gains)
         self.law = SPLaw(joint, gains)
 
-    def compute(self, x: np.ndarray, r: np.ndarray) -> ControlOutput:
-        q, dq, th, dth = x.tolist()
-        qd, dqd, ddqd = r[0].tolist()
+    def compute(self, x: Sequence[float], r: Sequence[Sequence[float]]) -> ControlOutput:
+        q, dq, th, dth = x
+        qd, dqd, ddqd = r[0]
         K = self.joint.K
         tau_d = self.law.tau_d(q, dq, qd, dqd, ddqd)
         slow, fast = self.law.split(tau_d, q, K * (th - q), K * (dth - dq))

@@ -1,0 +1,313 @@
+"""Time-scale separation of the SP-controlled joint: closed loop against the ideal subsystems.
+
+The paper (Sec. IV-A) relates the validity of singular perturbation (SP) to "the closed-loop
+eigenvalues of the linearized system and how they are compared to the eigenvalues of the
+two subsystems (fast and slow) in the case of an ideal dynamical separation". This module
+computes exactly those three sets of eigenvalues [1/s]:
+
+* ``closed_loop``: the plant (1)-(2) (linearised about q = q0, friction included) under
+  ``SingularPerturbation``'s law, torque loop (3) with the link-side PD (10), r = 0:
+  τ_m = γ_rf·τ_d − K_T·τ − εK_S·τ̇, τ_d = g(q) − K_q q − D_q q̇ (four eigenvalues);
+* ``slow``: the ideal slow subsystem (9) under (10): s² + 2ζω_n s + ω_n² (gravity is
+  compensated exactly in (10), friction neglected as in (9));
+* ``fast``: the ideal boundary layer of the torque loop, (5) with q̈ = τ/M:
+  B K⁻¹ τ̈ + εK_S τ̇ + (γ_rf + B/M) τ = γ_rf τ_d, i.e. s² + 2ζ_f ω_f s + ω_f²
+  with ω_f = √(K(γ_rf/B + 1/M)) (``SPLaw.omega_f``).
+
+The four closed-loop eigenvalues are split by magnitude: the two smallest are its slow
+modes, the two largest its fast modes.
+
+Decisions (README "Model notes"):
+
+* ε of eq. (11), K = K_ε/ε², is reported with K_ε = 1 N·m/rad, so ε = 1/√K [√(rad/(N·m))].
+  It only depends on K; the dimensionless ``omega_ratio`` = ω_n/ω_f is the ε that also
+  carries γ_rf and ω_n (the paper's Fig. 5 finding), and the one the criteria use.
+* Separation ratio ``ratio`` = min |fast closed-loop eigenvalue| / max |slow closed-loop
+  eigenvalue|.
+* ``separated`` is True when all three hold (else ``warning`` names the first that fails):
+  the closed loop is stable; ``ratio`` ≥ ``RATIO_MIN`` (if a conjugate pair straddles the
+  gap, |λ₂| = |λ₃| and the ratio is 1: a mode sits between the time scales); every
+  closed-loop mode keeps a damping ratio ≥ ``ZETA_MIN`` (a torque loop that no longer
+  damps the vibration is what the simulation shows as sustained oscillation). The thresholds are calibrated
+  against the simulated Fig. 5 criterion (``validity.py``; see ``validity_map`` overlay).
+
+``mpc_slow_separation`` does the same for MPC-slow, whose outer loop is the unconstrained
+MPC (a linear state feedback −[H⁻¹F_z]₀ z) around the same SP torque loop; that loop is
+discrete, so its eigenvalues are computed from the exact ZOH closed loop and mapped to
+s = ln(z)/Ts.
+
+Everything here is pure and fast (about 0.3 ms per call for SP), so the lab can call it on
+every slider move; ``closed_loop_poles_batch`` evaluates many parameter sets at once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control
+import numpy as np
+
+from fjmpc_lab.controllers.singular_perturbation import SPLaw
+from fjmpc_lab.params import Gains, JointParams
+from fjmpc_lab.plant import continuous_model, zoh
+
+#: minimum separation ratio min|λ_fast| / max|λ_slow| for "separated" (calibrated, see module doc)
+RATIO_MIN = 2.0
+#: minimum damping ratio of every closed-loop mode for "separated"
+ZETA_MIN = 0.1
+
+
+@dataclass(frozen=True)
+class Separation:
+    """Eigenvalues [1/s] of the closed loop and of the ideal slow and fast subsystems.
+
+    Attributes:
+        closed_loop: the four closed-loop eigenvalues, sorted by magnitude (slow first).
+        slow: ideal slow subsystem (9): roots of s² + 2ζω_n s + ω_n².
+        fast: ideal fast subsystem (torque loop): roots of s² + 2ζ_f ω_f s + ω_f².
+        closed_loop_wn, closed_loop_zeta: natural frequency [rad/s] and damping ratio of
+            each closed-loop eigenvalue (python-control's ``damp``).
+        slow_wn, slow_zeta, fast_wn, fast_zeta: the same for the ideal subsystems.
+        epsilon: ε of eq. (11) with K_ε = 1 N·m/rad, 1/√K [√(rad/(N·m))].
+        omega_ratio: dimensionless ε = ω_n/ω_f of the ideal subsystems.
+        ratio: separation ratio min|closed-loop fast| / max|closed-loop slow|.
+        slow_error: max relative distance of the closed-loop slow eigenvalues from the
+            ideal slow ones (0 = ideal separation).
+        fast_error: the same for the fast eigenvalues.
+        stable: all closed-loop eigenvalues in the open left half-plane.
+        separated: stable, ratio ≥ RATIO_MIN and every mode's damping ≥ ZETA_MIN.
+        warning: None if separated, else which criterion fails, in words.
+    """
+
+    closed_loop: np.ndarray
+    slow: np.ndarray
+    fast: np.ndarray
+    closed_loop_wn: np.ndarray
+    closed_loop_zeta: np.ndarray
+    slow_wn: np.ndarray
+    slow_zeta: np.ndarray
+    fast_wn: np.ndarray
+    fast_zeta: np.ndarray
+    epsilon: float
+    omega_ratio: float
+    ratio: float
+    slow_error: float
+    fast_error: float
+    stable: bool
+    separated: bool
+    warning: str | None
+
+    @property
+    def closed_loop_slow(self) -> np.ndarray:
+        """The two closed-loop eigenvalues of smallest magnitude [1/s]."""
+        return self.closed_loop[:2]
+
+    @property
+    def closed_loop_fast(self) -> np.ndarray:
+        """The two closed-loop eigenvalues of largest magnitude [1/s]."""
+        return self.closed_loop[2:]
+
+
+def sp_feedback(joint: JointParams, gains: Gains, q0: float = 0.0) -> np.ndarray:
+    """Row F with τ_m = F·[q, q̇, θ, θ̇] for SP's law (3)+(10), linearised at q0, r = 0."""
+    law = SPLaw(joint, gains)
+    K = joint.K
+    dg = joint.mgl * math.cos(q0)  # ∂g/∂q at q0 [N·m/rad]
+    # τ_d = dg·q − K_q q − D_q q̇ ; τ = K(θ − q) ; τ̇ = K(θ̇ − q̇)
+    tau_d = np.array([dg - law.K_q, -law.D_q, 0.0, 0.0])
+    tau = np.array([-K, 0.0, K, 0.0])
+    dtau = np.array([0.0, -K, 0.0, K])
+    return law.gamma * tau_d - law.K_T * tau - law.eps_K_S * dtau
+
+
+def sp_closed_loop(joint: JointParams, gains: Gains, q0: float = 0.0) -> np.ndarray:
+    """Continuous closed-loop matrix A + E₁F of the SP-controlled joint [1/s]."""
+    A, E = continuous_model(joint)
+    A = A.copy()
+    A[1, 0] -= joint.mgl * math.cos(q0) / joint.M  # linearised gravity on the link
+    return A + np.outer(E[:, 0], sp_feedback(joint, gains, q0))
+
+
+def second_order_roots(wn: float, zeta: float) -> np.ndarray:
+    """Roots of s² + 2ζω_n s + ω_n², imaginary part ≥ 0 first [1/s]."""
+    r = np.roots([1.0, 2.0 * zeta * wn, wn * wn]).astype(complex)
+    return r[np.argsort(-r.imag, kind="stable")]
+
+
+def _damp(poles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Natural frequency and damping of continuous poles (as control.damp computes them)."""
+    wn = np.abs(poles)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zeta = np.where(wn > 0, -poles.real / np.where(wn > 0, wn, 1.0), -1.0)
+    return wn, zeta
+
+
+def _match_error(actual: np.ndarray, ideal: np.ndarray) -> float:
+    """Max relative distance between two eigenvalue pairs under the better pairing."""
+    scale = max(float(np.max(np.abs(ideal))), 1e-12)
+    d1 = max(abs(actual[0] - ideal[0]), abs(actual[1] - ideal[1]))
+    d2 = max(abs(actual[0] - ideal[1]), abs(actual[1] - ideal[0]))
+    return float(min(d1, d2) / scale)
+
+
+def _judge(poles: np.ndarray, zeta: np.ndarray, ratio: float) -> tuple[bool, bool, str | None]:
+    worst = poles[int(np.argmax(poles.real))]
+    stable = bool(worst.real < 0.0)
+    if not stable:
+        return False, False, (
+            f"closed loop unstable: eigenvalue {worst.real:.3g}{worst.imag:+.3g}j 1/s in the right half-plane"
+        )
+    if ratio < RATIO_MIN:
+        if abs(poles[1] - np.conj(poles[2])) < 1e-9 * abs(poles[2]) and abs(poles[1].imag) > 0:
+            where = (
+                f"an oscillatory mode ({abs(poles[1]):.3g} rad/s, ζ = {zeta[1]:.2f}) sits between them"
+            )
+        else:
+            where = f"|λ_fast|min = {abs(poles[2]):.3g} vs |λ_slow|max = {abs(poles[1]):.3g} 1/s"
+        return True, False, f"time scales not separated: ratio {ratio:.2f} < {RATIO_MIN:g}; {where}"
+    i = int(np.argmin(zeta))
+    if zeta[i] < ZETA_MIN:
+        return True, False, (
+            f"mode at {abs(poles[i]):.3g} rad/s barely damped: ζ = {zeta[i]:.3f} < {ZETA_MIN:g} "
+            "(the torque loop no longer damps the joint vibration)"
+        )
+    return True, True, None
+
+
+def _separation(
+    poles: np.ndarray, slow: np.ndarray, fast: np.ndarray, joint: JointParams, omega_ratio: float
+) -> Separation:
+    poles = poles[np.lexsort((poles.imag, np.abs(poles)))]
+    wn, zeta = _damp(poles)
+    swn, sz = _damp(slow)
+    fwn, fz = _damp(fast)
+    ratio = float(np.min(wn[2:]) / max(float(np.max(wn[:2])), 1e-300))
+    stable, separated, warning = _judge(poles, zeta, ratio)
+    return Separation(
+        closed_loop=poles,
+        slow=slow,
+        fast=fast,
+        closed_loop_wn=wn,
+        closed_loop_zeta=zeta,
+        slow_wn=swn,
+        slow_zeta=sz,
+        fast_wn=fwn,
+        fast_zeta=fz,
+        epsilon=1.0 / math.sqrt(joint.K),
+        omega_ratio=omega_ratio,
+        ratio=ratio,
+        slow_error=_match_error(poles[:2], slow),
+        fast_error=_match_error(poles[2:], fast),
+        stable=stable,
+        separated=separated,
+        warning=warning,
+    )
+
+
+def sp_separation(joint: JointParams, gains: Gains, q0: float = 0.0) -> Separation:
+    """Separation of time scales for the SP-controlled joint (see the module docstring).
+
+    Args:
+        joint: joint parameters (K, B, M, friction, gravity).
+        gains: ω_n, ζ, γ_rf, ζ_f as used by ``SingularPerturbation``.
+        q0: link angle of the linearisation [rad] (matters only with gravity).
+    """
+    A = sp_closed_loop(joint, gains, q0)
+    sys = control.ss(A, np.zeros((4, 1)), np.eye(4), np.zeros((4, 1)))
+    poles = np.asarray(sys.poles(), dtype=complex)
+    law = SPLaw(joint, gains)
+    slow = second_order_roots(gains.omega_n, gains.zeta)
+    fast = second_order_roots(law.omega_f, gains.zeta_f)
+    return _separation(poles, slow, fast, joint, gains.omega_n / law.omega_f)
+
+
+def mpc_slow_separation(joint: JointParams, gains: Gains, q0: float = 0.0) -> Separation:
+    """Separation for MPC-slow: unconstrained MPC outer loop around the SP torque loop.
+
+    The eigenvalues are those of the exact ZOH closed loop at Ts, mapped by s = ln(z)/Ts;
+    ``slow`` are those of the MPC on its own slow model (20), ``fast`` the ideal torque loop.
+    ``omega_ratio`` is max|slow| / ω_f.
+    """
+    from fjmpc_lab.controllers import make_controller
+
+    ctrl = make_controller("mpc-slow", joint, gains)
+    law, mpc, Ts = ctrl.law, ctrl.mpc, joint.Ts
+    k = -(mpc.H_inv @ mpc.Fz)[0]  # first input per unit [q, q̇], r = 0
+    K = joint.K
+    dg = joint.mgl * math.cos(q0)
+    tau_d = np.array([dg + k[0], k[1], 0.0, 0.0])
+    F = law.gamma * tau_d - law.K_T * np.array([-K, 0.0, K, 0.0]) - law.eps_K_S * np.array([0.0, -K, 0.0, K])
+    A, E = continuous_model(joint)
+    A = A.copy()
+    A[1, 0] -= dg / joint.M
+    Ad, Bd = zoh(A, E[:, :1], Ts)
+    z = np.linalg.eigvals(Ad + Bd @ F[None, :]).astype(complex)
+    poles = np.log(z) / Ts
+    inertia = law.inertia if gains.slow_inertia == "shaped" else joint.M + joint.B
+    As = np.array([[0.0, 1.0], [0.0, -(joint.d_q + joint.d_theta) / inertia]])
+    Es = np.array([[0.0], [1.0 / inertia]])
+    Asd, Bsd = zoh(As, Es, Ts)
+    slow = np.log(np.linalg.eigvals(Asd + Bsd @ k[None, :]).astype(complex)) / Ts
+    slow = slow[np.argsort(-slow.imag, kind="stable")]
+    fast = second_order_roots(law.omega_f, gains.zeta_f)
+    return _separation(poles, slow, fast, joint, float(np.max(np.abs(slow))) / law.omega_f)
+
+
+def closed_loop_poles_batch(
+    K: np.ndarray,
+    gamma_rf: np.ndarray,
+    omega_n: np.ndarray,
+    *,
+    joint: JointParams | None = None,
+    zeta: float = 1.0,
+    zeta_f: float = 1.0,
+) -> np.ndarray:
+    """Closed-loop SP eigenvalues for broadcast arrays K, γ_rf, ω_n; shape (..., 4), slow first.
+
+    Same model as ``sp_closed_loop`` without gravity and friction (M, B from ``joint``).
+    """
+    j = joint or JointParams()
+    M, B = j.M, j.B
+    K, g, w = np.broadcast_arrays(np.asarray(K, float), np.asarray(gamma_rf, float), np.asarray(omega_n, float))
+    inertia = M + B / g
+    Kq, Dq = inertia * w**2, 2.0 * zeta * w * inertia
+    wf = np.sqrt(K * (g / B + 1.0 / M))
+    eKS = 2.0 * zeta_f * wf * B / K
+    KT = g - 1.0
+    A = np.zeros(K.shape + (4, 4))
+    A[..., 0, 1] = 1.0
+    A[..., 1, 0] = -K / M
+    A[..., 1, 2] = K / M
+    A[..., 2, 3] = 1.0
+    # B θ̈ = τ_m − K(θ − q), τ_m = γ(−K_q q − D_q q̇) − K_T K(θ − q) − εK_S K(θ̇ − q̇)
+    A[..., 3, 0] = (-g * Kq + KT * K + K) / B
+    A[..., 3, 1] = (-g * Dq + eKS * K) / B
+    A[..., 3, 2] = (-KT * K - K) / B
+    A[..., 3, 3] = -eKS * K / B
+    p = np.linalg.eigvals(A)
+    order = np.argsort(np.abs(p) + 1e-9 * p.imag, axis=-1)
+    return np.take_along_axis(p, order, axis=-1)
+
+
+def separated_batch(poles: np.ndarray) -> np.ndarray:
+    """The ``separated`` criterion of ``sp_separation`` on batched poles (..., 4)."""
+    wn = np.abs(poles)
+    ratio = np.min(wn[..., 2:], axis=-1) / np.maximum(np.max(wn[..., :2], axis=-1), 1e-300)
+    zeta = np.min(-poles.real / np.maximum(wn, 1e-300), axis=-1)
+    stable = np.max(poles.real, axis=-1) < 0.0
+    return stable & (ratio >= RATIO_MIN) & (zeta >= ZETA_MIN)
+
+
+__all__ = [
+    "RATIO_MIN",
+    "ZETA_MIN",
+    "Separation",
+    "closed_loop_poles_batch",
+    "mpc_slow_separation",
+    "second_order_roots",
+    "separated_batch",
+    "sp_closed_loop",
+    "sp_feedback",
+    "sp_separation",
+]

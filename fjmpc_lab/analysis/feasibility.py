@@ -1,0 +1,200 @@
+"""Real-time feasibility of the MPCs over N_P × N_C (paper Fig. 4), measured on this machine.
+
+For each MPC structure and each (N_P, N_C) of the grid the controller is built with
+``make_controller`` (the QP's Hessian H is fixed per parameter set), run on a short step
+response so that its QPs are realistic (bounds active during the transient, inactive
+later), and the linear terms f with bounds (lb, ub) it handed to its backend are recorded.
+Each installed solver (``fjmpc_lab.solvers.available_solvers()``) is then built for the same
+H and timed on those recorded problems with ``backend.solve(f, lb, ub)``: the wall time the
+backend reports (that is, what the lab shows against the 1 ms deadline). The time of one
+whole controller step (``compute``, with the default solver) is recorded too.
+
+Feasible (decision, README "Model notes"): the p99 of the QP solve time is at most
+``MARGIN`` · Ts (half the 1 ms period: the rest of the period is left to the estimator,
+the communication and the scheduling jitter of a real-time loop, which this Python process
+does not model). The bound is a parameter of ``feasible``.
+
+Work is bounded: each (structure, N_P, N_C, solver) cell times at most ``max_samples``
+problems and stops after ``budget_s`` seconds (never fewer than ``min_samples``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from fjmpc_lab.controllers import make_controller
+from fjmpc_lab.params import PRESETS, Gains, JointParams
+from fjmpc_lab.references import Step
+from fjmpc_lab.safety import SafetyEnvelope
+from fjmpc_lab.simulate import Runner
+from fjmpc_lab.solvers import available_solvers, make_backend
+
+STRUCTURES = ("mpc-fast", "mpc-slow", "mpc-full")
+N_P_GRID = (10, 20, 50, 100, 200)
+N_C_GRID = (1, 2, 5, 10, 20, 50)
+MARGIN = 0.5  #: feasible if p99 solve time ≤ MARGIN · Ts
+
+
+class _Recorder:
+    """Stands in for a backend: solves with the real one and keeps (f, lb, ub)."""
+
+    def __init__(self, backend: object) -> None:
+        self.backend = backend
+        self.problems: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def solve(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray):  # noqa: ANN201 - backend protocol
+        self.problems.append((f.copy(), lb.copy(), ub.copy()))
+        return self.backend.solve(f, lb, ub)
+
+
+def record_problems(
+    structure: str, joint: JointParams, gains: Gains, steps: int = 300
+) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray, np.ndarray]], np.ndarray]:
+    """H, the QPs (f, lb, ub) of a 0.26 rad step response, and each step's compute time [s]."""
+    ctrl = make_controller(structure, joint, gains)
+    rec = _Recorder(ctrl.mpc.backend)
+    ctrl.mpc.backend = rec  # the controller's own object; nothing in the engine changes
+    runner = Runner(ctrl, Step(0.26, 0.0, 1.0), safety=SafetyEnvelope(enabled=False))
+    compute = ctrl.compute
+    times: list[float] = []
+
+    def timed(x: np.ndarray, r: np.ndarray):  # noqa: ANN202
+        t0 = time.perf_counter()
+        out = compute(x, r)
+        times.append(time.perf_counter() - t0)
+        return out
+
+    ctrl.compute = timed  # instance attribute shadows the method for this run only
+    runner.advance(steps)
+    del ctrl.compute
+    return ctrl.mpc.H, rec.problems, np.asarray(times)
+
+
+def time_solver(
+    solver: str,
+    H: np.ndarray,
+    problems: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    *,
+    max_samples: int = 300,
+    min_samples: int = 20,
+    budget_s: float = 0.05,
+) -> np.ndarray:
+    """Solve times [s] of ``solver`` on the recorded problems (NaN where it found nothing)."""
+    backend = make_backend(solver, H)
+    backend.solve(*problems[0])  # warm up (imports, first allocation)
+    out = []
+    start = time.perf_counter()
+    for i in range(max_samples):
+        f, lb, ub = problems[i % len(problems)]
+        try:
+            x, seconds = backend.solve(f, lb, ub)
+        except Exception:  # a failing backend is a measurement, not a crash
+            x, seconds = None, np.nan
+        out.append(seconds if x is not None else np.nan)
+        if i + 1 >= min_samples and time.perf_counter() - start > budget_s:
+            break
+    return np.asarray(out)
+
+
+@dataclass(frozen=True)
+class FeasibilityMap:
+    """Solve-time statistics [s], shape (structures, solvers, len(N_P), len(N_C)); NaN = N_C > N_P.
+
+    Attributes:
+        structures, solvers, N_P, N_C: the axes.
+        median, p99: QP solve time of each cell [s].
+        failures: share of recorded problems the solver returned no solution for.
+        step_median, step_p99: one whole ``compute`` with the default solver [s],
+            shape (structures, len(N_P), len(N_C)).
+        Ts: control period [s]; margin: feasible if p99 ≤ margin · Ts.
+    """
+
+    structures: tuple[str, ...]
+    solvers: tuple[str, ...]
+    N_P: tuple[int, ...]
+    N_C: tuple[int, ...]
+    median: np.ndarray
+    p99: np.ndarray
+    failures: np.ndarray
+    step_median: np.ndarray
+    step_p99: np.ndarray
+    Ts: float
+    margin: float = MARGIN
+
+    def feasible(self, margin: float | None = None) -> np.ndarray:
+        """p99 ≤ margin · Ts per cell (False where not measured)."""
+        m = self.margin if margin is None else margin
+        with np.errstate(invalid="ignore"):
+            return np.nan_to_num(self.p99, nan=np.inf) <= m * self.Ts
+
+    def rows(self) -> list[dict[str, object]]:
+        """One row per measured cell, for CSV."""
+        ok = self.feasible()
+        out = []
+        for s, st in enumerate(self.structures):
+            for v, solver in enumerate(self.solvers):
+                for a, n_p in enumerate(self.N_P):
+                    for b, n_c in enumerate(self.N_C):
+                        if np.isnan(self.median[s, v, a, b]):
+                            continue
+                        out.append({
+                            "structure": st, "solver": solver, "N_P": n_p, "N_C": n_c,
+                            "median_us": self.median[s, v, a, b] * 1e6, "p99_us": self.p99[s, v, a, b] * 1e6,
+                            "failures": self.failures[s, v, a, b],
+                            "step_median_us": self.step_median[s, a, b] * 1e6,
+                            "step_p99_us": self.step_p99[s, a, b] * 1e6,
+                            "feasible": bool(ok[s, v, a, b]),
+                        })  # fmt: skip
+        return out
+
+
+def feasibility_map(
+    structures: tuple[str, ...] = STRUCTURES,
+    N_P: tuple[int, ...] = N_P_GRID,
+    N_C: tuple[int, ...] = N_C_GRID,
+    solvers: tuple[str, ...] | None = None,
+    *,
+    joint: JointParams | None = None,
+    record_steps: int = 300,
+    budget_s: float = 0.05,
+    progress: Callable[[float], None] | None = None,
+) -> FeasibilityMap:
+    """Measure every cell of the grid (see the module docstring)."""
+    j = joint or JointParams()
+    solvers = tuple(solvers or available_solvers())
+    shape = (len(structures), len(solvers), len(N_P), len(N_C))
+    med, p99, fail = (np.full(shape, np.nan) for _ in range(3))
+    smed, sp99 = np.full(shape[:1] + shape[2:], np.nan), np.full(shape[:1] + shape[2:], np.nan)
+    cells = [(s, a, b) for s in range(len(structures)) for a in range(len(N_P)) for b in range(len(N_C))
+             if N_C[b] <= N_P[a]]  # fmt: skip
+    for done, (s, a, b) in enumerate(cells):
+        gains = replace(PRESETS[structures[s]], N_P=N_P[a], N_C=N_C[b])
+        H, problems, step_t = record_problems(structures[s], j, gains, record_steps)
+        smed[s, a, b], sp99[s, a, b] = np.median(step_t), np.percentile(step_t, 99)
+        for v, solver in enumerate(solvers):
+            t = time_solver(solver, H, problems, budget_s=budget_s)
+            good = t[np.isfinite(t)]
+            fail[s, v, a, b] = 1.0 - len(good) / len(t)
+            if len(good):
+                med[s, v, a, b], p99[s, v, a, b] = np.median(good), np.percentile(good, 99)
+            else:
+                med[s, v, a, b] = p99[s, v, a, b] = np.inf
+        if progress is not None:
+            progress((done + 1) / len(cells))
+    return FeasibilityMap(tuple(structures), solvers, tuple(N_P), tuple(N_C), med, p99, fail, smed, sp99, j.Ts)
+
+
+__all__ = [
+    "MARGIN",
+    "N_C_GRID",
+    "N_P_GRID",
+    "STRUCTURES",
+    "FeasibilityMap",
+    "feasibility_map",
+    "record_problems",
+    "time_solver",
+]

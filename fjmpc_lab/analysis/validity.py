@@ -1,0 +1,222 @@
+"""Where singular perturbation is valid (paper Fig. 5): a map over K × γ_rf for several ω_n.
+
+Each grid point is the SP-controlled joint (``SingularPerturbation``: torque loop (3) under
+the link-side PD (10)) stepped at Ts with the exact ZOH plant of ``fjmpc_lab.plant.Plant``
+and the drive's torque limit ±τ_max (commands clipped, as in ``simulate.Runner``). All grid
+points are stepped together as numpy arrays, one Python loop over time only.
+
+Criterion (paper Sec. IV-A): SP is *invalid* where the mean absolute link position error
+over five seconds exceeds 0.26 rad.
+
+Reference (decision, README "Model notes"): a step of the link target from 0 to 0.26 rad at
+t = 0 (the step of the paper's Fig. 6; ``references.Step(0.26, 0, 5)``), from rest. With that
+reference the threshold has a plain meaning: a joint that never moves has a mean error of
+exactly 0.26 rad, so "invalid" means the controlled joint ends up on average farther from the
+target than if it had stayed where it was (sustained oscillation, limit cycle in
+saturation or divergence). A septic 0 → 0.26 rad reference (Fig. 7) gives a mean error below
+0.26 rad even for a joint that stays at rest once the target is reached late in the window,
+so it would mark less as invalid for the same dynamics; the step is the demanding case the
+paper's hardware also showed SP's saturation with. The safety envelope is off (the map runs
+the full five seconds); a point whose state leaves |x| < 1e6 is frozen there and counted as
+invalid, like ``Runner``'s divergence stop.
+
+The eigen-separation boundary (``eigen.separated_batch``, the ideal-vs-closed-loop
+criterion) and the linear stability boundary are evaluated on the same grid for the overlay.
+Gravity is not supported here (mgl must be 0: the exact ZOH needs the linear joint).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from fjmpc_lab.analysis.eigen import closed_loop_poles_batch, separated_batch
+from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.params import JointParams
+from fjmpc_lab.plant import continuous_model, zoh
+from fjmpc_lab.references import Step
+
+THRESHOLD = 0.26  #: mean absolute link error above which SP is invalid [rad]
+DURATION = 5.0  #: window of the criterion [s]
+REFERENCE = Step(amplitude=0.26, t0=0.0, duration=DURATION)  #: the map's reference
+DIVERGED = 1e6  #: |x| beyond this freezes a point (counted invalid)
+
+#: default grid: K log-spaced [N·m/rad], γ_rf linear, ω_n [rad/s] (the paper's 15 in the middle)
+K_GRID = np.geomspace(50.0, 5000.0, 40)
+GAMMA_GRID = np.linspace(1.0, 8.0, 40)
+OMEGA_GRID = (10.0, 15.0, 20.0)
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Per grid point: mean |q − q_d| [rad], final q [rad], max |τ_m,cmd| [N·m], diverged."""
+
+    mean_abs_error: np.ndarray
+    q_final: np.ndarray
+    max_abs_tau_cmd: np.ndarray
+    diverged: np.ndarray
+
+
+def simulate_sp_batch(
+    K: np.ndarray,
+    gamma_rf: np.ndarray,
+    omega_n: np.ndarray,
+    *,
+    joint: JointParams | None = None,
+    zeta: float = 1.0,
+    zeta_f: float = 1.0,
+    reference: Step = REFERENCE,
+    duration: float = DURATION,
+    progress: Callable[[float], None] | None = None,
+) -> BatchResult:
+    """Run the SP-controlled joint for every (K, γ_rf, ω_n) of the broadcast arrays at once.
+
+    Equals ``simulate("sp", reference, joint=replace(joint, K=K), gains=Gains(omega_n,
+    zeta, gamma_rf, zeta_f), duration=duration, safety=SafetyEnvelope(enabled=False))``
+    point by point (up to rounding). ``progress(fraction)`` is called every ~5 % of the run.
+    """
+    j = joint or JointParams()
+    if j.mgl:
+        raise ParameterError("mgl", "0 for the batch SP map (exact ZOH needs the linear joint)", j.mgl)
+    Kb, gb, wb = np.broadcast_arrays(np.asarray(K, float), np.asarray(gamma_rf, float), np.asarray(omega_n, float))
+    shape = Kb.shape
+    Kf, gf, wf = Kb.ravel(), gb.ravel(), wb.ravel()
+    n = Kf.size
+    M, B, Ts, tau_max = j.M, j.B, j.Ts, j.tau_max
+    # per-point gains, exactly as SPLaw computes them
+    B_d = B / gf
+    inertia = M + B_d
+    K_q = inertia * wf**2
+    D_q = 2.0 * zeta * wf * inertia
+    K_T = gf - 1.0
+    omega_f = np.sqrt(Kf * (gf / B + 1.0 / M))
+    eps_K_S = 2.0 * zeta_f * omega_f * B / Kf
+    # exact ZOH of each distinct K: G[i, c, p] maps column c of [x; τ_m] to x_i⁺ at point p
+    G = np.empty((4, 5, n))
+    Ku, inv = np.unique(Kf, return_inverse=True)
+    for u, k in enumerate(Ku):
+        A, E = continuous_model(dataclasses.replace(j, K=float(k)))
+        Ad, Bd = zoh(A, E[:, :1], Ts)
+        G[:, :, inv == u] = np.hstack([Ad, Bd])[:, :, None]
+    steps = round(duration / Ts)
+    t = np.arange(steps) * Ts
+    R = reference.evaluate(t)
+    X = np.zeros((5, n))  # rows q, q̇, θ, θ̇, τ_m
+    err_sum = np.zeros(n)
+    max_cmd = np.zeros(n)
+    alive = np.ones(n, bool)
+    every = max(1, steps // 20)
+    for k in range(steps):
+        q, dq, th, dth = X[0], X[1], X[2], X[3]
+        qd, dqd, ddqd = R[k]
+        err_sum += np.abs(q - qd)
+        tau = Kf * (th - q)
+        dtau = Kf * (dth - dq)
+        tau_d = inertia * ddqd - K_q * (q - qd) - D_q * (dq - dqd)
+        ts = M * tau_d / inertia
+        cmd = (gf * tau_d - K_T * ts) + (K_T * (ts - tau) - eps_K_S * dtau)
+        np.maximum(max_cmd, np.abs(cmd), out=max_cmd)
+        X[4] = np.clip(cmd, -tau_max, tau_max)
+        Xn = np.einsum("icp,cp->ip", G, X)
+        X[:4] = Xn
+        if k % 64 == 63:
+            bad = ~(np.abs(X[0]) + np.abs(X[1]) + np.abs(X[2]) < DIVERGED)
+            if bad.any():
+                alive &= ~bad
+                X[:, bad] = np.nan_to_num(X[:, bad], nan=DIVERGED, posinf=DIVERGED, neginf=-DIVERGED)
+        if progress is not None and k % every == 0:
+            progress(k / steps)
+    if progress is not None:
+        progress(1.0)
+    err = err_sum / steps
+    err[~alive] = np.inf
+    return BatchResult(
+        mean_abs_error=err.reshape(shape),
+        q_final=X[0].reshape(shape),
+        max_abs_tau_cmd=max_cmd.reshape(shape),
+        diverged=(~alive).reshape(shape),
+    )
+
+
+@dataclass(frozen=True)
+class ValidityMap:
+    """SP validity over K × γ_rf for each ω_n; arrays have shape (len(omega_n), len(gamma_rf), len(K)).
+
+    Attributes:
+        K: stiffness axis [N·m/rad]; gamma_rf: shaping axis; omega_n: outer-loop frequencies [rad/s].
+        mean_abs_error: mean |q − q_d| over ``duration`` [rad] (inf if diverged).
+        invalid: mean_abs_error > threshold (the paper's criterion).
+        separated: the eigen-separation criterion of ``eigen.sp_separation``.
+        stable: linearised closed loop stable (all eigenvalues in the left half-plane).
+        ratio: eigen separation ratio min|λ_fast| / max|λ_slow|.
+    """
+
+    K: np.ndarray
+    gamma_rf: np.ndarray
+    omega_n: np.ndarray
+    mean_abs_error: np.ndarray
+    invalid: np.ndarray
+    separated: np.ndarray
+    stable: np.ndarray
+    ratio: np.ndarray
+    threshold: float = THRESHOLD
+    duration: float = DURATION
+    reference: str = "step 0 → 0.26 rad at t = 0"
+
+    def valid_fraction(self) -> np.ndarray:
+        """Share of the K × γ_rf map that is valid, per ω_n."""
+        return 1.0 - self.invalid.mean(axis=(1, 2))
+
+
+def validity_map(
+    K: np.ndarray = K_GRID,
+    gamma_rf: np.ndarray = GAMMA_GRID,
+    omega_n: tuple[float, ...] | np.ndarray = OMEGA_GRID,
+    *,
+    joint: JointParams | None = None,
+    zeta: float = 1.0,
+    zeta_f: float = 1.0,
+    duration: float = DURATION,
+    threshold: float = THRESHOLD,
+    progress: Callable[[float], None] | None = None,
+) -> ValidityMap:
+    """Simulate the whole grid in one batch and evaluate the eigen criteria on it."""
+    K = np.asarray(K, float)
+    gamma_rf = np.asarray(gamma_rf, float)
+    omega_n = np.asarray(omega_n, float)
+    Wg, Gg, Kg = np.meshgrid(omega_n, gamma_rf, K, indexing="ij")
+    res = simulate_sp_batch(
+        Kg, Gg, Wg, joint=joint, zeta=zeta, zeta_f=zeta_f, duration=duration, progress=progress
+    )
+    poles = closed_loop_poles_batch(Kg, Gg, Wg, joint=joint, zeta=zeta, zeta_f=zeta_f)
+    wn = np.abs(poles)
+    ratio = np.min(wn[..., 2:], axis=-1) / np.max(wn[..., :2], axis=-1)
+    return ValidityMap(
+        K=K,
+        gamma_rf=gamma_rf,
+        omega_n=omega_n,
+        mean_abs_error=res.mean_abs_error,
+        invalid=res.mean_abs_error > threshold,
+        separated=separated_batch(poles),
+        stable=np.max(poles.real, axis=-1) < 0.0,
+        ratio=ratio,
+        threshold=threshold,
+        duration=duration,
+    )
+
+
+__all__ = [
+    "DURATION",
+    "GAMMA_GRID",
+    "K_GRID",
+    "OMEGA_GRID",
+    "REFERENCE",
+    "THRESHOLD",
+    "BatchResult",
+    "ValidityMap",
+    "simulate_sp_batch",
+    "validity_map",
+]

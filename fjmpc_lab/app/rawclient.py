@@ -1,0 +1,64 @@
+"""A raw websocket client of the lab, for tests and the benchmark (no browser).
+
+It speaks viser's wire protocol as far as needed: it connects with the ``viser-v<version>``
+subprotocol (so the server opens a session for it), drains and counts every message the
+server pushes (a browser's share of the traffic, without rendering it) and can send any
+client→server message, including ones no honest browser would send: out-of-range or NaN
+GUI values, or a share-URL request.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import msgspec.msgpack
+
+
+class RawClient:
+    """One websocket connection to a running lab server at ``ws://host:port``.
+
+    Attributes:
+        received_messages: websocket frames received so far (each a window of messages).
+        received_bytes: bytes received so far [B].
+    """
+
+    def __init__(self, port: int, host: str = "127.0.0.1") -> None:
+        import viser
+        from websockets.sync.client import connect
+
+        self._ws = connect(
+            f"ws://{host}:{port}",
+            subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
+            max_size=None,
+            compression=None,
+            open_timeout=10,
+        )
+        self.received_messages = 0
+        self.received_bytes = 0
+        self._closed = False
+        self._thread = threading.Thread(target=self._drain, name="rawclient-drain", daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        try:
+            for frame in self._ws:
+                self.received_messages += 1
+                self.received_bytes += len(frame)
+        except Exception:  # connection closed (by us or the server)
+            pass
+
+    def send(self, message_type: str, **fields: Any) -> None:
+        """Send one client→server message, e.g. ``send("GuiUpdateMessage", uuid=..., updates=...)``."""
+        self._ws.send(msgspec.msgpack.encode({"type": message_type, **fields}))
+
+    def send_gui_value(self, uuid: str, value: Any) -> None:
+        """Send a new ``value`` for the GUI element ``uuid``, as a browser would on input."""
+        self.send("GuiUpdateMessage", uuid=uuid, updates={"value": value})
+
+    def close(self) -> None:
+        """Close the connection (the server then frees this client's session)."""
+        if not self._closed:
+            self._closed = True
+            self._ws.close()
+            self._thread.join(timeout=5)
