@@ -186,7 +186,7 @@ _TABLE_I: dict[str, dict[str, Any]] = {
     "sp": {"omega_n": 15.0, "zeta": 1.0, "gamma_rf": 2.0, "zeta_f": 1.0},
     "mpc-full": {"Q_y": (60.0, 2e-2, 5e-4), "Q_u": (2e-6,)},
     # the Riccati terminal cost of the rigid model (20) pushes MPC-slow's outer loop into
-    # the band of its SP torque loop (closed loop unstable, 1.7 ± 20j 1/s): off here
+    # the band of its SP torque loop (closed loop unstable, poles 1.05 ± 16.9j 1/s): off here
     "mpc-slow": {"gamma_rf": 2.0, "zeta_f": 1.0, "Q_y": (5.0, 1e-2), "Q_u": (1e-5,), "terminal_cost": False},
     "mpc-fast": {"omega_n": 15.0, "zeta": 1.0, "Q_y": (1.0, 5e-3), "Q_u": (1.3,)},
 }

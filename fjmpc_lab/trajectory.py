@@ -104,7 +104,7 @@ def compute_metrics(tr: Trajectory) -> dict[str, Any]:
         "vel_rmse": float(np.sqrt(np.mean((c["dq"] - c["dq_d"]) ** 2))) if n else nan,
         "max_abs_tau_m_cmd": float(np.max(np.abs(c["tau_m_cmd"]))) if n else nan,
         "saturated_fraction": float(np.mean(np.abs(c["tau_m"]) >= tau_max * (1 - 1e-9))) if n else nan,
-        "clipped_fraction": float(np.mean(np.abs(c["tau_m_cmd"]) > tau_max)) if n else nan,
+        "clipped_fraction": float(np.mean(np.abs(c["tau_m_cmd"]) > tau_max * (1 + 1e-9))) if n else nan,
         "overshoot_pct": nan,
         "settling_time_s": nan,
         "qp_solve_median_s": float(np.median(solve)) if has_qp else nan,

@@ -15,7 +15,10 @@ the communication and the scheduling jitter of a real-time loop, which this Pyth
 does not model). The bound is a parameter of ``feasible``.
 
 Work is bounded: each (structure, N_P, N_C, solver) cell times at most ``max_samples``
-problems and stops after ``budget_s`` seconds (never fewer than ``min_samples``).
+problems and stops after ``budget_s`` seconds (never fewer than ``min_samples``), so a
+slow solver's p99 is close to its maximum over few samples; a solver far over the limit
+is not timed at larger N_C (see ``feasibility_map``). Timings are wall times of a Python
+process on a shared machine: isolated outliers of a few ms (scheduling) show up in p99.
 """
 
 from __future__ import annotations
@@ -34,8 +37,8 @@ from fjmpc_lab.simulate import Runner
 from fjmpc_lab.solvers import available_solvers, make_backend
 
 STRUCTURES = ("mpc-fast", "mpc-slow", "mpc-full")
-N_P_GRID = (10, 20, 50, 100, 200)
-N_C_GRID = (1, 2, 5, 10, 20, 50)
+N_P_GRID = (10, 20, 50, 100, 200, 400)
+N_C_GRID = (1, 2, 5, 10, 20, 50, 100, 200)
 MARGIN = 0.5  #: feasible if p99 solve time ≤ MARGIN · Ts
 
 
@@ -52,13 +55,17 @@ class _Recorder:
 
 
 def record_problems(
-    structure: str, joint: JointParams, gains: Gains, steps: int = 300
+    structure: str, joint: JointParams, gains: Gains, steps: int = 200
 ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray, np.ndarray]], np.ndarray]:
-    """H, the QPs (f, lb, ub) of a 0.26 rad step response, and each step's compute time [s]."""
+    """H, the QPs (f, lb, ub) of a 0.26 rad step response, and each step's compute time [s].
+
+    First run: the controller as the engine runs it by default (with its unconstrained
+    shortcut, ``CondensedMPC.exact_check``), each ``compute`` timed. Second run, from rest
+    again: every step through the backend, recording its (f, lb, ub); the solution is the
+    same, exact, either way. The controllers keep no state between steps.
+    """
     ctrl = make_controller(structure, joint, gains)
-    rec = _Recorder(ctrl.mpc.backend)
-    ctrl.mpc.backend = rec  # the controller's own object; nothing in the engine changes
-    runner = Runner(ctrl, Step(0.26, 0.0, 1.0), safety=SafetyEnvelope(enabled=False))
+    ref = Step(0.26, 0.0, 1.0)
     compute = ctrl.compute
     times: list[float] = []
 
@@ -69,9 +76,17 @@ def record_problems(
         return out
 
     ctrl.compute = timed  # instance attribute shadows the method for this run only
-    runner.advance(steps)
+    Runner(ctrl, ref, safety=SafetyEnvelope(enabled=False)).advance(steps)
     del ctrl.compute
-    return ctrl.mpc.H, rec.problems, np.asarray(times)
+    mpc = ctrl.mpc
+    rec = _Recorder(mpc.backend)
+    backend, check = mpc.backend, mpc.exact_check
+    mpc.backend, mpc.exact_check = rec, False  # this object only; nothing in the engine changes
+    try:
+        Runner(ctrl, ref, safety=SafetyEnvelope(enabled=False)).advance(steps)
+    finally:
+        mpc.backend, mpc.exact_check = backend, check
+    return mpc.H, rec.problems, np.asarray(times)
 
 
 def time_solver(
@@ -159,30 +174,45 @@ def feasibility_map(
     solvers: tuple[str, ...] | None = None,
     *,
     joint: JointParams | None = None,
-    record_steps: int = 300,
-    budget_s: float = 0.05,
+    record_steps: int = 200,
+    budget_s: float = 0.03,
+    min_samples: int = 10,
+    skip_factor: float = 5.0,
     progress: Callable[[float], None] | None = None,
 ) -> FeasibilityMap:
-    """Measure every cell of the grid (see the module docstring)."""
+    """Measure every cell of the grid (see the module docstring).
+
+    To bound the time, a solver whose median already exceeds ``skip_factor`` × the limit at
+    some N_C is not timed at larger N_C for the same structure and N_P (QP size grows with
+    N_C only); those cells are inf (infeasible) with ``failures`` NaN.
+    """
     j = joint or JointParams()
     solvers = tuple(solvers or available_solvers())
     shape = (len(structures), len(solvers), len(N_P), len(N_C))
     med, p99, fail = (np.full(shape, np.nan) for _ in range(3))
     smed, sp99 = np.full(shape[:1] + shape[2:], np.nan), np.full(shape[:1] + shape[2:], np.nan)
-    cells = [(s, a, b) for s in range(len(structures)) for a in range(len(N_P)) for b in range(len(N_C))
+    order = np.argsort(N_C)
+    cells = [(s, a, int(b)) for s in range(len(structures)) for a in range(len(N_P)) for b in order
              if N_C[b] <= N_P[a]]  # fmt: skip
+    limit = MARGIN * j.Ts
+    skip: set[tuple[int, int, int]] = set()
     for done, (s, a, b) in enumerate(cells):
         gains = replace(PRESETS[structures[s]], N_P=N_P[a], N_C=N_C[b])
         H, problems, step_t = record_problems(structures[s], j, gains, record_steps)
         smed[s, a, b], sp99[s, a, b] = np.median(step_t), np.percentile(step_t, 99)
         for v, solver in enumerate(solvers):
-            t = time_solver(solver, H, problems, budget_s=budget_s)
+            if (s, v, a) in skip:
+                med[s, v, a, b] = p99[s, v, a, b] = np.inf
+                continue
+            t = time_solver(solver, H, problems, budget_s=budget_s, min_samples=min_samples)
             good = t[np.isfinite(t)]
             fail[s, v, a, b] = 1.0 - len(good) / len(t)
             if len(good):
                 med[s, v, a, b], p99[s, v, a, b] = np.median(good), np.percentile(good, 99)
             else:
                 med[s, v, a, b] = p99[s, v, a, b] = np.inf
+            if med[s, v, a, b] > skip_factor * limit:
+                skip.add((s, v, a))
         if progress is not None:
             progress((done + 1) / len(cells))
     return FeasibilityMap(tuple(structures), solvers, tuple(N_P), tuple(N_C), med, p99, fail, smed, sp99, j.Ts)

@@ -1,0 +1,141 @@
+"""Benchmarks behind ``fjmpc-lab bench``: loop speed and QP solve times on this machine.
+
+Timings live here, not in the tests. Each figure is measured, printed and returned.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from typing import Any
+
+import numpy as np
+
+from fjmpc_lab.controllers import CONTROLLERS, make_controller
+from fjmpc_lab.controllers.mpc import CondensedMPC
+from fjmpc_lab.params import PRESETS, JointParams
+from fjmpc_lab.references import make_reference
+from fjmpc_lab.simulate import simulate
+from fjmpc_lab.solvers import DEFAULT_SOLVER, make_backend, qpsolvers_backends
+
+
+def loop_speed(controller: str = "mpc-fast", reference: str = "chirp", repeats: int = 3) -> dict[str, Any]:
+    """Real-time factor of a whole run (simulated time / wall time), best and median of repeats."""
+    ref = make_reference(reference)
+    walls, sim_t = [], 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        tr = simulate(controller, ref)
+        walls.append(time.perf_counter() - t0)
+        sim_t = len(tr) * tr.joint.Ts
+    return {
+        "controller": controller,
+        "reference": reference,
+        "sim_s": sim_t,
+        "wall_best_s": min(walls),
+        "rtf_best": sim_t / min(walls),
+        "rtf_median": sim_t / statistics.median(walls),
+        "us_per_step": min(walls) / (sim_t / tr.joint.Ts) * 1e6,
+    }
+
+
+class _Recorder:
+    """Wraps an MPC's ``solve_state`` to keep every QP the loop poses: (z, lo, hi)."""
+
+    def __init__(self, mpc: CondensedMPC) -> None:
+        self.mpc, self.calls = mpc, []
+        self._inner = mpc.solve_state
+
+    def __call__(self, z: Any, lo: float, hi: float) -> tuple[float, float, int]:
+        self.calls.append((tuple(z), lo, hi))
+        return self._inner(z, lo, hi)
+
+
+def qp_times(max_qps: int = 4000) -> dict[str, Any]:
+    """Solve times of the MPC-fast preset's QP (N_P = 50, N_C = 5) for every backend.
+
+    The QPs are the ones a 20 s chirp run poses (every step's state and bounds). The
+    default path is timed inside the loop as it runs; every backend, DAQP's workspace
+    alone included, then solves the same QPs (at most ``max_qps``, evenly spread, with
+    every QP whose bounds are active kept), and its answer is compared with DAQP's.
+    """
+    ctrl = make_controller("mpc-fast")
+    rec = _Recorder(ctrl.mpc)
+    ctrl.mpc.solve_state = rec  # type: ignore[method-assign]
+    tr = simulate(ctrl, "chirp")
+    mpc = ctrl.mpc
+    loop_solve = tr.qp_solve_s
+    qps = []
+    for z, lo, hi in rec.calls:
+        f = mpc.Fz @ np.asarray(z)
+        U = -(mpc.H_inv @ f)
+        qps.append((f, np.full(mpc.N_C, lo), np.full(mpc.N_C, hi), bool(np.any(U < lo) or np.any(U > hi))))
+    active = [q for q in qps if q[3]]
+    free = [q for q in qps if not q[3]]
+    keep = max(0, max_qps - len(active))
+    sample = active + free[:: max(1, len(free) // max(1, keep))][:keep]
+    results: dict[str, Any] = {
+        "qps_in_run": len(qps),
+        "qps_with_active_bounds": len(active),
+        "default_in_loop": {
+            "median_us": float(np.median(loop_solve)) * 1e6,
+            "p99_us": float(np.percentile(loop_solve, 99)) * 1e6,
+            "max_us": float(np.max(loop_solve)) * 1e6,
+        },
+        "backends": {},
+    }
+    # the backends alone, without the loop's unconstrained check; DAQP's answers are the reference
+    daqp = make_backend(DEFAULT_SOLVER, mpc.H)
+    exact = [daqp.solve(f, lb, ub).x for f, lb, ub, _ in sample]
+    names = ["daqp (workspace alone)"] + [f"qpsolvers:{n}" for n in qpsolvers_backends()]
+    for name in names:
+        backend = make_backend(DEFAULT_SOLVER if name.startswith("daqp ") else name, mpc.H)
+        times, err, fails = [], 0.0, 0
+        for (f, lb, ub, _), x_ref in zip(sample, exact):
+            x, dt = backend.solve(f, lb, ub)
+            times.append(dt)
+            if x is None:
+                fails += 1
+            else:
+                err = max(err, float(np.max(np.abs(np.asarray(x) - x_ref))))
+        results["backends"][name] = {
+            "median_us": float(np.median(times)) * 1e6,
+            "p99_us": float(np.percentile(times, 99)) * 1e6,
+            "max_err_Nm": err,
+            "failures": fails,
+        }
+    return results
+
+
+def all_controllers(reference: str = "chirp") -> list[dict[str, Any]]:
+    """``loop_speed`` of every controller's preset on ``reference`` (one run each)."""
+    return [loop_speed(name, reference, repeats=1) for name in CONTROLLERS]
+
+
+def format_report(loop: dict[str, Any], qp: dict[str, Any], others: list[dict[str, Any]]) -> str:
+    """The bench's printed report."""
+    j = JointParams()
+    g = PRESETS["mpc-fast"]
+    lines = [
+        f"Loop: {loop['controller']} on a {loop['sim_s']:.0f} s {loop['reference']} at {1 / j.Ts:.0f} Hz "
+        f"(N_P={g.N_P}, N_C={g.N_C}): {loop['wall_best_s']:.3f} s wall, "
+        f"{loop['rtf_best']:.0f}x real time (median of runs {loop['rtf_median']:.0f}x), "
+        f"{loop['us_per_step']:.1f} µs per step",
+        "",
+        "Every controller, one run of the chirp:",
+    ]
+    lines += [f"  {o['controller']:<9} {o['rtf_best']:7.0f}x real time  {o['us_per_step']:6.1f} µs/step" for o in others]
+    d = qp["default_in_loop"]
+    lines += [
+        "",
+        f"QP of the MPC-fast preset, {qp['qps_in_run']} QPs posed by the chirp run "
+        f"({qp['qps_with_active_bounds']} with active bounds):",
+        f"  default solver '{DEFAULT_SOLVER}' in the loop: median {d['median_us']:.1f} µs, p99 {d['p99_us']:.1f} µs, "
+        f"max {d['max_us']:.1f} µs",
+        f"  {'backend':<22} {'median µs':>10} {'p99 µs':>9} {'max |ΔU| N·m':>13} {'failures':>8}",
+    ]
+    for name, b in qp["backends"].items():
+        lines.append(
+            f"  {name:<22} {b['median_us']:>10.1f} {b['p99_us']:>9.1f} {b['max_err_Nm']:>13.2e} {b['failures']:>8d}"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,285 @@
+"""The ``fjmpc-lab`` command: serve | run | compare | reproduce | bench.
+
+Every bad argument is refused before anything runs, with one line naming the parameter
+and what is allowed, and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+from typing import Any, NoReturn
+
+from fjmpc_lab.controllers import CONTROLLERS, Controller, make_controller
+from fjmpc_lab.disturbances import PendulumImpact
+from fjmpc_lab.errors import FjmpcLabError, ParameterError
+from fjmpc_lab.params import PRESETS, SPECS, JointParams, apply_overrides, parse_value
+from fjmpc_lab.references import REFERENCES, Reference, make_reference
+from fjmpc_lab.safety import SAFETY_SPECS, SafetyEnvelope
+
+#: --set names beyond the joint and gain parameters: (spec-like description, where it goes)
+EXTRA_SETS = {
+    "amplitude": "reference amplitude [rad] (step/septic/chirp/sine/hold)",
+    "dq_max": "safety envelope: link speed limit [rad/s] (default 8)",
+    "deflection_max": "safety envelope: deflection limit |θ − q| [rad] (default 0.5)",
+    "safety": "safety stop on/off (default on)",
+    "t_impact": "time of the pendulum impact [s] (default 0.5)",
+    "release_angle": "pendulum release angle [rad] (default 0.6)",
+}
+
+SET_HELP = (
+    "NAME=VALUE with NAME one of the paper's symbols "
+    + " ".join(SPECS)
+    + " (Q_y, Q_u as comma lists, e.g. Q_y=1,5e-3), or "
+    + "; ".join(f"{k}: {v}" for k, v in EXTRA_SETS.items())
+)
+
+
+EXAMPLES = """examples:
+  fjmpc-lab serve                                   # open http://127.0.0.1:8080
+  fjmpc-lab run --controller mpc-fast --reference chirp --out chirp.csv
+  fjmpc-lab run --controller sp --reference step --set K=1000 gamma_rf=4
+  fjmpc-lab run --controller mpc-full --reference hold --disturbance impact
+  fjmpc-lab compare --reference chirp               # Table II, ours beside the paper's
+  fjmpc-lab reproduce all --out out/                # Table II, Figs. 4-9 as PNG + CSV
+  fjmpc-lab bench --sessions 1,10,30
+"""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"fjmpc-lab: error: {message} (see fjmpc-lab {self.prog.split()[-1]} --help)\n")
+
+
+def _parse_sets(items: list[str]) -> dict[str, Any]:
+    values: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise ParameterError("--set", "NAME=VALUE", item)
+        if name in ("amplitude", "t_impact", "release_angle", *SAFETY_SPECS):
+            try:
+                value = float(text)
+            except ValueError:
+                raise ParameterError(name, "a number", text) from None
+            if not math.isfinite(value):
+                raise ParameterError(name, "a finite number", text)
+            values[name] = value
+        elif name == "safety":
+            low = text.strip().lower()
+            if low not in ("on", "off", "true", "false", "1", "0", "yes", "no"):
+                raise ParameterError("safety", "on or off", text)
+            values[name] = low in ("on", "true", "1", "yes")
+        elif name in SPECS:
+            values[name] = parse_value(name, text)
+        else:
+            raise ParameterError("--set", "NAME=VALUE with NAME one of " + ", ".join([*SPECS, *EXTRA_SETS]), name)
+    return values
+
+
+def _build(controller: str, sets: dict[str, Any]) -> Controller:
+    if controller not in CONTROLLERS:
+        raise ParameterError("controller", "one of " + ", ".join(CONTROLLERS), controller)
+    plant_and_gains = {k: v for k, v in sets.items() if k in SPECS}
+    joint, gains = apply_overrides(JointParams(), PRESETS[controller], plant_and_gains)
+    return make_controller(controller, joint, gains)
+
+
+def _reference(name: str, sets: dict[str, Any]) -> Reference:
+    kwargs = {"amplitude": sets["amplitude"]} if "amplitude" in sets else {}
+    return make_reference(name, **kwargs)
+
+
+def _safety(sets: dict[str, Any]) -> SafetyEnvelope:
+    kw = {k: sets[k] for k in SAFETY_SPECS if k in sets}
+    return SafetyEnvelope(enabled=sets.get("safety", True), **kw)
+
+
+def _disturbance(name: str | None, sets: dict[str, Any]) -> PendulumImpact | None:
+    if name is None:
+        return None
+    if name != "impact":
+        raise ParameterError("disturbance", "impact", name)
+    kw = {k: sets[k] for k in ("t_impact", "release_angle") if k in sets}
+    return PendulumImpact(**kw)
+
+
+def _check_out(path: str | None, is_dir: bool = False) -> Path | None:
+    if path is None:
+        return None
+    p = Path(path)
+    parent = p if is_dir else p.parent
+    if is_dir:
+        if p.exists() and not p.is_dir():
+            raise ParameterError("--out", "a directory", path)
+        return p
+    if not parent.is_dir():
+        raise ParameterError("--out", "a file path in an existing directory", path)
+    return p
+
+
+def _print_metrics(m: dict[str, Any]) -> None:
+    units = {"pos_rmse": "rad", "vel_rmse": "rad/s", "max_abs_tau_m_cmd": "N·m", "settling_time_s": "s",
+             "overshoot_pct": "%", "qp_solve_median_s": "s", "qp_solve_p99_s": "s", "safety_stop_t": "s"}  # fmt: skip
+    for k, v in m.items():
+        text = f"{v:.6g}" if isinstance(v, float) else str(v)
+        print(f"  {k:<20} {text} {units.get(k, '')}".rstrip())
+
+
+def cmd_run(a: argparse.Namespace) -> int:
+    from fjmpc_lab.simulate import simulate
+
+    sets = _parse_sets(a.set)
+    ctrl = _build(a.controller, sets)
+    if a.reference not in REFERENCES:
+        raise ParameterError("reference", "one of " + ", ".join(REFERENCES), a.reference)
+    ref = _reference(a.reference, sets)
+    out = _check_out(a.out)
+    tr = simulate(ctrl, ref, duration=a.duration, disturbance=_disturbance(a.disturbance, sets), safety=_safety(sets))
+    print(f"{ctrl.name} on {a.reference}: {len(tr)} steps, {len(tr) * ctrl.joint.Ts:g} s simulated")
+    if tr.stop:
+        print(f"  SAFETY STOP at t = {tr.stop.t:.3f} s: {tr.stop.reason}")
+    _print_metrics(tr.metrics)
+    if out:
+        tr.to_csv(out)
+        print(f"wrote {out}")
+    return 0
+
+
+def cmd_compare(a: argparse.Namespace) -> int:
+    from fjmpc_lab.compare import format_table, table_rows
+    from fjmpc_lab.simulate import simulate
+
+    sets = _parse_sets(a.set)
+    if a.reference not in REFERENCES:
+        raise ParameterError("reference", "one of " + ", ".join(REFERENCES), a.reference)
+    ctrls = {name: _build(name, sets) for name in CONTROLLERS}  # validate all before running
+    ref = _reference(a.reference, sets)
+    out = _check_out(a.out, is_dir=True)
+    runs = {n: simulate(c, ref, duration=a.duration, safety=_safety(sets)) for n, c in ctrls.items()}
+    print(f"All controllers on the {a.reference} reference (ours: simulation; paper: hardware, Table II)\n")
+    print(format_table(table_rows(runs)))
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+        for name, tr in runs.items():
+            tr.to_csv(out / f"{a.reference}_{name}.csv")
+        print(f"\nwrote {len(runs)} CSV files to {out}")
+    return 0
+
+
+def cmd_serve(a: argparse.Namespace) -> int:
+    from fjmpc_lab.app.server import serve
+
+    if not 0 <= a.port <= 65535:
+        raise ParameterError("--port", "an integer in [0, 65535]", a.port)
+    serve(host=a.host, port=a.port)
+    return 0
+
+
+def cmd_reproduce(a: argparse.Namespace) -> int:
+    from fjmpc_lab.analysis.reproduce import reproduce
+
+    out = _check_out(a.out, is_dir=True)
+    assert out is not None
+    out.mkdir(parents=True, exist_ok=True)
+    paths = reproduce(a.which, out, progress=not a.quiet)
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+
+def cmd_bench(a: argparse.Namespace) -> int:
+    from fjmpc_lab import bench
+
+    if not 1 <= a.repeats <= 100:
+        raise ParameterError("--repeats", "an integer in [1, 100]", a.repeats)
+    if not 1.0 <= a.session_seconds <= 600.0:
+        raise ParameterError("--session-seconds", "a number in [1, 600]", a.session_seconds)
+    loop = bench.loop_speed("mpc-fast", "chirp", repeats=a.repeats)
+    others = bench.all_controllers("chirp")
+    qp = bench.qp_times()
+    print(bench.format_report(loop, qp, others))
+    if a.sessions:
+        from fjmpc_lab.app.bench import bench_sessions
+
+        print("\nLab sessions (MPC-fast, N_P=50, N_C=5, live plots), real-time factor per session:")
+        for n in a.sessions:
+            r = bench_sessions(n, a.session_seconds)
+            print(f"  {n:>3} sessions: {r}")
+    return 0
+
+
+def _session_counts(text: str) -> list[int]:
+    try:
+        counts = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError("a comma list of integers, e.g. 1,10,30") from None
+    if not all(1 <= n <= 100 for n in counts):
+        raise argparse.ArgumentTypeError("session counts in [1, 100]")
+    return counts
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="fjmpc-lab",
+        description="MPC at the two time scales of a flexible joint: lab, simulation, paper reproduction.",
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("serve", help="start the browser lab (viser) on 127.0.0.1")
+    s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    s.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
+    s.set_defaults(func=cmd_serve)
+
+    r = sub.add_parser("run", help="simulate one controller on one reference; print metrics, write CSV")
+    r.add_argument("--controller", default="mpc-fast", help="one of " + ", ".join(CONTROLLERS))
+    r.add_argument("--reference", default="septic", help="one of " + ", ".join(REFERENCES))
+    r.add_argument("--disturbance", default=None, help="'impact': the pendulum strikes the link (Fig. 9)")
+    r.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: the reference's)")
+    r.add_argument("--set", nargs="+", action="extend", default=[], metavar="NAME=VALUE", help=SET_HELP)
+    r.add_argument("--out", default=None, metavar="FILE.csv", help="write the trajectory as CSV")
+    r.set_defaults(func=cmd_run)
+
+    c = sub.add_parser("compare", help="all five controllers on one reference, beside the paper's Table II")
+    c.add_argument("--reference", default="chirp", help="one of " + ", ".join(REFERENCES))
+    c.add_argument("--duration", type=float, default=None, help="simulated time [s]")
+    c.add_argument("--set", nargs="+", action="extend", default=[], metavar="NAME=VALUE", help=SET_HELP)
+    c.add_argument("--out", default=None, metavar="DIR", help="write one CSV per controller")
+    c.set_defaults(func=cmd_compare)
+
+    rp = sub.add_parser("reproduce", help="the paper's results as PNG + CSV files")
+    rp.add_argument("which", choices=["table2", "fig4", "fig5", "fig6", "fig7", "fig8", "fig9", "all"])
+    rp.add_argument("--out", default="out", metavar="DIR", help="output directory (default ./out)")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    rp.set_defaults(func=cmd_reproduce)
+
+    b = sub.add_parser("bench", help="measure loop speed and QP solve times on this machine")
+    b.add_argument("--repeats", type=int, default=3, help="runs of the 20 s MPC-fast chirp (best is reported)")
+    b.add_argument("--sessions", type=_session_counts, default=None, metavar="N,N,...",
+                   help="also run N lab sessions at once and report each one's real-time factor")  # fmt: skip
+    b.add_argument("--session-seconds", type=float, default=10.0, help="wall time per session benchmark [s]")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except FjmpcLabError as e:
+        print(f"fjmpc-lab: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
