@@ -91,7 +91,7 @@ def qp_times(max_qps: int = 4000) -> dict[str, Any]:
     for name in names:
         backend = make_backend(DEFAULT_SOLVER if name.startswith("daqp ") else name, mpc.H)
         times, err, fails = [], 0.0, 0
-        for (f, lb, ub, _), x_ref in zip(sample, exact):
+        for (f, lb, ub, _), x_ref in zip(sample, exact, strict=True):
             x, dt = backend.solve(f, lb, ub)
             times.append(dt)
             if x is None:
@@ -124,7 +124,9 @@ def format_report(loop: dict[str, Any], qp: dict[str, Any], others: list[dict[st
         "",
         "Every controller, one run of the chirp:",
     ]
-    lines += [f"  {o['controller']:<9} {o['rtf_best']:7.0f}x real time  {o['us_per_step']:6.1f} µs/step" for o in others]
+    lines += [
+        f"  {o['controller']:<9} {o['rtf_best']:7.0f}x real time  {o['us_per_step']:6.1f} µs/step" for o in others
+    ]
     d = qp["default_in_loop"]
     lines += [
         "",

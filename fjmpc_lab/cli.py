@@ -173,10 +173,10 @@ def cmd_compare(a: argparse.Namespace) -> int:
 
 
 def cmd_serve(a: argparse.Namespace) -> int:
-    from fjmpc_lab.app.server import serve
-
     if not 0 <= a.port <= 65535:
         raise ParameterError("--port", "an integer in [0, 65535]", a.port)
+    from fjmpc_lab.app.server import serve
+
     serve(host=a.host, port=a.port)
     return 0
 

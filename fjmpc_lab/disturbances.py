@@ -60,6 +60,7 @@ class PendulumImpact:
     def torque(self, t: np.ndarray, Ts: float, M: float) -> np.ndarray:
         """Mean external torque over each step [t_k, t_k + Ts) [N·m]."""
         H, T = self.impulse(M), self.contact
+
         # ∫ H·π/(2T)·sin(π(s − t_i)/T) ds from the start of the contact = H/2·(1 − cos(...)).
         def cumulative(s: np.ndarray) -> np.ndarray:
             phase = np.clip((s - self.t_impact) / T, 0.0, 1.0)

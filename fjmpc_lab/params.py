@@ -143,7 +143,8 @@ class Gains:
         Q_u: input weight (one value, the same at every step of N_C).
         solver: QP backend name (see ``fjmpc_lab.solvers``).
         terminal_cost: add the discrete-Riccati cost on the last predicted state.
-        slow_inertia: MPC-slow reading, "natural" (MPC commands τ_m,slow, model M + B as in (20)) or "shaped" (MPC commands τ_d of (3), model M + B_d).
+        slow_inertia: MPC-slow's reading of the cascade: "natural" (the MPC commands τ_m,slow,
+            model inertia M + B as in (20)) or "shaped" (it commands τ_d of (3), model M + B_d).
     """
 
     omega_n: float = 15.0
@@ -228,9 +229,7 @@ JOINT_FIELDS = frozenset(f.name for f in dataclasses.fields(JointParams))
 GAIN_FIELDS = frozenset(f.name for f in dataclasses.fields(Gains))
 
 
-def apply_overrides(
-    joint: JointParams, gains: Gains, overrides: dict[str, Any]
-) -> tuple[JointParams, Gains]:
+def apply_overrides(joint: JointParams, gains: Gains, overrides: dict[str, Any]) -> tuple[JointParams, Gains]:
     """Return copies of ``joint`` and ``gains`` with ``overrides`` applied and validated."""
     unknown = set(overrides) - JOINT_FIELDS - GAIN_FIELDS
     if unknown:

@@ -89,9 +89,4 @@ class Plant:
         p = self.params
         x = np.asarray(x)
         q, dq, th, dth = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
-        return (
-            0.5 * p.M * dq**2
-            + 0.5 * p.B * dth**2
-            + 0.5 * p.K * (th - q) ** 2
-            + p.mgl * (1.0 - np.cos(q))
-        )
+        return 0.5 * p.M * dq**2 + 0.5 * p.B * dth**2 + 0.5 * p.K * (th - q) ** 2 + p.mgl * (1.0 - np.cos(q))

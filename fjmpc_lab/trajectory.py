@@ -19,7 +19,18 @@ if TYPE_CHECKING:
     from fjmpc_lab.simulate import Block
 
 #: columns of ``Block.log``: state, controller output, applied torque
-LOG_COLUMNS = ("q", "dq", "theta", "dtheta", "tau_m_cmd", "tau_m_slow", "tau_m_fast", "qp_solve_s", "qp_status", "tau_m")
+LOG_COLUMNS = (
+    "q",
+    "dq",
+    "theta",
+    "dtheta",
+    "tau_m_cmd",
+    "tau_m_slow",
+    "tau_m_fast",
+    "qp_solve_s",
+    "qp_status",
+    "tau_m",
+)
 
 #: columns of the CSV export, in order (SI units)
 CSV_COLUMNS = (

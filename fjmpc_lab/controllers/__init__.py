@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fjmpc_lab.controllers.base import STATUS_FALLBACK, STATUS_OK, ControlOutput, Controller
+from fjmpc_lab.controllers.base import STATUS_FALLBACK, STATUS_OK, Controller, ControlOutput
 from fjmpc_lab.controllers.motor_pd import MotorPD
 from fjmpc_lab.controllers.mpc_fast import MPCFast
 from fjmpc_lab.controllers.mpc_full import MPCFull

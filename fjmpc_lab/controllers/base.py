@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from typing import ClassVar, NamedTuple
 
 import numpy as np
@@ -42,6 +41,3 @@ class Controller(ABC):
     @abstractmethod
     def compute(self, x: Sequence[float], r: np.ndarray | Sequence[Sequence[float]]) -> ControlOutput:
         """Command for the state ``x`` and reference window ``r`` (preview + 1 rows of 3)."""
-
-    def reset(self) -> None:
-        """Forget any internal state (none by default)."""

@@ -9,9 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numpy as np
-
-from fjmpc_lab.controllers.base import STATUS_OK, ControlOutput, Controller
+from fjmpc_lab.controllers.base import STATUS_OK, Controller, ControlOutput
 from fjmpc_lab.params import Gains, JointParams
 
 

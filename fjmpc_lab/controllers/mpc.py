@@ -34,9 +34,7 @@ from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.solvers import DEFAULT_SOLVER, make_backend
 
 
-def prediction_matrices(
-    Ad: np.ndarray, Bd: np.ndarray, N_P: int, N_C: int
-) -> tuple[np.ndarray, np.ndarray]:
+def prediction_matrices(Ad: np.ndarray, Bd: np.ndarray, N_P: int, N_C: int) -> tuple[np.ndarray, np.ndarray]:
     """Φ (N_P·n × n) and Γ (N_P·n × N_C) with the input held after N_C steps."""
     n = Ad.shape[0]
     powers = [np.eye(n)]

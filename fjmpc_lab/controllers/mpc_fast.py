@@ -20,12 +20,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fjmpc_lab.controllers.base import ControlOutput, Controller
+from fjmpc_lab.controllers.base import Controller, ControlOutput
 from fjmpc_lab.controllers.mpc import CondensedMPC
 from fjmpc_lab.controllers.singular_perturbation import SPLaw
 from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.plant import zoh
-
 
 _new = tuple.__new__
 
@@ -61,16 +60,16 @@ class MPCFast(Controller):
     def compute(self, x: Sequence[float], r: Sequence[Sequence[float]]) -> ControlOutput:
         q, dq, th, dth = x
         qd, dqd, ddqd = r[0]
-        K, M, Ts, d_q, mgl, tau_max, I, K_q, D_q, B_d, gamma, K_T = self._c
+        K, M, Ts, d_q, mgl, tau_max, J, K_q, D_q, B_d, gamma, K_T = self._c  # J = M + B_d
         tau, dtau = K * (th - q), K * (dth - dq)
         g, dg = (mgl * math.sin(q), mgl * math.cos(q) * dq) if mgl else (0.0, 0.0)
-        tau_d = g + I * ddqd - K_q * (q - qd) - D_q * (dq - dqd)  # (10)
-        tau_slow = (M * tau_d + B_d * g) / I  # (14) with (8)
+        tau_d = g + J * ddqd - K_q * (q - qd) - D_q * (dq - dqd)  # (10)
+        tau_slow = (M * tau_d + B_d * g) / J  # (14) with (8)
         slow = gamma * tau_d - K_T * tau_slow
         # time derivatives of (10) and (14) along the measured motion
         ddq = (tau - g - d_q * dq) / M
-        dtau_d = dg + I * (r[1][2] - ddqd) / Ts - K_q * (dq - dqd) - D_q * (ddq - ddqd)
-        z = (tau - tau_slow, dtau - (M * dtau_d + B_d * dg) / I)
+        dtau_d = dg + J * (r[1][2] - ddqd) / Ts - K_q * (dq - dqd) - D_q * (ddq - ddqd)
+        z = (tau - tau_slow, dtau - (M * dtau_d + B_d * dg) / J)
         fast, seconds, status = self.mpc.solve_state(z, -tau_max - slow, tau_max - slow)
         # tuple.__new__ skips NamedTuple's Python-level __new__ (0.4 µs a step)
         return _new(ControlOutput, (slow + fast, slow, fast, seconds, status))

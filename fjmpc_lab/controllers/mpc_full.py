@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fjmpc_lab.controllers.base import ControlOutput, Controller
+from fjmpc_lab.controllers.base import Controller, ControlOutput
 from fjmpc_lab.controllers.mpc import CondensedMPC
 from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.plant import continuous_model, zoh

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fjmpc_lab.controllers.base import ControlOutput, Controller
+from fjmpc_lab.controllers.base import Controller, ControlOutput
 from fjmpc_lab.controllers.mpc import CondensedMPC
 from fjmpc_lab.controllers.singular_perturbation import SPLaw
 from fjmpc_lab.params import Gains, JointParams

@@ -10,13 +10,10 @@ the torque loop, B K⁻¹ τ̈ + ε K_S τ̇ + (γ_rf + B/M) τ = γ_rf τ_d, ha
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
-import math
-
-import numpy as np
-
-from fjmpc_lab.controllers.base import STATUS_OK, ControlOutput, Controller
+from fjmpc_lab.controllers.base import STATUS_OK, Controller, ControlOutput
 from fjmpc_lab.params import Gains, JointParams
 
 
@@ -36,12 +33,7 @@ class SPLaw:
 
     def tau_d(self, q: float, dq: float, qd: float, dqd: float, ddqd: float) -> float:
         """Desired joint torque, eq. (10) [N·m]."""
-        return (
-            self.joint.gravity(q)
-            + self.inertia * ddqd
-            - self.K_q * (q - qd)
-            - self.D_q * (dq - dqd)
-        )
+        return self.joint.gravity(q) + self.inertia * ddqd - self.K_q * (q - qd) - self.D_q * (dq - dqd)
 
     def tau_slow(self, tau_d: float, q: float) -> float:
         """Quasi-steady joint torque under the torque loop, (14) with (8) [N·m].

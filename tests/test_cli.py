@@ -1,0 +1,105 @@
+"""The command line: runs, CSV, Table II, and one clear line for every bad input."""
+
+import csv
+import subprocess
+import sys
+
+import pytest
+
+from fjmpc_lab.cli import main
+from fjmpc_lab.trajectory import CSV_COLUMNS
+
+BAD = [
+    (["run", "--set", "M=0"], "'M'"),
+    (["run", "--set", "B=-1"], "'B'"),
+    (["run", "--set", "K=-362"], "'K'"),
+    (["run", "--set", "N_C=0"], "'N_C'"),
+    (["run", "--set", "N_P=10", "N_C=11"], "'N_C'"),
+    (["run", "--set", "Q_y=1,-5e-3"], "'Q_y'"),
+    (["run", "--set", "Q_u=-1"], "'Q_u'"),
+    (["run", "--controller", "lqr"], "'controller'"),
+    (["run", "--reference", "square"], "'reference'"),
+    (["run", "--set", "solver=cplex"], "'solver'"),
+    (["run", "--set", "stiffness=3"], "'--set'"),
+    (["run", "--set", "K=stiff"], "'K'"),
+    (["run", "--set", "K=nan"], "'K'"),
+    (["run", "--set", "tau_max=inf"], "'tau_max'"),
+    (["run", "--duration", "0"], "'duration'"),
+    (["run", "--duration", "-3"], "'duration'"),
+    (["run", "--duration", "1e9"], "'duration'"),
+    (["run", "--duration", "ten"], "--duration"),
+    (["run", "--set", "N_P=100000"], "'N_P'"),
+    (["run", "--set", "N_P=2.5"], "'N_P'"),
+    (["run", "--disturbance", "wind"], "'disturbance'"),
+    (["run", "--set", "safety=maybe"], "'safety'"),
+    (["run", "--set", "K"], "'--set'"),
+    (["serve", "--port", "70000"], "'--port'"),
+    (["compare", "--set", "omega_n=0"], "'omega_n'"),
+    (["bench", "--sessions", "0"], "--sessions"),
+]
+
+
+@pytest.mark.parametrize("argv,name", BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_bad_input_is_refused_with_one_line_and_exit_2(argv, name, capsys):
+    """A bad value stops before anything runs, with one line naming the parameter, exit status 2."""
+    with pytest.raises(SystemExit) as e:
+        sys.exit(main(argv))
+    assert e.value.code == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and name in lines[0] and "Traceback" not in err
+
+
+def test_no_traceback_from_the_installed_command():
+    """The console script itself prints one line for a bad value."""
+    p = subprocess.run([sys.executable, "-m", "fjmpc_lab.cli", "run", "--set", "K=0"], capture_output=True, text=True)
+    assert p.returncode == 2
+    assert p.stderr.count("\n") == 1 and "'K'" in p.stderr
+
+
+def test_run_writes_the_documented_csv(tmp_path, capsys):
+    """`run --out` writes every documented column, one row per 1 ms step."""
+    out = tmp_path / "run.csv"
+    assert main(["run", "--controller", "mpc-fast", "--reference", "septic", "--duration", "0.5",
+                 "--set", "K=500", "Q_y=1,5e-3", "--out", str(out)]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "pos_rmse" in printed
+    rows = list(csv.DictReader(out.open()))
+    assert tuple(rows[0]) == CSV_COLUMNS
+    assert len(rows) == 500
+    assert float(rows[-1]["t"]) == pytest.approx(0.499)
+    r = rows[100]
+    assert float(r["tau"]) == pytest.approx(500 * (float(r["theta"]) - float(r["q"])), rel=1e-6)
+
+
+def test_run_with_impact_and_safety_stop(capsys):
+    """A run that leaves the envelope stops there and says so; the metrics are still printed."""
+    assert main(["run", "--controller", "sp", "--reference", "chirp", "--set", "deflection_max=0.2"]) == 0
+    out = capsys.readouterr().out
+    assert "SAFETY STOP" in out and "deflection" in out
+    assert main(["run", "--controller", "motor-pd", "--reference", "hold", "--disturbance", "impact"]) == 0
+
+
+def test_compare_prints_table_ii(capsys, tmp_path):
+    """`compare` prints all five controllers beside the paper's hardware figures."""
+    assert main(["compare", "--reference", "septic", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    for name in ("motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast"):
+        assert name in out
+    assert "0.0803" in out  # the paper's MPC-fast position RMSE
+    assert len(list(tmp_path.glob("*.csv"))) == 5
+
+
+def test_help_documents_every_command(capsys):
+    """`--help` lists every subcommand, and `run --help` every --set name."""
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    for cmd in ("serve", "run", "compare", "reproduce", "bench"):
+        assert cmd in out
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    out = capsys.readouterr().out
+    for name in ("tau_max", "omega_n", "gamma_rf", "zeta_f", "N_P", "N_C", "Q_y", "Q_u", "solver"):
+        assert name in out
