@@ -77,6 +77,11 @@ class QpsolversBackend:
         import qpsolvers
 
         self._qpsolvers = qpsolvers
+        # sparse-only backends get H as CSC, as qpsolvers advises (else it converts every call)
+        if name in qpsolvers.sparse_solvers and name not in qpsolvers.dense_solvers:
+            from scipy.sparse import csc_matrix
+
+            H = csc_matrix(H)
         self._H = H
         self._name = name
 

@@ -1,0 +1,94 @@
+"""The closed loop: stepping in blocks, live parameter changes, the safety stop, metrics, CSV."""
+
+import dataclasses
+import inspect
+
+import numpy as np
+import pytest
+
+import fjmpc_lab
+from fjmpc_lab import PRESETS, JointParams, PendulumImpact, Runner, SafetyEnvelope, make_controller, simulate
+from fjmpc_lab.controllers import Controller, ControlOutput
+from fjmpc_lab.references import Chirp, Septic, Step
+from fjmpc_lab.trajectory import CSV_COLUMNS
+
+
+@pytest.mark.parametrize("name", ["sp", "mpc-fast", "mpc-full"])
+def test_blocks_of_any_size_give_the_same_run(name):
+    """Advancing in blocks of 1, 7 and 33 steps reproduces one whole run exactly."""
+    whole = simulate(name, "septic", duration=0.6, disturbance=PendulumImpact(t_impact=0.2))
+    for size in (1, 7, 33):
+        runner = Runner(make_controller(name), Septic(), disturbance=PendulumImpact(t_impact=0.2))
+        logs = [runner.advance(size).log for _ in range(600 // size)]
+        logs.append(runner.advance(600 - size * (600 // size)).log)
+        np.testing.assert_array_equal(
+            np.vstack(logs)[:, :4], np.column_stack([whole.q, whole.dq, whole.theta, whole.dtheta])
+        )
+
+
+def test_a_parameter_change_applies_at_the_next_step_and_keeps_the_state():
+    """Swapping the controller (stiffer K) mid-run keeps time and state continuous."""
+    runner = Runner(make_controller("mpc-fast"), Chirp())
+    runner.advance(500)
+    x_before, k_before = runner.x, runner.k
+    joint = dataclasses.replace(JointParams(), K=800.0)
+    runner.set_controller(make_controller("mpc-fast", joint, PRESETS["mpc-fast"]))
+    block = runner.advance(10)
+    assert block.log[0, :4].tolist() == list(x_before)
+    assert block.t[0] == pytest.approx(k_before * 1e-3)
+    assert runner.plant.params.K == 800.0
+
+
+def test_safety_stop_ends_the_run_and_keeps_its_data():
+    """Leaving the envelope stops the run there, with its time and reason; the data so far stay."""
+    tr = simulate("sp", "chirp", safety=SafetyEnvelope(dq_max=2.0))
+    assert tr.stop is not None and "link speed" in tr.stop.reason
+    assert len(tr) == round(tr.stop.t / 1e-3)
+    assert np.max(np.abs(tr.dq)) <= 2.0  # the last logged state is inside the envelope
+    assert tr.metrics["safety_stop_t"] == tr.stop.t
+
+
+class _Pushing(Controller):
+    """Positive feedback: pushes the link away from the reference."""
+
+    name = "pushing"
+
+    def compute(self, x, r):
+        return ControlOutput(1e3 * x[0] + 1.0, 0.0, 0.0, 0.0, 0)
+
+
+def test_divergence_stops_even_with_the_envelope_off():
+    """A diverging loop is stopped once the state is absurd, not left to overflow."""
+    ctrl = _Pushing(JointParams(tau_max=1e4), PRESETS["sp"])
+    tr = simulate(ctrl, "hold", duration=120.0, safety=SafetyEnvelope(enabled=False))
+    assert tr.stop is not None and "diverged" in tr.stop.reason
+    assert np.all(np.isfinite(tr.q)) and len(tr) < 120_000
+
+
+def test_metrics_of_a_step_response():
+    """RMSE, overshoot and settling time are those of the logged arrays."""
+    tr = simulate("motor-pd", Step(), duration=3.0)
+    m = tr.metrics
+    e = tr.q - tr.q_d
+    assert m["pos_rmse"] == pytest.approx(np.sqrt(np.mean(e**2)))
+    assert m["overshoot_pct"] == pytest.approx((tr.q.max() - 0.26) / 0.26 * 100)
+    after = tr.t >= m["settling_time_s"]
+    assert np.all(np.abs(tr.q[after] - 0.26) <= 0.02 * 0.26)
+    assert np.abs(tr.q[~after][-1] - 0.26) > 0.02 * 0.26
+
+
+def test_csv_round_trip(tmp_path):
+    """The CSV holds every column at full precision."""
+    tr = simulate("mpc-fast", "septic", duration=0.2)
+    path = tr.to_csv(tmp_path / "r.csv")
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    assert data.dtype.names == CSV_COLUMNS
+    np.testing.assert_allclose(data["tau_m_fast"], tr.tau_m_fast, rtol=1e-9, atol=1e-12)
+
+
+def test_public_functions_are_documented():
+    """Every public class and function of the package's API has a docstring."""
+    for name in fjmpc_lab.__all__:
+        obj = getattr(fjmpc_lab, name)
+        if inspect.isclass(obj) or inspect.isfunction(obj):
+            assert inspect.getdoc(obj), name
