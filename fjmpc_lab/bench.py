@@ -13,6 +13,7 @@ import numpy as np
 
 from fjmpc_lab.controllers import CONTROLLERS, make_controller
 from fjmpc_lab.controllers.mpc import CondensedMPC
+from fjmpc_lab.controllers.mpc_fast import MPCFast
 from fjmpc_lab.params import PRESETS, JointParams
 from fjmpc_lab.references import make_reference
 from fjmpc_lab.simulate import simulate
@@ -43,7 +44,8 @@ class _Recorder:
     """Wraps an MPC's ``solve_state`` to keep every QP the loop poses: (z, lo, hi)."""
 
     def __init__(self, mpc: CondensedMPC) -> None:
-        self.mpc, self.calls = mpc, []
+        self.mpc = mpc
+        self.calls: list[tuple[tuple[float, ...], float, float]] = []
         self._inner = mpc.solve_state
 
     def __call__(self, z: Any, lo: float, hi: float) -> tuple[float, float, int]:
@@ -60,6 +62,7 @@ def qp_times(max_qps: int = 4000) -> dict[str, Any]:
     every QP whose bounds are active kept), and its answer is compared with DAQP's.
     """
     ctrl = make_controller("mpc-fast")
+    assert isinstance(ctrl, MPCFast)
     rec = _Recorder(ctrl.mpc)
     ctrl.mpc.solve_state = rec  # type: ignore[method-assign]
     tr = simulate(ctrl, "chirp")

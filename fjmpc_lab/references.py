@@ -7,6 +7,7 @@ shows the whole reference, the default for ``simulate``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -143,7 +144,7 @@ def make_reference(name: str, **kwargs: Any) -> Reference:
     cls = REFERENCES.get(name)
     if cls is None:
         raise ParameterError("reference", "one of " + ", ".join(REFERENCES), name)
-    fields = cls.__dataclass_fields__
+    fields = [f.name for f in dataclasses.fields(cls)]
     checked = {}
     for key, value in kwargs.items():
         if key not in fields:

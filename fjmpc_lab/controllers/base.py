@@ -14,6 +14,10 @@ STATUS_OK = 0  #: command computed as designed (QP solved, or no QP)
 STATUS_FALLBACK = 1  #: the QP failed; a safe command within the limits was applied
 
 
+#: the reference window handed to ``compute``: rows [q_d, q̇_d, q̈_d]
+RefRows = np.ndarray | Sequence[Sequence[float]]
+
+
 class ControlOutput(NamedTuple):
     """One step's command [N·m] with its slow and fast components, QP time [s] and status."""
 
@@ -39,5 +43,5 @@ class Controller(ABC):
         self.gains = gains
 
     @abstractmethod
-    def compute(self, x: Sequence[float], r: np.ndarray | Sequence[Sequence[float]]) -> ControlOutput:
+    def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:
         """Command for the state ``x`` and reference window ``r`` (preview + 1 rows of 3)."""

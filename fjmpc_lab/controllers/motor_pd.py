@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from fjmpc_lab.controllers.base import STATUS_OK, Controller, ControlOutput
+from fjmpc_lab.controllers.base import STATUS_OK, Controller, ControlOutput, RefRows
 from fjmpc_lab.params import Gains, JointParams
 
 
@@ -24,7 +24,7 @@ class MotorPD(Controller):
         self.K_p = inertia * gains.omega_n**2
         self.D_p = 2.0 * gains.zeta * gains.omega_n * inertia
 
-    def compute(self, x: Sequence[float], r: Sequence[Sequence[float]]) -> ControlOutput:
+    def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:
         _, _, th, dth = x
         qd, dqd, _ = r[0]
         g = self.joint.gravity(qd)

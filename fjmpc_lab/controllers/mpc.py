@@ -116,7 +116,7 @@ class CondensedMPC:
     def linear_term(self, z: np.ndarray, r_future: np.ndarray | None) -> np.ndarray:
         """f for state z and the flattened reference rows r_1..r_{N_P}."""
         f = self.Fz @ z
-        if self.Fr is not None:
+        if self.Fr is not None and r_future is not None:
             f += self.Fr @ r_future
         return f
 

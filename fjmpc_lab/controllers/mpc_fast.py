@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fjmpc_lab.controllers.base import Controller, ControlOutput
+from fjmpc_lab.controllers.base import Controller, ControlOutput, RefRows
 from fjmpc_lab.controllers.mpc import CondensedMPC
 from fjmpc_lab.controllers.singular_perturbation import SPLaw
 from fjmpc_lab.params import Gains, JointParams
@@ -57,7 +57,7 @@ class MPCFast(Controller):
             law.inertia, law.K_q, law.D_q, law.B_d, law.gamma, law.K_T,
         )  # fmt: skip
 
-    def compute(self, x: Sequence[float], r: Sequence[Sequence[float]]) -> ControlOutput:
+    def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:
         q, dq, th, dth = x
         qd, dqd, ddqd = r[0]
         K, M, Ts, d_q, mgl, tau_max, J, K_q, D_q, B_d, gamma, K_T = self._c  # J = M + B_d

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fjmpc_lab.controllers.base import Controller, ControlOutput
+from fjmpc_lab.controllers.base import Controller, ControlOutput, RefRows
 from fjmpc_lab.controllers.mpc import CondensedMPC
 from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.plant import continuous_model, zoh
@@ -38,10 +38,10 @@ class MPCFull(Controller):
         )  # fmt: skip
         self.preview = gains.N_P
 
-    def compute(self, x: Sequence[float], r: np.ndarray) -> ControlOutput:
+    def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:
         mpc, tau_max = self.mpc, self.joint.tau_max
         g = self.joint.gravity(float(x[0]))
-        f = mpc.linear_term(np.asarray(x, dtype=float), r[1:].ravel())
+        f = mpc.linear_term(np.asarray(x, dtype=float), np.asarray(r)[1:].ravel())
         mpc.lb.fill(-tau_max - g)
         mpc.ub.fill(tau_max - g)
         U, seconds, status = mpc.solve(f, mpc.lb, mpc.ub)

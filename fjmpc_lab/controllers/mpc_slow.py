@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fjmpc_lab.controllers.base import Controller, ControlOutput
+from fjmpc_lab.controllers.base import Controller, ControlOutput, RefRows
 from fjmpc_lab.controllers.mpc import CondensedMPC
 from fjmpc_lab.controllers.singular_perturbation import SPLaw
 from fjmpc_lab.params import Gains, JointParams
@@ -58,7 +58,7 @@ class MPCSlow(Controller):
             self._a, self._rho = 1.0 + law.K_T * M / (M + B), 1.0
         self._z = np.zeros(2)
 
-    def compute(self, x: Sequence[float], r: np.ndarray) -> ControlOutput:
+    def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:
         q, dq, th, dth = x
         j, law, mpc = self.joint, self.law, self.mpc
         K, M, B, tau_max = j.K, j.M, j.B, j.tau_max
@@ -67,7 +67,7 @@ class MPCSlow(Controller):
         z = self._z
         z[0] = q
         z[1] = dq
-        f = mpc.linear_term(z, r[1:].ravel())
+        f = mpc.linear_term(z, np.asarray(r)[1:].ravel())  # preview > 1: r is an array
         inner = law.K_T * tau + law.eps_K_S * dtau  # what the torque loop subtracts
         if not self.shaped:
             inner -= law.K_T * B * g / (M + B)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from fjmpc_lab.controllers.base import STATUS_OK, Controller, ControlOutput
+from fjmpc_lab.controllers.base import STATUS_OK, Controller, ControlOutput, RefRows
 from fjmpc_lab.params import Gains, JointParams
 
 
@@ -60,7 +60,7 @@ class SingularPerturbation(Controller):
         super().__init__(joint, gains)
         self.law = SPLaw(joint, gains)
 
-    def compute(self, x: Sequence[float], r: Sequence[Sequence[float]]) -> ControlOutput:
+    def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:
         q, dq, th, dth = x
         qd, dqd, ddqd = r[0]
         K = self.joint.K
