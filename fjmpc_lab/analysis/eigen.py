@@ -31,10 +31,12 @@ Decisions (README "Model notes"):
   damps the vibration is what the simulation shows as sustained oscillation). The thresholds are calibrated
   against the simulated Fig. 5 criterion (``validity.py``; see ``validity_map`` overlay).
 
-``mpc_slow_separation`` does the same for MPC-slow, whose outer loop is the unconstrained
-MPC (a linear state feedback −[H⁻¹F_z]₀ z) around the same SP torque loop; that loop is
-discrete, so its eigenvalues are computed from the exact ZOH closed loop and mapped to
-s = ln(z)/Ts.
+``mpc_slow_separation`` and ``mpc_fast_separation`` do the same for the cascades with an
+MPC: each MPC is, while its bounds are inactive, a linear state feedback, so the engine's own
+controller is linearised at rest (central differences of its ``compute``, exact for a linear
+law) and closed around the exact ZOH joint; the discrete eigenvalues z are mapped to
+s = ln(z)/Ts. Their ideal subsystems are the MPC's own loop on its model ((20) resp. (19))
+and the other time scale's ideal loop.
 
 Everything here is pure and fast (about 0.3 ms per call for SP), so the lab can call it on
 every slider move; ``closed_loop_poles_batch`` evaluates many parameter sets at once.
@@ -42,8 +44,10 @@ every slider move; ``closed_loop_poles_batch`` evaluates many parameter sets at 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import control
 import numpy as np
@@ -51,6 +55,9 @@ import numpy as np
 from fjmpc_lab.controllers.singular_perturbation import SPLaw
 from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.plant import continuous_model, zoh
+
+if TYPE_CHECKING:
+    from fjmpc_lab.controllers.base import Controller
 
 #: minimum separation ratio min|λ_fast| / max|λ_slow| for "separated" (calibrated, see module doc)
 RATIO_MIN = 2.0
@@ -155,22 +162,26 @@ def _judge(poles: np.ndarray, zeta: np.ndarray, ratio: float) -> tuple[bool, boo
     worst = poles[int(np.argmax(poles.real))]
     stable = bool(worst.real < 0.0)
     if not stable:
-        return False, False, (
-            f"closed loop unstable: eigenvalue {worst.real:.3g}{worst.imag:+.3g}j 1/s in the right half-plane"
+        return (
+            False,
+            False,
+            (f"closed loop unstable: eigenvalue {worst.real:.3g}{worst.imag:+.3g}j 1/s in the right half-plane"),
         )
     if ratio < RATIO_MIN:
         if abs(poles[1] - np.conj(poles[2])) < 1e-9 * abs(poles[2]) and abs(poles[1].imag) > 0:
-            where = (
-                f"an oscillatory mode ({abs(poles[1]):.3g} rad/s, ζ = {zeta[1]:.2f}) sits between them"
-            )
+            where = f"an oscillatory mode ({abs(poles[1]):.3g} rad/s, ζ = {zeta[1]:.2f}) sits between them"
         else:
             where = f"|λ_fast|min = {abs(poles[2]):.3g} vs |λ_slow|max = {abs(poles[1]):.3g} 1/s"
         return True, False, f"time scales not separated: ratio {ratio:.2f} < {RATIO_MIN:g}; {where}"
     i = int(np.argmin(zeta))
     if zeta[i] < ZETA_MIN:
-        return True, False, (
-            f"mode at {abs(poles[i]):.3g} rad/s barely damped: ζ = {zeta[i]:.3f} < {ZETA_MIN:g} "
-            "(the torque loop no longer damps the joint vibration)"
+        return (
+            True,
+            False,
+            (
+                f"mode at {abs(poles[i]):.3g} rad/s barely damped: ζ = {zeta[i]:.3f} < {ZETA_MIN:g} "
+                "(the torque loop no longer damps the joint vibration)"
+            ),
         )
     return True, True, None
 
@@ -222,36 +233,73 @@ def sp_separation(joint: JointParams, gains: Gains, q0: float = 0.0) -> Separati
     return _separation(poles, slow, fast, joint, gains.omega_n / law.omega_f)
 
 
-def mpc_slow_separation(joint: JointParams, gains: Gains, q0: float = 0.0) -> Separation:
-    """Separation for MPC-slow: unconstrained MPC outer loop around the SP torque loop.
+def controller_feedback(controller: Controller, h: float = 1e-7) -> np.ndarray:
+    """Row F with τ_m ≈ F·x of ``controller`` at rest (x = 0, zero reference), by central
+    differences of its own ``compute``: exact for a law that is linear there (SP, and an MPC
+    whose bounds are inactive for small states, as here)."""
+    r = np.zeros((controller.preview + 1, 3))
+    F = np.empty(4)
+    for i in range(4):
+        e = np.zeros(4)
+        e[i] = h
+        F[i] = (controller.compute(e, r)[0] - controller.compute(-e, r)[0]) / (2.0 * h)
+    return F
 
-    The eigenvalues are those of the exact ZOH closed loop at Ts, mapped by s = ln(z)/Ts;
-    ``slow`` are those of the MPC on its own slow model (20), ``fast`` the ideal torque loop.
-    ``omega_ratio`` is max|slow| / ω_f.
+
+def discrete_closed_loop(controller: Controller) -> np.ndarray:
+    """Closed-loop matrix A_d + B_d F of ``controller`` on the exact ZOH joint (no gravity)."""
+    j = controller.joint
+    A, E = continuous_model(j)
+    Ad, Bd = zoh(A, E[:, :1], j.Ts)
+    return Ad + Bd @ controller_feedback(controller)[None, :]
+
+
+def _to_s(z: np.ndarray, Ts: float) -> np.ndarray:
+    s = np.log(z.astype(complex)) / Ts
+    return s[np.argsort(-s.imag, kind="stable")]
+
+
+def mpc_slow_separation(joint: JointParams, gains: Gains) -> Separation:
+    """Separation for MPC-slow: its (unconstrained) MPC outer loop around the SP torque loop.
+
+    The closed loop is the engine's ``MPCSlow`` itself, linearised at rest by
+    ``controller_feedback`` on the exact ZOH joint; its eigenvalues are mapped by
+    s = ln(z)/Ts. ``slow``: the MPC's own loop on its model (20) (first-input gain
+    −[H⁻¹F_z]₀ on A_d,slow, B_d,slow); ``fast``: the ideal torque loop of ``sp_separation``.
+    ``omega_ratio`` is max|slow| / ω_f. Gravity is not linearised here (mgl ignored).
     """
     from fjmpc_lab.controllers import make_controller
+    from fjmpc_lab.controllers.mpc_slow import slow_model
 
-    ctrl = make_controller("mpc-slow", joint, gains)
-    law, mpc, Ts = ctrl.law, ctrl.mpc, joint.Ts
-    k = -(mpc.H_inv @ mpc.Fz)[0]  # first input per unit [q, q̇], r = 0
-    K = joint.K
-    dg = joint.mgl * math.cos(q0)
-    tau_d = np.array([dg + k[0], k[1], 0.0, 0.0])
-    F = law.gamma * tau_d - law.K_T * np.array([-K, 0.0, K, 0.0]) - law.eps_K_S * np.array([0.0, -K, 0.0, K])
-    A, E = continuous_model(joint)
-    A = A.copy()
-    A[1, 0] -= dg / joint.M
-    Ad, Bd = zoh(A, E[:, :1], Ts)
-    z = np.linalg.eigvals(Ad + Bd @ F[None, :]).astype(complex)
-    poles = np.log(z) / Ts
-    inertia = law.inertia if gains.slow_inertia == "shaped" else joint.M + joint.B
-    As = np.array([[0.0, 1.0], [0.0, -(joint.d_q + joint.d_theta) / inertia]])
-    Es = np.array([[0.0], [1.0 / inertia]])
-    Asd, Bsd = zoh(As, Es, Ts)
-    slow = np.log(np.linalg.eigvals(Asd + Bsd @ k[None, :]).astype(complex)) / Ts
-    slow = slow[np.argsort(-slow.imag, kind="stable")]
-    fast = second_order_roots(law.omega_f, gains.zeta_f)
-    return _separation(poles, slow, fast, joint, float(np.max(np.abs(slow))) / law.omega_f)
+    j = dataclasses.replace(joint, mgl=0.0)
+    ctrl = make_controller("mpc-slow", j, gains)
+    z = np.linalg.eigvals(discrete_closed_loop(ctrl))
+    k = -(ctrl.mpc.H_inv @ ctrl.mpc.Fz)[0]
+    inertia = ctrl.law.inertia if gains.slow_inertia == "shaped" else j.M + j.B
+    Asd, Bsd = zoh(*slow_model(j, inertia), j.Ts)
+    slow = _to_s(np.linalg.eigvals(Asd + Bsd @ k[None, :]), j.Ts)
+    fast = second_order_roots(ctrl.law.omega_f, gains.zeta_f)
+    return _separation(_to_s(z, j.Ts), slow, fast, j, float(np.max(np.abs(slow))) / ctrl.law.omega_f)
+
+
+def mpc_fast_separation(joint: JointParams, gains: Gains) -> Separation:
+    """Separation for MPC-fast: link-side law (10) outside, MPC on the torque dynamics (19) inside.
+
+    Closed loop: the engine's ``MPCFast`` linearised at rest (as in ``mpc_slow_separation``).
+    ``slow``: eq. (9) under (10), s² + 2ζω_n s + ω_n²; ``fast``: the MPC's own loop on its
+    model (19). ``omega_ratio`` is ω_n / min|fast|.
+    """
+    from fjmpc_lab.controllers import make_controller
+    from fjmpc_lab.controllers.mpc_fast import fast_model
+
+    j = dataclasses.replace(joint, mgl=0.0)
+    ctrl = make_controller("mpc-fast", j, gains)
+    z = np.linalg.eigvals(discrete_closed_loop(ctrl))
+    k = -(ctrl.mpc.H_inv @ ctrl.mpc.Fz)[0]
+    Afd, Bfd = zoh(*fast_model(j), j.Ts)
+    fast = _to_s(np.linalg.eigvals(Afd + Bfd @ k[None, :]), j.Ts)
+    slow = second_order_roots(gains.omega_n, gains.zeta)
+    return _separation(_to_s(z, j.Ts), slow, fast, j, gains.omega_n / float(np.min(np.abs(fast))))
 
 
 def closed_loop_poles_batch(
@@ -304,6 +352,9 @@ __all__ = [
     "ZETA_MIN",
     "Separation",
     "closed_loop_poles_batch",
+    "controller_feedback",
+    "discrete_closed_loop",
+    "mpc_fast_separation",
     "mpc_slow_separation",
     "second_order_roots",
     "separated_batch",

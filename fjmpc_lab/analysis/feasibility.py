@@ -23,6 +23,7 @@ process on a shared machine: isolated outliers of a few ms (scheduling) show up 
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -102,6 +103,17 @@ def time_solver(
     backend = make_backend(solver, H)
     backend.solve(*problems[0])  # warm up (imports, first allocation)
     out = []
+    was_enabled = gc.isenabled()
+    gc.disable()  # a collection pause is not the solver's time
+    try:
+        _time_loop(backend, problems, out, max_samples, min_samples, budget_s)
+    finally:
+        if was_enabled:
+            gc.enable()
+    return np.asarray(out)
+
+
+def _time_loop(backend, problems, out, max_samples, min_samples, budget_s) -> None:  # noqa: ANN001
     start = time.perf_counter()
     for i in range(max_samples):
         f, lb, ub = problems[i % len(problems)]
@@ -112,7 +124,6 @@ def time_solver(
         out.append(seconds if x is not None else np.nan)
         if i + 1 >= min_samples and time.perf_counter() - start > budget_s:
             break
-    return np.asarray(out)
 
 
 @dataclass(frozen=True)

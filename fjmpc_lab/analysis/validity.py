@@ -13,12 +13,12 @@ t = 0 (the step of the paper's Fig. 6; ``references.Step(0.26, 0, 5)``), from re
 reference the threshold has a plain meaning: a joint that never moves has a mean error of
 exactly 0.26 rad, so "invalid" means the controlled joint ends up on average farther from the
 target than if it had stayed where it was (sustained oscillation, limit cycle in
-saturation or divergence). A septic 0 → 0.26 rad reference (Fig. 7) gives a mean error below
-0.26 rad even for a joint that stays at rest once the target is reached late in the window,
-so it would mark less as invalid for the same dynamics; the step is the demanding case the
-paper's hardware also showed SP's saturation with. The safety envelope is off (the map runs
-the full five seconds); a point whose state leaves |x| < 1e6 is frozen there and counted as
-invalid, like ``Runner``'s divergence stop.
+saturation or divergence). With the septic 0 → 0.26 rad of Fig. 7 (t0 = 0.5 s, T = 1 s)
+a joint that never moves would score only about 0.21 rad, below the threshold, so the
+criterion would lose that meaning; the step is also the demanding case, the one in which
+the paper's hardware showed SP's oscillation and saturation (Fig. 6). The safety envelope
+is off (the map runs the full five seconds); a point whose state leaves |x| < 1e6 is frozen
+there and counted as invalid, like ``Runner``'s divergence stop.
 
 The eigen-separation boundary (``eigen.separated_batch``, the ideal-vs-closed-loop
 criterion) and the linear stability boundary are evaluated on the same grid for the overlay.
@@ -188,9 +188,7 @@ def validity_map(
     gamma_rf = np.asarray(gamma_rf, float)
     omega_n = np.asarray(omega_n, float)
     Wg, Gg, Kg = np.meshgrid(omega_n, gamma_rf, K, indexing="ij")
-    res = simulate_sp_batch(
-        Kg, Gg, Wg, joint=joint, zeta=zeta, zeta_f=zeta_f, duration=duration, progress=progress
-    )
+    res = simulate_sp_batch(Kg, Gg, Wg, joint=joint, zeta=zeta, zeta_f=zeta_f, duration=duration, progress=progress)
     poles = closed_loop_poles_batch(Kg, Gg, Wg, joint=joint, zeta=zeta, zeta_f=zeta_f)
     wn = np.abs(poles)
     ratio = np.min(wn[..., 2:], axis=-1) / np.max(wn[..., :2], axis=-1)

@@ -1,0 +1,166 @@
+"""One-command reproduction of the paper's results as PNG + CSV files.
+
+``reproduce("all", Path("out"))`` writes, for each of table2, fig4 … fig9, ``<name>.png``
+and ``<name>.csv`` into ``out`` and returns the paths. The experiments:
+
+* table2: all five controllers (Table I presets) on the chirp 0 → 4 Hz, 20 s; our RMSE
+  beside the paper's hardware figures (``fjmpc_lab.compare``).
+* fig4: real-time feasibility over N_P × N_C per MPC structure and solver (``feasibility``).
+* fig5: SP validity over K × γ_rf for ω_n ∈ {10, 15, 20} rad/s, 40 × 40 (``validity``).
+* fig6: step 0 → 0.26 rad, 3 s; fig7: septic 0 → 0.26 rad (MPC-fast torque split);
+  fig8: the chirp of table2 (velocities, torques); fig9: hold q_d = 0 with
+  ``PendulumImpact()`` at 0.5 s.
+
+Trajectory CSVs are long format (one ``controller`` column, then ``Trajectory``'s columns);
+fig8's is decimated to every 5th step (200 Hz). A progress bar goes to stderr.
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+import time
+import warnings
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import numpy as np
+
+from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.trajectory import CSV_COLUMNS, Trajectory
+
+WHICH = ("table2", "fig4", "fig5", "fig6", "fig7", "fig8", "fig9")
+
+
+class Progress:
+    """A one-line text progress bar on stderr: ``label [#####.....]  50 %``."""
+
+    def __init__(self, label: str, enabled: bool = True, width: int = 30) -> None:
+        self.label, self.enabled, self.width = label, enabled, width
+        self._last = -1
+        self._t0 = time.perf_counter()
+
+    def __call__(self, fraction: float) -> None:
+        if not self.enabled:
+            return
+        pct = int(100 * min(max(fraction, 0.0), 1.0))
+        if pct == self._last:
+            return
+        self._last = pct
+        n = pct * self.width // 100
+        dt = time.perf_counter() - self._t0
+        sys.stderr.write(f"\r{self.label:<8} [{'#' * n}{'.' * (self.width - n)}] {pct:3d} % {dt:5.1f} s")
+        if pct >= 100:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _write_rows(path: Path, rows: list[dict]) -> Path:
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    return path
+
+
+def _write_runs(path: Path, runs: dict[str, Trajectory], every: int = 1) -> Path:
+    with path.open("w", newline="") as fh:
+        fh.write("controller," + ",".join(CSV_COLUMNS) + "\n")
+        for name, tr in runs.items():
+            data = np.column_stack([tr.columns[c] for c in CSV_COLUMNS])[::every]
+            for row in data:
+                fh.write(name + "," + ",".join(f"{v:.8g}" for v in row) + "\n")
+    return path
+
+
+def _save(fig, path: Path) -> Path:  # noqa: ANN001
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _runs(reference: str, bar: Progress, **kwargs) -> dict[str, Trajectory]:  # noqa: ANN003
+    from fjmpc_lab.controllers import CONTROLLERS
+    from fjmpc_lab.simulate import simulate
+
+    out = {}
+    for i, name in enumerate(CONTROLLERS):
+        out[name] = simulate(name, reference, **kwargs)
+        bar((i + 1) / len(CONTROLLERS))
+    return out
+
+
+def reproduce(which: str, out: Path, progress: bool = True) -> list[Path]:
+    """Compute ``which`` (table2, fig4 … fig9 or all) and write PNG + CSV into ``out``."""
+    from fjmpc_lab.analysis import figures
+
+    if which not in WHICH + ("all",):
+        raise ParameterError("which", "one of " + ", ".join(WHICH + ("all",)), which)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    todo: Iterable[str] = WHICH if which == "all" else (which,)
+    written: list[Path] = []
+    chirp: dict[str, Trajectory] | None = None
+    for name in todo:
+        bar = Progress(name, progress)
+        png, csv_path = out / f"{name}.png", out / f"{name}.csv"
+        if name in ("table2", "fig8"):
+            if chirp is None:
+                chirp = _runs("chirp", bar)
+            else:
+                bar(1.0)
+            if name == "table2":
+                from fjmpc_lab.compare import table_rows
+
+                rows = table_rows(chirp)
+                written += [_write_rows(csv_path, rows), _save(figures.plot_table2(rows), png)]
+            else:
+                written += [_write_runs(csv_path, chirp, every=5), _save(figures.plot_fig8(chirp), png)]
+        elif name == "fig4":
+            from fjmpc_lab.analysis.feasibility import feasibility_map
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # qpsolvers' dense→sparse conversion notes
+                fm = feasibility_map(progress=bar)
+            written += [_write_rows(csv_path, fm.rows()), _save(figures.plot_fig4(fm), png)]
+        elif name == "fig5":
+            from fjmpc_lab.analysis.validity import validity_map
+
+            vm = validity_map(progress=bar)
+            written += [_write_rows(csv_path, validity_rows(vm)), _save(figures.plot_fig5(vm), png)]
+        else:
+            runs = _experiment(name, bar)
+            plot: Callable = getattr(figures, f"plot_{name}")
+            written += [_write_runs(csv_path, runs), _save(plot(runs), png)]
+    return written
+
+
+def _experiment(name: str, bar: Progress) -> dict[str, Trajectory]:
+    from fjmpc_lab.disturbances import PendulumImpact
+
+    if name == "fig6":
+        return _runs("step", bar)
+    if name == "fig7":
+        return _runs("septic", bar)
+    return _runs("hold", bar, disturbance=PendulumImpact())
+
+
+def validity_rows(vm) -> list[dict]:  # noqa: ANN001
+    """One CSV row per grid point of a ``ValidityMap``."""
+    rows = []
+    for w, omega in enumerate(vm.omega_n):
+        for g, gamma in enumerate(vm.gamma_rf):
+            for k, K in enumerate(vm.K):
+                rows.append({
+                    "omega_n": float(omega), "gamma_rf": float(gamma), "K": float(K),
+                    "mean_abs_error": float(vm.mean_abs_error[w, g, k]), "invalid": bool(vm.invalid[w, g, k]),
+                    "stable": bool(vm.stable[w, g, k]), "separated": bool(vm.separated[w, g, k]),
+                    "ratio": float(vm.ratio[w, g, k]),
+                })  # fmt: skip
+    return rows
+
+
+__all__ = ["WHICH", "Progress", "reproduce", "validity_rows"]

@@ -1,0 +1,77 @@
+"""The lab's Analysis tab: built inside a viser container, follows the session's parameters."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+from fjmpc_lab.analysis import live, validity
+from fjmpc_lab.params import PRESETS, JointParams
+
+viser = pytest.importorskip("viser")
+
+CAMERA = dict(
+    wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, -3.0), fov=1.0, near=0.01, far=100.0,
+    image_height=600, image_width=800, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, -1.0, 0.0),
+)  # fmt: skip
+
+
+def _fast_maps(key, joint, gains):  # noqa: ANN001, ANN202
+    """Small maps, so the test does not wait for the real ones."""
+    if key[0] == "validity":
+        return validity.validity_map(live.LIVE_K[::6], live.LIVE_GAMMA[::6], (gains.omega_n,), duration=0.2)
+    from fjmpc_lab.analysis.feasibility import feasibility_map
+
+    return feasibility_map(("mpc-fast",), (10, 50), (1, 5), (gains.solver,), record_steps=20, budget_s=0.002)
+
+
+def _wait(pred, timeout: float = 20.0) -> bool:  # noqa: ANN001
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_analysis_tab_marks_and_follows_the_session(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The tab shows both maps, re-marks on update and queues a new map when ω_n changes."""
+    from fjmpc_lab.app.analysis_tab import AnalysisTab
+    from fjmpc_lab.app.rawclient import RawClient
+
+    monkeypatch.setattr(live, "compute_data", _fast_maps)
+    pools = {"validity": ThreadPoolExecutor(max_workers=1), "feasibility": ThreadPoolExecutor(max_workers=1)}
+    monkeypatch.setattr(live, "_pools", dict(pools))
+    monkeypatch.setattr(live, "_cache", {})
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    tabs: list = []
+
+    @server.on_client_connect
+    def _(client) -> None:  # noqa: ANN001
+        with client.gui.add_tab_group().add_tab("Analysis"):
+            tabs.append(AnalysisTab(client))
+
+    rc = RawClient(server.get_port())
+    try:
+        rc.send("ViewerCameraMessage", **CAMERA)
+        assert _wait(lambda: bool(tabs))
+        tab = tabs[0]
+        assert _wait(lambda: "p99" in tab._feas_md.content and "mean |e|" in tab._val_md.content)
+        assert "SP closed-loop modes" in tab._sep_md.content
+        before = np.array(tab._val_img.image)
+        tab.update(JointParams(K=2000.0), PRESETS["sp"])
+        assert _wait(lambda: "K = 2000" in tab._val_md.content)
+        assert not np.array_equal(before, np.array(tab._val_img.image))
+        assert "separated" in tab._sep_md.content
+        tab.update(JointParams(K=2000.0), dataclasses.replace(PRESETS["sp"], omega_n=8.0))
+        assert _wait(lambda: "ω_n = 8 rad/s:" in tab._val_md.content)
+        tab.close()
+    finally:
+        rc.close()
+        server.stop()
+        for pool in pools.values():
+            pool.shutdown(wait=True)
