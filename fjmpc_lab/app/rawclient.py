@@ -39,6 +39,12 @@ class RawClient:
         self._closed = False
         self._thread = threading.Thread(target=self._drain, name="rawclient-drain", daemon=True)
         self._thread.start()
+        # viser registers a client once its first camera message arrives, as a browser sends
+        self.send(
+            "ViewerCameraMessage", wxyz=(1.0, 0.0, 0.0, 0.0), position=(2.0, 2.0, 1.5), fov=1.0,
+            near=0.01, far=100.0, image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.3),
+            up_direction=(0.0, 0.0, 1.0),
+        )  # fmt: skip
 
     def _drain(self) -> None:
         try:
@@ -62,3 +68,27 @@ class RawClient:
             self._closed = True
             self._ws.close()
             self._thread.join(timeout=5)
+
+
+def _main(argv: list[str] | None = None) -> None:
+    """``python -m fjmpc_lab.app.rawclient PORT N SECONDS``: N idle clients for the benchmark."""
+    import sys
+    import time
+
+    args = sys.argv[1:] if argv is None else argv
+    port, n, seconds = int(args[0]), int(args[1]), float(args[2])
+    clients = [RawClient(port) for _ in range(n)]
+    print(f"rawclient: {n} connected", flush=True)
+    end = time.monotonic() + seconds
+    try:
+        while time.monotonic() < end:
+            time.sleep(0.2)
+    finally:
+        total = sum(c.received_bytes for c in clients)
+        for c in clients:
+            c.close()
+        print(f"rawclient: received {total} bytes", flush=True)
+
+
+if __name__ == "__main__":
+    _main()

@@ -1,0 +1,94 @@
+"""The SP eigenvalue separation, live: s-plane points and the separation verdict.
+
+The closed-loop eigenvalues of the linearised SP-controlled joint are drawn beside those
+of the ideal slow and fast subsystems (``fjmpc_lab.analysis.eigen.sp_separation``); the
+text gives ε, the separation ratio and the analysis' warning when the two time scales
+are no longer separated. The controllers without the SP law (motor-PD, MPC-full) show
+the SP controller's own gains, and say so.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import viser
+import viser.uplot as U
+
+from fjmpc_lab.app.push import push
+from fjmpc_lab.params import Gains, JointParams
+
+SP_USERS = ("sp", "mpc-slow", "mpc-fast")
+
+
+def eigen_series(sep: Any) -> tuple[np.ndarray, ...]:
+    """uPlot data (Re sorted, Im of closed loop / slow / fast, NaN elsewhere) of a Separation."""
+    groups = [np.asarray(sep.closed_loop), np.asarray(sep.slow), np.asarray(sep.fast)]
+    re = np.concatenate([g.real for g in groups])
+    order = np.argsort(re, kind="stable")
+    out = [re[order]]
+    start = 0
+    for g in groups:
+        y = np.full(len(re), np.nan)
+        y[start : start + len(g)] = g.imag
+        out.append(y[order])
+        start += len(g)
+    return tuple(out)
+
+
+def plane_scales(data: tuple[np.ndarray, ...]) -> dict[str, U.Scale]:
+    """Fixed x (Re) and y (Im) ranges around the points: NaN gaps would spoil auto-ranging."""
+    re = data[0]
+    im = np.concatenate([d[np.isfinite(d)] for d in data[1:]])
+    lo = float(min(re.min(), 0.0))
+    x_lo, x_hi = 1.1 * lo - 1.0, max(0.05 * abs(lo), float(re.max()) * 1.1 + 1.0)
+    y = max(1.0, 1.2 * float(np.abs(im).max()) if len(im) else 1.0)
+    return {"x": U.Scale(time=False, auto=False, range=(x_lo, x_hi)), "y": U.Scale(auto=False, range=(-y, y))}
+
+
+def _points(label: str, color: str, size: float) -> U.Series:
+    return U.Series(label=label, stroke=color, width=0, points=U.Series_Points(show=True, size=size, fill=color))
+
+
+class EigenView:
+    """s-plane plot and verdict text in the current GUI container of ``client``."""
+
+    def __init__(self, client: viser.ClientHandle, height: int = 230) -> None:
+        gui = client.gui
+        z = np.zeros(1)
+        self.plot = gui.add_uplot(
+            data=(z, z, z, z), title="SP eigenvalues: closed loop vs ideal slow and fast [1/s]", height=height,
+            series=(U.Series(label="Re"), _points("closed loop", "#000", 9), _points("ideal slow", "#1f77b4", 12),
+                    _points("ideal fast", "#ff7f0e", 12)),
+            scales={"x": U.Scale(time=False, auto=True)},
+            axes=(U.Axis(label="Re λ [1/s]"), U.Axis(label="Im λ [1/s]", size=60)),
+        )  # fmt: skip
+        self.text = gui.add_markdown("*eigenvalues appear here*")
+        self.available = True
+
+    def update(self, controller: str, joint: JointParams, gains: Gains, sp_gains: Gains) -> None:
+        """Recompute for the current parameters (≈1 ms; called off the 1 kHz loop)."""
+        try:
+            from fjmpc_lab.analysis.eigen import sp_separation
+        except ImportError:
+            if self.available:
+                self.available = False
+                self.text.content = "*eigen analysis not installed (fjmpc_lab.analysis.eigen)*"
+            return
+        uses = controller in SP_USERS
+        try:
+            sep = sp_separation(joint, gains if uses else sp_gains)
+        except Exception as exc:  # the analysis must never take the session down
+            self.text.content = f"**eigen analysis failed:** {type(exc).__name__}: {exc}"
+            return
+        data = eigen_series(sep)
+        push(self.plot, data=data, scales=plane_scales(data))
+        lines = [
+            f"separation ratio **{sep.ratio:.2f}** · ε = {sep.epsilon:.3g} · "
+            + ("**separated**" if sep.separated else "**NOT separated**"),
+        ]
+        if sep.warning:
+            lines.append(f"<span style='color:#c00'>⚠ {sep.warning}</span>")
+        if not uses:
+            lines.append(f"*{controller} does not use the SP law: shown with the SP controller's gains*")
+        self.text.content = "\n\n".join(lines)

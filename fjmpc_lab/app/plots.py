@@ -1,0 +1,96 @@
+"""Live uPlot charts of one session: a sliding window of the history, decimated.
+
+Four time plots over the last ``WINDOW_S`` seconds, ``POINTS`` points each: link position
+q against q_d; tracking error q_d − q; the motor torque split into τ_m,slow and τ_m,fast
+with the applied total τ_m, the command τ_m,cmd and ±τ_max (the paper's Fig. 7 bottom);
+the QP solve time per step against the 1 ms deadline (bucket maxima, so no slow step is
+hidden by decimation). A fifth plot, the s-plane of the SP loop, is drawn by
+``EigenView``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import viser
+import viser.uplot as U
+
+from fjmpc_lab.app.push import push
+from fjmpc_lab.app.session import COL, LabSession
+
+WINDOW_S = 5.0  # shown history [s of simulated time]
+POINTS = 200  # points per series after decimation
+
+_X = {"x": U.Scale(time=False, auto=True)}
+
+
+def _series(label: str, stroke: str, width: float = 1.5, dash: tuple[float, ...] | None = None) -> U.Series:
+    s = U.Series(label=label, stroke=stroke, width=width)
+    if dash:
+        s["dash"] = dash
+    return s
+
+
+def _axes(y_label: str) -> tuple[U.Axis, U.Axis]:
+    return (U.Axis(label="t [s]"), U.Axis(label=y_label, size=60))
+
+
+class LivePlots:
+    """The four time plots, built in the current GUI container of ``client``."""
+
+    def __init__(self, client: viser.ClientHandle, height: int = 165) -> None:
+        gui = client.gui
+        z = np.zeros(2)
+        t = _series("t [s]", "#000")
+        self.position = gui.add_uplot(
+            data=(z, z, z), title="Link position q vs desired q_d [rad]", height=height, scales=_X,
+            series=(t, _series("q_d", "#2ca02c", dash=(6, 4)), _series("q", "#1f77b4")), axes=_axes("rad"),
+        )  # fmt: skip
+        self.error = gui.add_uplot(
+            data=(z, z), title="Tracking error q_d − q [mrad]", height=height, scales=_X,
+            series=(t, _series("q_d − q", "#d62728")), axes=_axes("mrad"),
+        )  # fmt: skip
+        self.torque = gui.add_uplot(
+            data=(z,) * 7, title="Motor torque τ_m [N·m]: slow, fast, total, command, limits", height=height,
+            scales=_X, axes=_axes("N·m"),
+            series=(t, _series("τ_m,slow", "#1f77b4"), _series("τ_m,fast", "#ff7f0e"), _series("τ_m", "#000", 2.0),
+                    _series("τ_m,cmd", "#9467bd", 1.0, (3, 3)), _series("+τ_max", "#d62728", 1.0, (8, 4)),
+                    _series("−τ_max", "#d62728", 1.0, (8, 4))),
+        )  # fmt: skip
+        self.solve = gui.add_uplot(
+            data=(z, z, z), title="QP solve time per step [µs] vs the 1 ms deadline", height=height,
+            scales={"x": U.Scale(time=False, auto=True), "y": U.Scale(distr=3, auto=False, range=(1.0, 3000.0))},
+            series=(t, _series("solve (max per point)", "#8c564b"), _series("deadline Ts", "#d62728", 1.0, (8, 4))),
+            axes=(U.Axis(label="t [s]"), U.Axis(label="µs", size=60, splits=(1.0, 10.0, 100.0, 1000.0))),
+        )  # fmt: skip
+        self.misses = gui.add_markdown("missed 1 ms deadlines: **0** since reset")
+        self.pushes = 0  # plot updates sent (for the benchmark's plot rate)
+
+    def update(self, session: LabSession) -> bool:
+        """Send the newest window of ``session``'s history; False if there is nothing new."""
+        with session.lock:
+            hist = session.history
+            Ts = session.joint.Ts
+            tau_max = session.joint.tau_max
+            n_win = min(len(hist), int(round(WINDOW_S / Ts)))
+            if n_win < 2:
+                return False
+            stride = max(1, n_win // POINTS)
+            n_win -= n_win % stride
+            rows, solve = hist.window(n_win, stride, COL["qp_solve_s"])
+        solve = solve.reshape(-1, stride).max(axis=1)
+        rows = rows.astype(np.float32)  # half the bytes on the wire; plenty for a plot
+        t = rows[:, COL["t"]]
+        q, qd = rows[:, COL["q"]], rows[:, COL["q_d"]]
+        lim = np.full(len(t), tau_max, dtype=np.float32)
+        solve_us = (solve * 1e6).astype(np.float32)
+        solve_us[solve_us <= 0.0] = np.nan  # controllers without a QP
+        push(self.position, data=(t, qd, q))
+        push(self.error, data=(t, 1e3 * (qd - q)))
+        push(
+            self.torque,
+            data=(t, rows[:, COL["tau_m_slow"]], rows[:, COL["tau_m_fast"]], rows[:, COL["tau_m"]],
+                  rows[:, COL["tau_m_cmd"]], lim, -lim),
+        )  # fmt: skip
+        push(self.solve, data=(t, solve_us, np.full(len(t), Ts * 1e6, dtype=np.float32)))
+        self.pushes += 1
+        return True

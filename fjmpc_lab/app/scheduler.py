@@ -1,0 +1,145 @@
+"""One loop thread for every session: real-time pacing, UI ticks, error isolation.
+
+Why one thread and not one per session: with the GIL only one thread runs Python at a
+time, and 30 loop threads waking every few ms would mostly fight over it (each wake-up a
+GIL hand-off). One thread walks the sessions every ``TICK_S``: each advances the steps
+its pacing says are due (a chunk of ≈17 steps at 1×), then its lab sends whatever UI
+update is due. A session that raises is paused and its client told; the others go on.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Protocol
+
+from fjmpc_lab.app.session import LabSession
+
+TICK_S = 1.0 / 60.0  # period of the scheduler loop [s]; a parameter change waits at most this long
+FLAT_OUT_SHARE = 0.5  # fraction of each tick's spare time given to "as fast as possible" sessions
+
+log = logging.getLogger("fjmpc_lab.app")
+
+
+class Tickable(Protocol):
+    """What the scheduler drives: a session and a UI tick (``ClientLab`` or a test double)."""
+
+    session: LabSession
+    failed: str | None
+
+    def tick(self, now: float) -> None: ...
+
+
+class Scheduler:
+    """Steps every registered lab in one daemon thread.
+
+    Attributes
+    ----------
+    ticks : int
+        Loop iterations so far.
+    overruns : int
+        Ticks whose work took longer than ``TICK_S`` (the machine is saturated).
+    busy_s : float
+        Wall time spent working (not sleeping) [s].
+    """
+
+    def __init__(self) -> None:
+        self._labs: dict[int, Tickable] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="fjmpc-lab-loop", daemon=True)
+        self.ticks = 0
+        self.overruns = 0
+        self.busy_s = 0.0
+        self.cpu_s = {"sim": 0.0, "ui": 0.0}  # CPU time of this thread per kind of work [s]
+
+    def start(self) -> None:
+        """Start the loop thread."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the loop thread (waits for the current tick)."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
+
+    def add(self, key: int, lab: Tickable) -> None:
+        """Step ``lab`` from the next tick on."""
+        with self._lock:
+            self._labs[key] = lab
+
+    def remove(self, key: int) -> Tickable | None:
+        """Stop stepping the lab ``key``; returns it."""
+        with self._lock:
+            return self._labs.pop(key, None)
+
+    def labs(self) -> list[Tickable]:
+        """The registered labs (a snapshot)."""
+        with self._lock:
+            return list(self._labs.values())
+
+    def _fail(self, lab: Tickable, exc: BaseException) -> None:
+        log.exception("session error (paused)")
+        lab.failed = f"{type(exc).__name__}: {exc}"[:300]
+        try:
+            lab.session.paused = True
+            client = getattr(lab, "client", None)
+            if client is not None:
+                client.add_notification("Session error: paused", lab.failed, color="red", auto_close_seconds=None)
+        except Exception:
+            pass
+
+    def run_once(self, now: float | None = None) -> None:
+        """One tick: advance every due session, then their UI; for tests and benchmarks."""
+        now = time.perf_counter() if now is None else now
+        labs = self.labs()
+        flat_out = []
+        c0 = time.thread_time()
+        for lab in labs:
+            if lab.failed:
+                continue
+            try:
+                lab.session.run_due(now)
+                if lab.session.max_speed:
+                    flat_out.append(lab)
+            except Exception as exc:
+                self._fail(lab, exc)
+        c1 = time.thread_time()
+        for lab in labs:
+            if lab.failed:
+                continue
+            try:
+                lab.tick(now)
+            except Exception as exc:
+                self._fail(lab, exc)
+        c2 = time.thread_time()
+        self.cpu_s["sim"] += c1 - c0
+        self.cpu_s["ui"] += c2 - c1
+        if flat_out:  # spend part of what is left of this tick on the flat-out sessions
+            deadline = now + FLAT_OUT_SHARE * TICK_S
+            while time.perf_counter() < deadline:
+                for lab in flat_out:
+                    try:
+                        lab.session.run_due(budget_steps=20)
+                    except Exception as exc:
+                        self._fail(lab, exc)
+                        flat_out.remove(lab)
+                        break
+                if not flat_out:
+                    break
+
+    def _run(self) -> None:
+        next_t = time.perf_counter()
+        while not self._stop.is_set():
+            start = time.perf_counter()
+            self.run_once(start)
+            end = time.perf_counter()
+            self.ticks += 1
+            self.busy_s += end - start
+            next_t += TICK_S
+            if end > next_t:
+                self.overruns += 1
+                next_t = end
+            else:
+                time.sleep(next_t - end)

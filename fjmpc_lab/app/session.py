@@ -1,0 +1,352 @@
+"""One student's simulation: parameters, the running loop, its history. No GUI here.
+
+A ``LabSession`` owns a ``Runner`` (plant + controller + reference), a ring buffer of the
+logged steps (the columns of ``fjmpc-lab run``'s CSV) and the real-time pacing. The
+scheduler thread calls ``run_due``; GUI callbacks call ``set_value`` and friends from
+viser's thread pool. Two locks keep them apart:
+
+- ``lock`` guards the runner and the history; ``run_due`` holds it while it advances a
+  chunk of steps, so a change lands between two steps, never inside one;
+- ``_config_lock`` serialises parameter changes; the new controller (and its MPC
+  matrices, a few ms) is built under it but *outside* ``lock``, off the 1 kHz path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import threading
+import time
+from typing import Any, cast
+
+import numpy as np
+
+from fjmpc_lab.app.live_reference import DEFAULT_AMPLITUDE, LiveReference
+from fjmpc_lab.app.ring import RingBuffer
+from fjmpc_lab.app.specs import CONTROLS, check_value
+from fjmpc_lab.controllers import Controller, make_controller
+from fjmpc_lab.disturbances import PendulumImpact
+from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.params import GAIN_FIELDS, JOINT_FIELDS, PRESETS, Gains, JointParams, as_dict
+from fjmpc_lab.references import Reference
+from fjmpc_lab.safety import SafetyEnvelope, SafetyStop
+from fjmpc_lab.simulate import Block, Runner
+from fjmpc_lab.solvers import available_solvers
+from fjmpc_lab.trajectory import CSV_COLUMNS
+
+COL = {name: i for i, name in enumerate(CSV_COLUMNS)}
+MAX_CHUNK = 200  # most steps advanced per call (a tick at 1× is ≈17) [steps]
+SUB_CHUNK = 50  # steps per Runner.advance call within run_due [steps]
+MAX_LAG = 1.0  # behind real time by more than this [s of wall time]: drop the backlog, do not catch up
+SWING_TIME = 0.35  # pendulum release to impact, about a quarter period of a 0.5 m pendulum [s]
+JSON_FORMAT = "fjmpc-lab/session-parameters/1"
+
+
+class LabSession:
+    """The state of one browser tab's lab.
+
+    Parameters
+    ----------
+    controller : str
+        Initial controller (one of ``fjmpc_lab.controllers.CONTROLLERS``).
+    reference : str
+        Initial reference (step, septic, chirp, sine, hold).
+    history_s : float
+        Length of the kept history (ring buffer, CSV export) [s of simulated time].
+    """
+
+    def __init__(self, controller: str = "mpc-fast", reference: str = "septic", *, history_s: float = 30.0) -> None:
+        self.lock = threading.RLock()
+        self._config_lock = threading.Lock()
+        self.joint = JointParams()
+        self.gains_by_controller: dict[str, Gains] = dict(PRESETS)
+        self.controller_name = check_value("controller", controller)
+        self.reference_name = check_value("reference", reference)
+        self.amplitude = DEFAULT_AMPLITUDE[self.reference_name]
+        self.speed = 1.0
+        self.max_speed = False
+        self.paused = False
+        self.safety_on = True
+        self.exaggeration = 10.0
+        self.m_p = 1.0
+        self.release_angle = 0.6
+        self.pendulum_release_t: float | None = None  # simulated time of the last release [s]
+        self.solvers = available_solvers()
+        self.history = RingBuffer(round(history_s / self.joint.Ts), len(CSV_COLUMNS))
+        self.deadline_misses = 0
+        self.steps_total = 0
+        self.dropped_s = 0.0  # wall time the loop could not catch up on (overload) [s]
+        self.stop_event: SafetyStop | None = None  # set when the safety stop trips; read by the GUI
+        self.version = 0  # bumped on every accepted change (the GUI refreshes its controls)
+        self.runner = self._new_runner(self._build(self.joint, self.gains))
+        self._rebase()
+
+    # ---- parameters --------------------------------------------------------------------
+
+    @property
+    def gains(self) -> Gains:
+        """Gains of the current controller."""
+        return self.gains_by_controller[self.controller_name]
+
+    @property
+    def controller(self) -> Controller:
+        """The controller stepping now."""
+        return self.runner.controller
+
+    def value(self, name: str) -> Any:
+        """Current value of the control ``name`` (weights as tuples)."""
+        if name in JOINT_FIELDS:
+            return getattr(self.joint, name)
+        if name in GAIN_FIELDS:
+            return getattr(self.gains, name)
+        return {
+            "controller": self.controller_name, "reference": self.reference_name, "amplitude": self.amplitude,
+            "speed": self.speed, "max_speed": self.max_speed, "paused": self.paused, "safety": self.safety_on,
+            "exaggeration": self.exaggeration, "m_p": self.m_p, "release_angle": self.release_angle,
+        }[name]  # fmt: skip
+
+    def set_value(self, name: str, value: Any) -> None:
+        """Validate ``value`` for the control ``name`` and apply it from the next step on.
+
+        Raises
+        ------
+        ParameterError
+            The value is of the wrong type, non-finite or out of range, or the resulting
+            controller cannot be built (e.g. N_C > N_P); nothing changes then.
+        """
+        v = check_value(name, value, self.solvers if name == "solver" else None)
+        if name in JOINT_FIELDS or name in GAIN_FIELDS or name == "controller":
+            with self._config_lock:
+                joint, gains_by = self.joint, dict(self.gains_by_controller)
+                ctrl = self.controller_name
+                if name == "controller":
+                    ctrl = v
+                elif name in JOINT_FIELDS:
+                    joint = dataclasses.replace(joint, **{name: v})
+                else:
+                    gains_by[ctrl] = dataclasses.replace(gains_by[ctrl], **{name: v})
+                self._commit(joint, gains_by, ctrl)
+            return
+        with self.lock:
+            if name == "reference":
+                self.reference_name, self.amplitude = v, DEFAULT_AMPLITUDE[v]
+                self._set_reference(self.runner.t)
+            elif name == "amplitude":
+                self.amplitude = v
+                self._set_reference(self.live_reference.t_start)
+            elif name in ("speed", "max_speed", "paused"):
+                setattr(self, name, v)
+                self._rebase()
+            elif name == "safety":
+                self.safety_on = v
+                self.runner.safety = SafetyEnvelope(enabled=v)
+            else:  # exaggeration, m_p, release_angle: scene and pendulum only
+                setattr(self, name, v)
+            self.version += 1
+
+    def apply_preset(self, preset: str) -> None:
+        """Apply "table-i" (this controller's Table I gains) or "paper" (all defaults)."""
+        with self._config_lock:
+            if preset == "table-i":
+                gains_by = dict(self.gains_by_controller)
+                gains_by[self.controller_name] = PRESETS[self.controller_name]
+                self._commit(self.joint, gains_by, self.controller_name)
+            elif preset == "paper":
+                self._commit(JointParams(), dict(PRESETS), self.controller_name)
+            else:
+                raise ParameterError("preset", "table-i or paper", preset)
+
+    def _build(self, joint: JointParams, gains: Gains, name: str | None = None) -> Controller:
+        try:
+            return make_controller(name or self.controller_name, joint, gains)
+        except ParameterError:
+            raise
+        except Exception as exc:  # a backend that fails to set up: refuse like a bad value
+            raise ParameterError("controller", f"buildable ({type(exc).__name__}: {exc})") from None
+
+    def _commit(self, joint: JointParams, gains_by: dict[str, Gains], ctrl: str) -> None:
+        controller = self._build(joint, gains_by[ctrl], ctrl)  # the slow part, outside self.lock
+        with self.lock:
+            self.joint, self.gains_by_controller, self.controller_name = joint, gains_by, ctrl
+            self.runner.set_controller(controller)
+            self.version += 1
+
+    # ---- JSON ----------------------------------------------------------------------------
+
+    def to_json(self) -> str:
+        """The session's parameters as JSON (joint, every controller's gains, the run)."""
+        with self.lock:
+            doc = {
+                "format": JSON_FORMAT,
+                "controller": self.controller_name,
+                "reference": {"name": self.reference_name, "amplitude": self.amplitude},
+                "joint": as_dict(self.joint),
+                "gains": {k: as_dict(g) for k, g in self.gains_by_controller.items()},
+                "run": {"speed": self.speed, "safety": self.safety_on, "exaggeration": self.exaggeration},
+            }
+        return json.dumps(doc, indent=2)
+
+    def load_json(self, text: str | bytes) -> None:
+        """Load parameters saved by ``to_json``; everything is checked before anything changes."""
+        try:
+            doc = json.loads(text)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ParameterError("file", "JSON saved by this lab", str(exc)[:60]) from None
+        if not isinstance(doc, dict) or doc.get("format") != JSON_FORMAT:
+            raise ParameterError("format", JSON_FORMAT)
+        try:
+            joint = JointParams(**{k: check_value(k, v) for k, v in doc["joint"].items() if k in CONTROLS})
+            fixed = JointParams()  # Ts, friction and gravity are not adjustable in the lab
+            for k, v in doc["joint"].items():
+                if k not in CONTROLS and (k not in JOINT_FIELDS or v != getattr(fixed, k)):
+                    raise ParameterError(f"joint.{k}"[:40], f"{getattr(fixed, k, 'absent')} (fixed in the lab)", v)
+            gains_by = dict(PRESETS)
+            for name, g in doc["gains"].items():
+                check_value("controller", name)
+                checked = {k: (check_value(k, v, self.solvers if k == "solver" else None) if k in CONTROLS else v)
+                           for k, v in g.items()}  # fmt: skip
+                gains_by[name] = Gains(**checked)
+            ctrl = check_value("controller", doc["controller"])
+            ref = check_value("reference", doc["reference"]["name"])
+            amp = check_value("amplitude", doc["reference"]["amplitude"])
+            run = doc.get("run", {})
+            speed = check_value("speed", run.get("speed", 1.0))
+            safety = check_value("safety", run.get("safety", True))
+            exaggeration = check_value("exaggeration", run.get("exaggeration", 10.0))
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise ParameterError("file", "JSON saved by this lab", f"bad entry {exc}") from None
+        with self._config_lock:
+            self._commit(joint, gains_by, ctrl)
+        with self.lock:
+            self.reference_name, self.amplitude = ref, amp
+            self._set_reference(self.runner.t)
+            self.speed, self.safety_on, self.exaggeration = speed, safety, exaggeration
+            self.runner.safety = SafetyEnvelope(enabled=safety)
+            self._rebase()
+            self.version += 1
+
+    # ---- running -------------------------------------------------------------------------
+
+    def _new_runner(self, controller: Controller) -> Runner:
+        self.live_reference = LiveReference(self.reference_name, self.amplitude, 0.0, Ts=self.joint.Ts)
+        # LiveReference has the reference interface the Runner uses (evaluate, duration, final)
+        ref = cast(Reference, self.live_reference)
+        return Runner(controller, ref, safety=SafetyEnvelope(enabled=self.safety_on))
+
+    def _set_reference(self, t_start: float) -> None:
+        """Use the current reference and amplitude, started at ``t_start`` [s]."""
+        self.live_reference = LiveReference(self.reference_name, self.amplitude, t_start, Ts=self.joint.Ts)
+        self.runner.reference = cast(Reference, self.live_reference)
+
+    def reset(self) -> None:
+        """Start over at rest at t = 0 with the current parameters (history cleared)."""
+        with self._config_lock:
+            controller = self._build(self.joint, self.gains)
+            with self.lock:
+                self.runner = self._new_runner(controller)
+                self.history.clear()
+                self.deadline_misses = 0
+                self.stop_event = None
+                self.pendulum_release_t = None
+                self._rebase()
+                self.version += 1
+
+    def release_pendulum(self) -> float:
+        """Release the pendulum now; it strikes the link ``SWING_TIME`` later. Returns t_impact [s]."""
+        with self.lock:
+            t = self.runner.t
+            self.pendulum_release_t = t
+            self.runner.disturbance = PendulumImpact(
+                t_impact=t + SWING_TIME, m_p=self.m_p, release_angle=self.release_angle
+            )
+            return t + SWING_TIME
+
+    def _rebase(self) -> None:
+        self._wall0 = time.perf_counter()
+        self._k0 = self.runner.k
+
+    def lag_s(self) -> float:
+        """How far the loop is behind real-time pacing now [s of wall time] (0 when paused)."""
+        with self.lock:
+            if not self.running or self.max_speed:
+                return 0.0
+            Ts = self.runner.plant.params.Ts
+            due = (time.perf_counter() - self._wall0) * self.speed / Ts - (self.runner.k - self._k0)
+            return max(0.0, due * Ts / self.speed)
+
+    @property
+    def running(self) -> bool:
+        """Stepping (not paused and not stopped by the safety envelope)."""
+        return not self.paused and self.runner.stop is None
+
+    def run_due(self, now: float | None = None, *, budget_steps: int = MAX_CHUNK, budget_s: float = 0.002) -> int:
+        """Advance the steps due by real-time pacing at ``speed`` (at most ``budget_steps``).
+
+        The steps run in sub-chunks of ``SUB_CHUNK`` and stop once ``budget_s`` of wall
+        time is used, so a session made slow (a slow QP solver, a long horizon) falls
+        behind on its own instead of holding up every other session. Returns the number
+        of steps taken. With ``max_speed`` it takes up to ``budget_steps``.
+        """
+        with self.lock:
+            if not self.running:
+                return 0
+            now = time.perf_counter() if now is None else now
+            Ts = self.runner.plant.params.Ts
+            if self.max_speed:
+                n = budget_steps
+            else:
+                due = int((now - self._wall0) * self.speed / Ts) - (self.runner.k - self._k0)
+                lag_steps = MAX_LAG * self.speed / Ts
+                if due > lag_steps:  # fell behind (machine overloaded): drop the backlog
+                    self.dropped_s += (due - lag_steps) * Ts / self.speed
+                    self._wall0 = now - lag_steps * Ts / self.speed
+                    self._k0 = self.runner.k
+                    due = int(lag_steps)
+                n = min(due, budget_steps)
+            if n <= 0:
+                return 0
+            start, done = time.perf_counter(), 0
+            while done < n:
+                block = self.runner.advance(min(SUB_CHUNK, n - done))
+                self._record(block)
+                done += len(block.t)
+                if block.stop is not None or time.perf_counter() - start > budget_s:
+                    break
+            return done
+
+    def _record(self, block: Block) -> None:
+        n = len(block.t)
+        if n:
+            rows = np.empty((n, len(CSV_COLUMNS)))
+            log = block.log
+            rows[:, COL["t"]] = block.t
+            rows[:, COL["q_d"]] = block.r[:, 0]
+            rows[:, COL["dq_d"]] = block.r[:, 1]
+            rows[:, COL["q"] : COL["dtheta"] + 1] = log[:, 0:4]
+            rows[:, COL["tau"]] = self.runner.plant.params.K * (log[:, 2] - log[:, 0])
+            rows[:, COL["tau_m_cmd"]] = log[:, 4]
+            rows[:, COL["tau_m"]] = log[:, 9]
+            rows[:, COL["tau_m_slow"]] = log[:, 5]
+            rows[:, COL["tau_m_fast"]] = log[:, 6]
+            rows[:, COL["qp_solve_s"]] = log[:, 7]
+            rows[:, COL["qp_status"]] = log[:, 8]
+            rows[:, COL["tau_ext"]] = block.tau_ext
+            self.history.extend(rows)
+            self.deadline_misses += int(np.count_nonzero(log[:, 7] > self.joint.Ts))
+            self.steps_total += n
+        if block.stop is not None:
+            self.stop_event = block.stop
+
+    @property
+    def t(self) -> float:
+        """Simulated time [s]."""
+        return self.runner.t
+
+    def csv_bytes(self) -> bytes:
+        """The kept history as CSV, the columns of ``fjmpc-lab run`` (``CSV_COLUMNS``)."""
+        with self.lock:
+            data = self.history.last()
+        buf = io.StringIO()
+        np.savetxt(buf, data, delimiter=",", header=",".join(CSV_COLUMNS), comments="", fmt="%.10g")
+        return buf.getvalue().encode()

@@ -1,0 +1,222 @@
+"""The lab in headless Chromium: controls by label, live data, isolated tabs, refused values.
+
+Needs the ``playwright`` package and a Chromium (Debian: ``apt-get install -y chromium``;
+never ``playwright install``). Without them these tests skip with that hint, except under
+``CI=true`` where a missing browser is a failure.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import time
+
+import pytest
+
+from fjmpc_lab.app.rawclient import RawClient
+from fjmpc_lab.app.server import LabServer, serve
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection"),
+]
+
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", "--no-first-run",
+]  # fmt: skip
+HOW_TO = "install them with `pip install playwright` and `apt-get install -y chromium` (not `playwright install`)"
+
+
+def _chromium() -> str | None:
+    for path in (os.environ.get("CHROMIUM"), "/usr/bin/chromium", shutil.which("chromium"),
+                 shutil.which("chromium-browser")):  # fmt: skip
+        if path and os.path.exists(path):
+            return path
+    return None
+
+
+def _missing(what: str) -> None:
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(f"browser tests need {what} under CI=true; {HOW_TO}")
+    pytest.skip(f"{what} not available; {HOW_TO}")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        _missing("the playwright package")
+    exe = _chromium()
+    if exe is None:
+        _missing("Chromium")
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def lab_server():
+    server = serve(port=0, block=False)
+    yield server
+    server.stop()
+
+
+def _wait(cond, timeout: float = 15.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.05)
+    raise AssertionError("condition not met in time")
+
+
+def _open(browser, server: LabServer):
+    """Open a page, wait until its lab is built; returns (page, its ClientLab)."""
+    before = set(server.labs)
+    page = browser.new_page(viewport={"width": 1100, "height": 760})
+    page.goto(server.url)
+    page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=30_000)
+    _wait(lambda: set(server.labs) - before)
+    (cid,) = set(server.labs) - before
+    return page, server.labs[cid]
+
+
+def _control(page, label: str):
+    """The input element of the control whose label contains ``label``."""
+    cid = page.locator("label", has_text=label).first.get_attribute("for")
+    return page.locator(f'[id="{cid}"]')
+
+
+def _slider(page, label: str):
+    return _control(page, label).get_by_role("slider")
+
+
+def _plot_pixels(page) -> str:
+    """The first uPlot canvas as a data URL (cheap, unlike a screenshot of the WebGL page)."""
+    return page.evaluate("() => document.querySelector('.uplot canvas').toDataURL()")
+
+
+def _sim_time(page) -> float:
+    text = page.get_by_text(re.compile(r"t = +[0-9.]+ s")).first.inner_text()
+    return float(re.search(r"t = +([0-9.]+) s", text).group(1))
+
+
+def test_controls_by_label_time_advances_and_plots_change(browser, lab_server: LabServer) -> None:
+    """Switch the controller, move the stiffness slider; time and plotted data move on."""
+    page, lab = _open(browser, lab_server)
+    try:
+        t0 = _sim_time(page)
+        _wait(lambda: _sim_time(page) > t0 + 0.5)  # the status line in the page advances
+        plot0 = lab.plots.position.data[0].copy()
+        pixels0 = _plot_pixels(page)
+
+        select = _control(page, "Controller")
+        select.click()
+        page.get_by_role("option", name="sp", exact=True).click()
+        _wait(lambda: lab.session.controller_name == "sp")
+        assert select.input_value() == "sp"
+        assert lab.session.controller.name == "sp"
+
+        k = _slider(page, "Joint stiffness K")
+        assert k.get_attribute("aria-valuenow") == "362"
+        k.focus()
+        for _ in range(5):
+            page.keyboard.press("ArrowRight")
+        _wait(lambda: lab.session.joint.K == 367.0)
+        assert lab.session.controller.joint.K == 367.0  # reached the running loop
+        assert k.get_attribute("aria-valuenow") == "367"
+
+        t1 = lab.session.t
+        _wait(lambda: lab.session.t > t1 + 0.3)
+        plot1 = lab.plots.position.data[0]
+        assert plot1[-1] > plot0[-1]  # the window slid on
+        _wait(lambda: _plot_pixels(page) != pixels0, timeout=5)  # and the browser redrew it
+        assert not lab.failed and lab.session.stop_event is None
+    finally:
+        page.close()
+
+
+def test_two_pages_are_isolated(browser, lab_server: LabServer) -> None:
+    """A change in one tab reaches neither the other tab's session nor its controls."""
+    page_a, lab_a = _open(browser, lab_server)
+    page_b, lab_b = _open(browser, lab_server)
+    try:
+        assert lab_a.session is not lab_b.session
+        k = _slider(page_a, "Joint stiffness K")
+        k.focus()
+        for _ in range(3):
+            page_a.keyboard.press("ArrowRight")
+        _wait(lambda: lab_a.session.joint.K == 365.0)
+        _control(page_a, "Controller").click()
+        page_a.get_by_role("option", name="motor-pd", exact=True).click()
+        _wait(lambda: lab_a.session.controller_name == "motor-pd")
+        time.sleep(0.3)
+        assert lab_b.session.joint.K == 362.0 and lab_b.session.controller_name == "mpc-fast"
+        assert _slider(page_b, "Joint stiffness K").get_attribute("aria-valuenow") == "362"
+        assert _control(page_b, "Controller").input_value() == "mpc-fast"
+        t_b = _sim_time(page_b)
+        _wait(lambda: _sim_time(page_b) > t_b + 0.3)  # B runs on, untouched
+    finally:
+        page_a.close()
+        page_b.close()
+
+
+def test_out_of_range_value_from_a_client_is_refused(browser, lab_server: LabServer) -> None:
+    """A raw client sends K = 1e9 and NaN: refused with a notification, the session runs on,
+    and a browser tab open beside it is unaffected."""
+    page, lab_page = _open(browser, lab_server)
+    rc = RawClient(lab_server.port)
+    try:
+        _wait(lambda: len(lab_server.labs) >= 2)
+        raw_lab = next(lb for lb in lab_server.labs.values() if lb is not lab_page)
+        uuid = raw_lab.panel.inputs["K"]._impl.uuid
+        rc.send_gui_value(uuid, 1e9)
+        _wait(lambda: len(raw_lab.panel.refused) >= 1)
+        rc.send_gui_value(uuid, float("nan"))
+        _wait(lambda: len(raw_lab.panel.refused) >= 2)
+        assert "K" in raw_lab.panel.refused[0] and "[10, 3000]" in raw_lab.panel.refused[0]
+        assert raw_lab.session.joint.K == 362.0
+        t = raw_lab.session.t
+        _wait(lambda: raw_lab.session.t > t + 0.3)  # keeps running
+        assert not raw_lab.failed and not lab_page.failed
+        assert lab_page.session.joint.K == 362.0
+        t_page = _sim_time(page)
+        _wait(lambda: _sim_time(page) > t_page + 0.3)
+
+        # the same through the page: type an out-of-range value into K's number box
+        box = _control(page, "Joint stiffness K").locator("xpath=..").locator("input[inputmode]").first
+        box.fill("99999")
+        box.press("Enter")
+        time.sleep(0.5)
+        assert lab_page.session.joint.K <= 3000.0
+    finally:
+        rc.close()
+        page.close()
+
+
+def test_csv_export_and_json_parameters_round_trip(browser, lab_server: LabServer, tmp_path) -> None:
+    """The page downloads the run as CSV (run's columns) and the parameters as JSON, and
+    loading that JSON back restores them."""
+    from fjmpc_lab.trajectory import CSV_COLUMNS
+
+    page, lab = _open(browser, lab_server)
+    try:
+        page.get_by_text("Data", exact=True).click()
+        with page.expect_download(timeout=30_000) as dl:
+            page.get_by_role("button", name="Export run as CSV").click()
+        lines = open(dl.value.path()).read().splitlines()
+        assert lines[0].split(",") == list(CSV_COLUMNS) and len(lines) > 100
+        with page.expect_download(timeout=30_000) as dl:
+            page.get_by_role("button", name="Save parameters (JSON)").click()
+        saved = tmp_path / "params.json"
+        saved.write_text(open(dl.value.path()).read())
+        lab.session.set_value("K", 900.0)
+        page.locator("input[type=file]").first.set_input_files(str(saved))
+        _wait(lambda: lab.session.joint.K == 362.0)
+        assert not lab.panel.refused
+    finally:
+        page.close()

@@ -1,0 +1,138 @@
+"""The lab server over its real websocket, with raw clients (no browser needed)."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from fjmpc_lab.app.rawclient import RawClient
+from fjmpc_lab.app.server import LabServer, ShareRefused, serve
+
+pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
+
+
+@pytest.fixture(scope="module")
+def lab_server():
+    server = serve(port=0, block=False)
+    yield server
+    server.stop()
+
+
+def _wait(cond, timeout: float = 10.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.02)
+    raise AssertionError("condition not met in time")
+
+
+def _new_lab(server: LabServer, client: RawClient):
+    before = set(server.labs)
+    _wait(lambda: set(server.labs) - before)
+    (cid,) = set(server.labs) - before
+    return server.labs[cid]
+
+
+def test_serve_binds_localhost_and_prints_url(lab_server: LabServer, capsys) -> None:
+    """The default host is 127.0.0.1 (not viser's 0.0.0.0)."""
+    assert lab_server.host == "127.0.0.1"
+    assert lab_server.url == f"http://127.0.0.1:{lab_server.port}"
+
+
+def test_out_of_range_values_over_the_wire_are_refused(lab_server: LabServer) -> None:
+    """1e9, NaN and a wrong type sent as raw GUI updates are refused; the loop keeps running."""
+    rc = RawClient(lab_server.port)
+    try:
+        lab = _new_lab(lab_server, rc)
+        k = lab.panel.inputs["K"]
+        # one at a time: viser's callbacks read the handle's latest value, so values sent
+        # in a burst may be seen only as the last one (each still validated)
+        for i, (uuid, bad) in enumerate(
+            [(k._impl.uuid, 1e9), (k._impl.uuid, float("nan")), (k._impl.uuid, -1.0),
+             (lab.panel.inputs["controller"]._impl.uuid, "rm -rf /")], start=1,
+        ):  # fmt: skip
+            rc.send_gui_value(uuid, bad)
+            _wait(lambda i=i: len(lab.panel.refused) >= i)
+        assert "1000000000" in lab.panel.refused[0] and "nan" in lab.panel.refused[1]
+        assert lab.session.joint.K == 362.0 and k.value == 362.0
+        assert lab.session.controller_name == "mpc-fast"
+        t = lab.session.t
+        _wait(lambda: lab.session.t > t + 0.2)
+        rc.send_gui_value(k._impl.uuid, 500.0)  # a good value still goes through
+        _wait(lambda: lab.session.joint.K == 500.0)
+    finally:
+        rc.close()
+
+
+def test_share_url_request_is_refused(lab_server: LabServer) -> None:
+    """A raw ShareUrlRequest opens no tunnel; request_share_url is disabled too."""
+    rc = RawClient(lab_server.port)
+    try:
+        _new_lab(lab_server, rc)
+        n = lab_server.share_requests_refused
+        rc.send("ShareUrlRequest")
+        _wait(lambda: lab_server.share_requests_refused == n + 1)
+        assert lab_server.server._share_tunnel is None
+        with pytest.raises(ShareRefused):
+            lab_server.server.request_share_url()
+    finally:
+        rc.close()
+
+
+def test_closing_a_tab_frees_its_session(lab_server: LabServer) -> None:
+    """A disconnect removes the lab from the server and the scheduler."""
+    rc = RawClient(lab_server.port)
+    lab = _new_lab(lab_server, rc)
+    cid = lab.client.client_id
+    rc.close()
+    _wait(lambda: cid not in lab_server.labs)
+    assert all(lb is not lab for lb in lab_server.scheduler.labs())
+
+
+def test_streams_plots_and_scene(lab_server: LabServer) -> None:
+    """A connected lab sends plots at about 25 Hz and scene frames at about 30 Hz."""
+    rc = RawClient(lab_server.port)
+    try:
+        lab = _new_lab(lab_server, rc)
+        time.sleep(0.5)
+        p0, s0, t0 = lab.plots.pushes, lab.scene_pushes, time.perf_counter()
+        time.sleep(1.0)
+        dt = time.perf_counter() - t0
+        assert (lab.plots.pushes - p0) / dt >= 18
+        assert (lab.scene_pushes - s0) / dt >= 22
+        assert rc.received_bytes > 0
+    finally:
+        rc.close()
+
+
+def test_safety_stop_is_notified_and_the_server_carries_on(lab_server: LabServer) -> None:
+    """A tripped safety stop shows in the status line; the tab and the server keep working."""
+    rc = RawClient(lab_server.port)
+    try:
+        lab = _new_lab(lab_server, rc)
+        with lab.session.lock:
+            lab.session.runner.x = (0.0, 40.0, 0.0, 0.0)  # |q̇| = 40 rad/s: outside the envelope
+        _wait(lambda: lab._stop_notified)
+        _wait(lambda: "safety stop" in lab.status.content)
+        assert not lab.failed
+        rc.send_gui_value(lab.panel.reset._impl.uuid, True)  # the Reset button, as clicked
+        _wait(lambda: lab.session.stop_event is None and lab.session.t > 0.1)
+    finally:
+        rc.close()
+
+
+def test_a_new_connection_gets_a_fresh_session(lab_server: LabServer) -> None:
+    """A reload is a new client: it starts from the paper's defaults, not the old tab's values."""
+    rc = RawClient(lab_server.port)
+    lab = _new_lab(lab_server, rc)
+    rc.send_gui_value(lab.panel.inputs["K"]._impl.uuid, 1000.0)
+    _wait(lambda: lab.session.joint.K == 1000.0)
+    rc.close()
+    rc2 = RawClient(lab_server.port)
+    try:
+        lab2 = _new_lab(lab_server, rc2)
+        assert lab2 is not lab and lab2.session.joint.K == 362.0 and lab2.session.t < 1.0
+    finally:
+        rc2.close()

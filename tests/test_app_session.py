@@ -1,0 +1,222 @@
+"""The lab's session logic without a browser: validation, isolation, bounded memory, safety."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from fjmpc_lab.app.live_reference import LiveReference
+from fjmpc_lab.app.ring import RingBuffer
+from fjmpc_lab.app.scheduler import Scheduler
+from fjmpc_lab.app.session import LabSession
+from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.trajectory import CSV_COLUMNS
+
+
+def _run(session: LabSession, seconds: float) -> None:
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        session.run_due()
+        time.sleep(0.002)
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [
+        ("K", 1e9), ("K", float("nan")), ("K", float("inf")), ("K", -5.0), ("K", "362"), ("K", True),
+        ("K", [362.0]), ("N_P", 2.5), ("N_P", 10_000), ("N_C", 0), ("controller", "pid"),
+        ("reference", 3), ("solver", "qpsolvers:nonexistent"), ("Q_y", "1, nan"), ("Q_y", "x" * 500),
+        ("Q_u", "-1"), ("speed", 0.0), ("safety", "off"), ("amplitude", 1e300), ("no_such_control", 1.0),
+    ],
+)  # fmt: skip
+def test_bad_values_are_refused_and_nothing_changes(name: str, value: object) -> None:
+    """A hostile value raises ParameterError and leaves the parameters and the loop as they were."""
+    s = LabSession()
+    before = s.to_json()
+    with pytest.raises(ParameterError):
+        s.set_value(name, value)
+    assert s.to_json() == before
+    _run(s, 0.05)
+    assert s.t > 0.0
+
+
+def test_n_c_larger_than_n_p_is_refused() -> None:
+    """N_C > N_P cannot be built: refused with a message naming N_C."""
+    s = LabSession()
+    s.set_value("N_P", 10)
+    with pytest.raises(ParameterError, match="N_C"):
+        s.set_value("N_C", 20)
+    assert s.gains.N_C == 5
+
+
+def test_change_applies_without_restart_or_lost_history() -> None:
+    """A new stiffness reaches the running loop; time and history carry on."""
+    s = LabSession()
+    _run(s, 0.1)
+    t, n = s.t, len(s.history)
+    s.set_value("K", 500.0)
+    assert s.controller.joint.K == 500.0 and s.runner.plant.params.K == 500.0
+    assert s.t == t and len(s.history) == n
+    _run(s, 0.05)
+    assert s.t > t
+
+
+def test_switching_controller_keeps_each_controllers_gains() -> None:
+    """Each controller keeps its own gains (Table I to start); switching back restores them."""
+    s = LabSession(controller="mpc-fast")
+    s.set_value("Q_u", "2.0")
+    s.set_value("controller", "sp")
+    assert s.controller.name == "sp" and s.gains.gamma_rf == 2.0
+    s.set_value("controller", "mpc-fast")
+    assert s.gains.Q_u == (2.0,)
+
+
+def test_sessions_are_isolated() -> None:
+    """Two sessions share nothing: a change in one does not reach the other."""
+    a, b = LabSession(), LabSession()
+    a.set_value("K", 1000.0)
+    a.set_value("controller", "motor-pd")
+    assert b.joint.K == 362.0 and b.controller_name == "mpc-fast"
+    _run(a, 0.05)
+    assert len(b.history) == 0
+
+
+def test_ring_buffer_memory_is_bounded() -> None:
+    """Appending far more rows than the capacity keeps the newest ones in constant memory."""
+    r = RingBuffer(100, 3)
+    nbytes = r.nbytes
+    for k in range(1000):
+        r.extend(np.full((7, 3), float(k)))
+    assert len(r) == 100 and r.nbytes == nbytes
+    assert r.last()[-1, 0] == 999.0 and r.last()[0, 0] == 985.0
+    r.extend(np.arange(300.0).reshape(-1, 3))
+    assert np.array_equal(r.last()[:, 0], np.arange(0.0, 300.0, 3.0))
+
+
+def test_ring_window_matches_last() -> None:
+    """The decimated plot window equals every stride-th row of ``last``, also across the wrap."""
+    r = RingBuffer(50, 2)
+    r.extend(np.column_stack([np.arange(73.0), -np.arange(73.0)]))
+    rows, col = r.window(40, 4, 1)
+    ref = r.last(40)
+    assert np.array_equal(rows, ref[3::4]) and np.array_equal(col, ref[:, 1])
+
+
+def test_session_history_is_bounded() -> None:
+    """The history of a session holds at most its capacity, whatever the run length."""
+    s = LabSession(history_s=0.05)
+    s.set_value("max_speed", True)
+    for _ in range(10):
+        s.run_due(budget_steps=50)
+    assert len(s.history) == 50 and s.steps_total == 500
+
+
+def test_real_time_pacing() -> None:
+    """At 1× the loop advances about as much simulated time as wall time passes."""
+    s = LabSession()
+    t0 = time.perf_counter()
+    _run(s, 0.5)
+    wall = time.perf_counter() - t0
+    assert 0.8 * wall <= s.t <= wall + 0.01
+
+
+def test_safety_stop_is_reported_not_raised() -> None:
+    """A state outside the envelope stops the run and records why; nothing raises."""
+    s = LabSession()
+    s.runner.x = (0.0, 50.0, 0.0, 0.0)  # |q̇| = 50 rad/s > 8 rad/s
+    _run(s, 0.05)
+    assert s.stop_event is not None and "q̇" in s.stop_event.reason
+    assert s.run_due() == 0  # stopped: no more steps until reset
+    s.reset()
+    assert s.stop_event is None and s.t == 0.0
+    _run(s, 0.05)
+    assert s.t > 0.0
+
+
+def test_divergence_without_safety_envelope_still_stops() -> None:
+    """With the envelope off, a diverging state stops the run instead of overflowing."""
+    s = LabSession()
+    s.set_value("safety", False)
+    s.runner.x = (0.0, 1e7, 0.0, 0.0)
+    _run(s, 0.05)
+    assert s.stop_event is not None and "diverged" in s.stop_event.reason
+
+
+def test_csv_has_the_run_columns() -> None:
+    """The CSV export has the columns of ``fjmpc-lab run``; tau = K(theta − q)."""
+    s = LabSession()
+    _run(s, 0.1)
+    lines = s.csv_bytes().decode().splitlines()
+    assert lines[0].split(",") == list(CSV_COLUMNS)
+    data = np.loadtxt(lines[1:], delimiter=",")
+    c = {n: data[:, i] for i, n in enumerate(CSV_COLUMNS)}
+    assert len(data) == len(s.history)
+    assert np.allclose(c["tau"], 362.0 * (c["theta"] - c["q"]), atol=1e-6)
+    assert np.allclose(np.diff(c["t"]), 1e-3)
+
+
+def test_json_round_trip_and_refusal() -> None:
+    """Saved parameters load back into another session; a tampered file is refused whole."""
+    a = LabSession()
+    a.set_value("K", 800.0)
+    a.set_value("controller", "sp")
+    a.set_value("reference", "chirp")
+    b = LabSession()
+    b.load_json(a.to_json())
+    assert b.joint.K == 800.0 and b.controller_name == "sp" and b.reference_name == "chirp"
+    bad = a.to_json().replace('"K": 800.0', '"K": 1e9')
+    with pytest.raises(ParameterError):
+        b.load_json(bad)
+    with pytest.raises(ParameterError):
+        b.load_json("not json")
+    with pytest.raises(ParameterError, match="Ts"):  # a 100 kHz loop would starve the server
+        b.load_json(a.to_json().replace('"Ts": 0.001', '"Ts": 1e-05'))
+    assert b.joint.K == 800.0
+
+
+def test_live_reference_repeats_out_and_back() -> None:
+    """Step and septic go out to the amplitude and back; before the start q_d rests."""
+    r = LiveReference("septic", 0.3, t_start=1.0)
+    t = np.arange(0.0, 8.0, 1e-3)
+    q = r.evaluate(t)[:, 0]
+    assert q[t < 1.0].max() == 0.0
+    assert math.isclose(q[(t > 3.9) & (t < 4.0)].mean(), 0.3, rel_tol=1e-9)
+    assert abs(q[(t > 6.9) & (t < 7.0)]).max() < 1e-12
+    pieces = np.concatenate([r.evaluate(t[i : i + 12]) for i in range(0, len(t) - 12, 12)])
+    assert np.array_equal(pieces, r.evaluate(t)[: len(pieces)])
+
+
+class _Lab:
+    def __init__(self, explode: bool) -> None:
+        self.session, self.failed, self.explode, self.client = LabSession(), None, explode, None
+
+    def tick(self, now: float) -> None:
+        if self.explode:
+            raise RuntimeError("boom")
+
+
+def test_one_sessions_error_never_touches_another() -> None:
+    """A lab that raises is paused and marked; the other keeps stepping."""
+    sched = Scheduler()
+    bad, good = _Lab(True), _Lab(False)
+    sched.add(1, bad)
+    sched.add(2, good)
+    end = time.perf_counter() + 0.2
+    while time.perf_counter() < end:
+        sched.run_once()
+        time.sleep(0.005)
+    assert bad.failed and "boom" in bad.failed and bad.session.paused
+    assert good.failed is None and good.session.t > 0.1
+
+
+def test_a_slow_session_is_held_to_its_time_budget() -> None:
+    """run_due stops after its wall-time budget, so one slow session cannot stall the loop."""
+    s = LabSession()
+    s.set_value("max_speed", True)
+    t0 = time.perf_counter()
+    steps = s.run_due(budget_steps=100_000, budget_s=0.01)
+    assert time.perf_counter() - t0 < 0.1
+    assert 0 < steps < 100_000
