@@ -207,10 +207,14 @@ def cmd_bench(a: argparse.Namespace) -> int:
     if a.sessions:
         from fjmpc_lab.app.bench import bench_sessions
 
-        print("\nLab sessions (MPC-fast, N_P=50, N_C=5, live plots), real-time factor per session:")
+        print("\nLab sessions in one server (MPC-fast, N_P=50, N_C=5, 1 kHz at 1x, plots and scene streaming):")
+        print(f"  {'sessions':>8} {'RTF min':>8} {'RTF mean':>9} {'plots Hz':>9} {'scene Hz':>9} {'loop busy':>10}")
         for n in a.sessions:
             r = bench_sessions(n, a.session_seconds)
-            print(f"  {n:>3} sessions: {r}")
+            print(
+                f"  {n:>8} {r['rtf_min']:>8.3f} {r['rtf_mean']:>9.3f} {r['plot_hz_min']:>9.1f}"
+                f" {r['scene_hz_min']:>9.1f} {r['loop_busy'] * 100:>9.0f}%"
+            )
     return 0
 
 
