@@ -126,8 +126,8 @@ def test_controls_by_label_time_advances_and_plots_change(browser, lab_server: L
         k.focus()
         for _ in range(5):
             page.keyboard.press("ArrowRight")
-        _wait(lambda: lab.session.joint.K == 367.0)
-        assert lab.session.controller.joint.K == 367.0  # reached the running loop
+        _wait(lambda: lab.session.controller.joint.K == 367.0)  # reached the running loop
+        assert lab.session.joint.K == 367.0
         assert k.get_attribute("aria-valuenow") == "367"
 
         t1 = lab.session.t

@@ -46,8 +46,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import control
 import numpy as np
@@ -242,7 +243,9 @@ def controller_feedback(controller: Controller, h: float = 1e-7) -> np.ndarray:
     for i in range(4):
         e = np.zeros(4)
         e[i] = h
-        F[i] = (controller.compute(e, r)[0] - controller.compute(-e, r)[0]) / (2.0 * h)
+        # ``compute`` takes any sequence of four floats; the arrays are passed as they are
+        x_plus, x_minus = cast(Sequence[float], e), cast(Sequence[float], -e)
+        F[i] = (controller.compute(x_plus, r)[0] - controller.compute(x_minus, r)[0]) / (2.0 * h)
     return F
 
 
@@ -269,10 +272,11 @@ def mpc_slow_separation(joint: JointParams, gains: Gains) -> Separation:
     ``omega_ratio`` is max|slow| / ω_f. Gravity is not linearised here (mgl ignored).
     """
     from fjmpc_lab.controllers import make_controller
-    from fjmpc_lab.controllers.mpc_slow import slow_model
+    from fjmpc_lab.controllers.mpc_slow import MPCSlow, slow_model
 
     j = dataclasses.replace(joint, mgl=0.0)
     ctrl = make_controller("mpc-slow", j, gains)
+    assert isinstance(ctrl, MPCSlow)  # "mpc-slow" is always an MPCSlow: narrows for .mpc and .law
     z = np.linalg.eigvals(discrete_closed_loop(ctrl))
     k = -(ctrl.mpc.H_inv @ ctrl.mpc.Fz)[0]
     inertia = ctrl.law.inertia if gains.slow_inertia == "shaped" else j.M + j.B
@@ -290,10 +294,11 @@ def mpc_fast_separation(joint: JointParams, gains: Gains) -> Separation:
     model (19). ``omega_ratio`` is ω_n / min|fast|.
     """
     from fjmpc_lab.controllers import make_controller
-    from fjmpc_lab.controllers.mpc_fast import fast_model
+    from fjmpc_lab.controllers.mpc_fast import MPCFast, fast_model
 
     j = dataclasses.replace(joint, mgl=0.0)
     ctrl = make_controller("mpc-fast", j, gains)
+    assert isinstance(ctrl, MPCFast)  # "mpc-fast" is always an MPCFast: narrows for .mpc
     z = np.linalg.eigvals(discrete_closed_loop(ctrl))
     k = -(ctrl.mpc.H_inv @ ctrl.mpc.Fz)[0]
     Afd, Bfd = zoh(*fast_model(j), j.Ts)

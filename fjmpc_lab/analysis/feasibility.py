@@ -25,17 +25,19 @@ from __future__ import annotations
 
 import gc
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Protocol, cast
 
 import numpy as np
 
-from fjmpc_lab.controllers import make_controller
+from fjmpc_lab.controllers import ControlOutput, make_controller
+from fjmpc_lab.controllers.base import RefRows
 from fjmpc_lab.params import PRESETS, Gains, JointParams
 from fjmpc_lab.references import Step
 from fjmpc_lab.safety import SafetyEnvelope
 from fjmpc_lab.simulate import Runner
-from fjmpc_lab.solvers import available_solvers, make_backend
+from fjmpc_lab.solvers import QPResult, available_solvers, make_backend
 
 STRUCTURES = ("mpc-fast", "mpc-slow", "mpc-full")
 N_P_GRID = (10, 20, 50, 100, 200, 400)
@@ -43,14 +45,34 @@ N_C_GRID = (1, 2, 5, 10, 20, 50, 100, 200)
 MARGIN = 0.5  #: feasible if p99 solve time ≤ MARGIN · Ts
 
 
+class _Backend(Protocol):
+    """What ``CondensedMPC`` asks of its QP backend (``fjmpc_lab.solvers``' backends, or a ``_Recorder``)."""
+
+    def solve(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> QPResult: ...
+
+
+class _RecordableMPC(Protocol):
+    """The part of ``CondensedMPC`` used here, with a backend that may be any ``_Backend``."""
+
+    H: np.ndarray
+    backend: _Backend
+    exact_check: bool
+
+
+class _MPCController(Protocol):
+    """MPCFast, MPCSlow and MPCFull (the names in STRUCTURES): controllers with a ``CondensedMPC``."""
+
+    mpc: _RecordableMPC
+
+
 class _Recorder:
     """Stands in for a backend: solves with the real one and keeps (f, lb, ub)."""
 
-    def __init__(self, backend: object) -> None:
+    def __init__(self, backend: _Backend) -> None:
         self.backend = backend
         self.problems: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
-    def solve(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray):  # noqa: ANN201 - backend protocol
+    def solve(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> QPResult:
         self.problems.append((f.copy(), lb.copy(), ub.copy()))
         return self.backend.solve(f, lb, ub)
 
@@ -70,16 +92,18 @@ def record_problems(
     compute = ctrl.compute
     times: list[float] = []
 
-    def timed(x: np.ndarray, r: np.ndarray):  # noqa: ANN202
+    def timed(x: Sequence[float], r: RefRows) -> ControlOutput:
         t0 = time.perf_counter()
         out = compute(x, r)
         times.append(time.perf_counter() - t0)
         return out
 
-    ctrl.compute = timed  # instance attribute shadows the method for this run only
+    # instance attribute shadows the method for this run only (a deliberate monkeypatch)
+    ctrl.compute = timed  # type: ignore[method-assign]
     Runner(ctrl, ref, safety=SafetyEnvelope(enabled=False)).advance(steps)
     del ctrl.compute
-    mpc = ctrl.mpc
+    # every structure is an MPC (MPCFast, MPCSlow, MPCFull), whose ``mpc`` is a CondensedMPC
+    mpc = cast(_MPCController, ctrl).mpc
     rec = _Recorder(mpc.backend)
     backend, check = mpc.backend, mpc.exact_check
     mpc.backend, mpc.exact_check = rec, False  # this object only; nothing in the engine changes
@@ -102,7 +126,7 @@ def time_solver(
     """Solve times [s] of ``solver`` on the recorded problems (NaN where it found nothing)."""
     backend = make_backend(solver, H)
     backend.solve(*problems[0])  # warm up (imports, first allocation)
-    out = []
+    out: list[float] = []
     was_enabled = gc.isenabled()
     gc.disable()  # a collection pause is not the solver's time
     try:

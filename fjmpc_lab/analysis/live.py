@@ -17,6 +17,7 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -114,7 +115,7 @@ def get_map(key: tuple, joint: JointParams, gains: Gains, done: Callable[[], Non
                 _pools.pop(key[0], None)
                 fut = _executor(key[0]).submit(compute_data, key, joint, gains)
             _pending[key] = fut
-            fut.add_done_callback(lambda f, key=key: _store(key, f))
+            fut.add_done_callback(partial(_store, key))
         waiters = _waiters.setdefault(key, [])
         if done is not None and done not in waiters:
             waiters.append(done)
@@ -146,6 +147,9 @@ def forget(key: tuple) -> None:
     """Drop a cached map (e.g. to re-measure feasibility)."""
     with _lock:
         _cache.pop(key, None)
+
+
+_ToPixel = Callable[[float, float], tuple[float, float]]  #: data (x, y) → pixel (row, col) of one panel
 
 
 @dataclass
@@ -210,8 +214,8 @@ class RenderedMap:
             ax.imshow(img, origin="lower", cmap="viridis", aspect="auto", vmin=0.5, vmax=4.0)
             top = np.array([np.max(np.flatnonzero(ok[s, 0, a]), initial=-1) for a in ys], float)
             ax.step(top + 0.5, ys, where="mid", color="r", lw=2)
-            ax.set_xticks(xs, fm.N_C, fontsize=6)
-            ax.set_yticks(ys, fm.N_P, fontsize=6)
+            ax.set_xticks(xs, [str(n) for n in fm.N_C], fontsize=6)  # labels as matplotlib would print them
+            ax.set_yticks(ys, [str(n) for n in fm.N_P], fontsize=6)
             ax.set_xlabel("N_C", fontsize=7)
             ax.set_ylabel("N_P", fontsize=7)
             ax.set_title(f"{fm.structures[s]}", fontsize=8)
@@ -222,7 +226,13 @@ class RenderedMap:
         def index(v: float, grid: tuple[int, ...]) -> float:
             return float(np.interp(np.log(max(v, 1e-9)), np.log(grid), np.arange(len(grid))))
 
-        to_pixel = [lambda npv, ncv, f=f: f(index(ncv, fm.N_C), index(npv, fm.N_P)) for f in px]
+        def panel(f: _ToPixel) -> _ToPixel:
+            def to_px(npv: float, ncv: float) -> tuple[float, float]:
+                return f(index(ncv, fm.N_C), index(npv, fm.N_P))
+
+            return to_px
+
+        to_pixel = [panel(f) for f in px]
 
         def lookup(N_P: float, N_C: float) -> str:
             a = int(np.argmin(np.abs(np.log(fm.N_P) - np.log(N_P))))
@@ -236,12 +246,12 @@ class RenderedMap:
         return cls(rgb, to_pixel, fm, lookup)
 
 
-def _render(fig: Figure, axes: list) -> tuple[np.ndarray, list[Callable[[float, float], tuple[float, float]]]]:
+def _render(fig: Figure, axes: list) -> tuple[np.ndarray, list[_ToPixel]]:
     canvas = FigureCanvasAgg(fig)
     canvas.draw()
     rgb = np.asarray(canvas.buffer_rgba())[..., :3].copy()
     h = rgb.shape[0]
-    px = []
+    px: list[_ToPixel] = []
     for ax in axes:
         trans = ax.transData.frozen()
 

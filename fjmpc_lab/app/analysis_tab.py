@@ -127,6 +127,7 @@ class AnalysisTab:
             self._val_img.image = m.marked([(joint.K, gains.gamma_rf)])
             self._shown["validity"] = shown
         note = " (gravity ignored in the map)" if joint.mgl else ""
+        assert m.lookup is not None  # both renderers of live.render set it
         self._val_md.content = (
             f"● K = {joint.K:g} N·m/rad, γ_rf = {gains.gamma_rf:g}, ω_n = {gains.omega_n:g} rad/s: "
             f"{m.lookup(joint.K, gains.gamma_rf)}{note}"
@@ -141,6 +142,7 @@ class AnalysisTab:
         if self._shown.get("feasibility") != shown:
             self._feas_img.image = m.marked([(gains.N_P, gains.N_C)] * len(m.to_pixel))
             self._shown["feasibility"] = shown
+        assert m.lookup is not None  # both renderers of live.render set it
         self._feas_md.content = f"● {m.lookup(gains.N_P, gains.N_C)}"
 
 

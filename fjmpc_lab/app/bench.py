@@ -3,7 +3,7 @@
 Each session is a full lab (GUI, scene, plots, eigen view, Analysis tab) created by a raw
 websocket client in a separate process that receives, but does not render, everything a
 browser would (``fjmpc_lab.app.rawclient``). All sessions run MPC-fast with N_P = 50,
-N_C = 5 at 1 kHz, pacing at 1×; plots stream at 25 Hz and the scene at 40 Hz as in the lab.
+N_C = 5 at 1 kHz, pacing at 1×; plots stream at 24 Hz and the scene at 36 Hz as in the lab.
 
 Real-time factor of a session = simulated time advanced / wall time, over the measured
 window (1.0 = holds real time; the pacing never runs ahead, so it cannot exceed 1).

@@ -1,7 +1,7 @@
 """One browser tab's lab: its session, control panel, scene, plots and analysis.
 
 ``ClientLab.tick`` is called by the scheduler thread after the session's steps: it sends
-UI frames at ``FRAME_HZ`` (30 Hz): scene poses every frame, plots on 5 of 6 (25 Hz),
+UI frames at ``FRAME_HZ`` (36 Hz): scene poses every frame, plots on 2 of 3 (24 Hz),
 the status line on 1 of 6,
 (never per 1 ms step), raises the safety-stop notification, and hands parameter changes
 to the analysis worker (eigenvalues, Analysis tab), throttled and off the loop.
@@ -23,8 +23,8 @@ from fjmpc_lab.app.plots import LivePlots
 from fjmpc_lab.app.scene import JointScene, pendulum_angle
 from fjmpc_lab.app.session import COL, LabSession
 
-FRAME_HZ = 30.0  # UI frames per second: scene poses every frame
-PLOT_SKIP = 6  # plots skip every 6th frame: 25 Hz
+FRAME_HZ = 36.0  # UI frames per second: scene poses every frame (margin above 30 Hz)
+PLOT_SKIP = 3  # plots skip every 3rd frame: 24 Hz
 STATUS_EVERY = 6  # status line every 6th frame: 5 Hz
 ANALYSIS_HZ = 5.0  # at most this many eigen/analysis refreshes per second while sliders move
 
@@ -127,7 +127,7 @@ class ClientLab:
             self._stop_notified = False
         if self._due("frame", FRAME_HZ, now):
             f = self._frame = self._frame + 1
-            plot = f % PLOT_SKIP != PLOT_SKIP - 1  # 5 of 6 frames: 25 Hz
+            plot = f % PLOT_SKIP != PLOT_SKIP - 1  # 2 of 3 frames: 24 Hz
             with self.client.atomic():  # one wake-up of the server's event loop per frame
                 self._update_scene()
                 if plot:

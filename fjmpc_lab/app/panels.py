@@ -115,7 +115,8 @@ class ControlPanel:
 
     # ---- applying ------------------------------------------------------------------------
 
-    def _apply(self, name: str, raw: Any) -> None:
+    def _apply(self, name: str, raw: Any, *, from_input: bool = True) -> None:
+        before = self._shown_values()
         try:
             self.session.set_value(name, raw)
         except FjmpcLabError as exc:
@@ -125,9 +126,15 @@ class ControlPanel:
             self.refuse(f"{name}: {type(exc).__name__}: {exc}")
             self.refresh((name,))
         else:
-            if name in ("controller", "reference", "paused"):  # these change other inputs
-                self.refresh()
+            # show only what the change changed elsewhere (a controller's gains, a reference's
+            # amplitude): rewriting an untouched input could clobber a value still in flight
+            after = self._shown_values()
+            skip = name if from_input else None  # the input that sent it already shows it
+            self.refresh(tuple(n for n in after if n != skip and after[n] != before[n]))
         self.on_change()
+
+    def _shown_values(self) -> dict[str, Any]:
+        return {n: self.session.value(n) for n in self.inputs}
 
     def refuse(self, message: str) -> None:
         """Tell this client a value was refused (the session carries on unchanged)."""
@@ -152,17 +159,16 @@ class ControlPanel:
         self.on_change()
 
     def refresh(self, names: tuple[str, ...] | None = None) -> None:
-        """Show the session's values (after a switch, a preset, a load or a refusal)."""
+        """Show the session's values of ``names`` (all if None), and which gains are in use."""
         s = self.session
         uses = USES[s.controller_name]
         for name, h in self.inputs.items():
-            if names is not None and name not in names:
-                continue
-            v = s.value(name)
-            if CONTROLS[name].kind == "weights":
-                v = format_weights(v)
-            if h.value != v:
-                h.value = v
+            if names is None or name in names:
+                v = s.value(name)
+                if CONTROLS[name].kind == "weights":
+                    v = format_weights(v)
+                if h.value != v:
+                    h.value = v
             gain = name in USES["mpc-slow"] or name in USES["sp"]
             disabled = gain and name not in uses
             if h.disabled != disabled:
@@ -175,7 +181,7 @@ class ControlPanel:
 
     def _on_pause(self, _event: Any) -> None:
         with self._lock:
-            self._apply("paused", not self.session.paused)
+            self._apply("paused", not self.session.paused, from_input=False)
 
     def _on_preset(self, _event: Any) -> None:
         key = _PRESETS.get(self.preset.value)

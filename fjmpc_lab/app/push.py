@@ -2,7 +2,7 @@
 
 Assigning ``handle.prop = value`` in viser 1.1 casts the value through its type hints
 (≈200 µs for a uPlot data tuple) and sends one message per property. The lab streams
-plots at 25 Hz and scene poses at 30 Hz for up to 30 sessions in one process, so here the
+plots at 24 Hz and scene poses at 36 Hz for up to 30 sessions in one process, so here the
 props are stored and queued as one update message directly. If the handle internals
 differ (another viser version) it falls back to plain assignment, which is always right.
 """

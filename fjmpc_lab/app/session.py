@@ -167,9 +167,9 @@ class LabSession:
 
     def _commit(self, joint: JointParams, gains_by: dict[str, Gains], ctrl: str) -> None:
         controller = self._build(joint, gains_by[ctrl], ctrl)  # the slow part, outside self.lock
-        with self.lock:
-            self.joint, self.gains_by_controller, self.controller_name = joint, gains_by, ctrl
+        with self.lock:  # the loop reads under the lock; the controller first for lock-free readers
             self.runner.set_controller(controller)
+            self.joint, self.gains_by_controller, self.controller_name = joint, gains_by, ctrl
             self.version += 1
 
     # ---- JSON ----------------------------------------------------------------------------
