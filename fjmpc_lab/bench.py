@@ -110,6 +110,17 @@ def qp_times(max_qps: int = 4000) -> dict[str, Any]:
     return results
 
 
+def fig5_map() -> dict[str, Any]:
+    """Wall time of the Fig. 5 SP validity map: 40 × 40 (K, γ_rf) × 3 ω_n, 5 s each at 1 kHz."""
+    from fjmpc_lab.analysis.validity import GAMMA_GRID, K_GRID, OMEGA_GRID, validity_map
+
+    t0 = time.perf_counter()
+    validity_map()
+    wall = time.perf_counter() - t0
+    points = len(K_GRID) * len(GAMMA_GRID) * len(OMEGA_GRID)
+    return {"points": points, "wall_s": wall, "steps_per_s": points * 5000 / wall}
+
+
 def all_controllers(reference: str = "chirp") -> list[dict[str, Any]]:
     """``loop_speed`` of every controller's preset on ``reference`` (one run each)."""
     return [loop_speed(name, reference, repeats=1) for name in CONTROLLERS]

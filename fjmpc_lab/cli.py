@@ -204,6 +204,11 @@ def cmd_bench(a: argparse.Namespace) -> int:
     others = bench.all_controllers("chirp")
     qp = bench.qp_times()
     print(bench.format_report(loop, qp, others))
+    f5 = bench.fig5_map()
+    print(
+        f"\nFig. 5 SP validity map: {f5['points']} grid points x 5 s at 1 kHz in one batch: "
+        f"{f5['wall_s']:.2f} s ({f5['steps_per_s'] / 1e6:.1f} M joint-steps/s)"
+    )
     if a.sessions:
         from fjmpc_lab.app.bench import bench_sessions
 
