@@ -15,7 +15,7 @@ import time
 import pytest
 
 from fjmpc_lab.app.rawclient import RawClient
-from fjmpc_lab.app.server import LabServer, serve
+from fjmpc_lab.app.server import LabServer
 
 pytestmark = [
     pytest.mark.browser,
@@ -56,13 +56,6 @@ def browser():
         b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
         yield b
         b.close()
-
-
-@pytest.fixture(scope="module")
-def lab_server():
-    server = serve(port=0, block=False)
-    yield server
-    server.stop()
 
 
 def _wait(cond, timeout: float = 15.0) -> None:

@@ -7,16 +7,9 @@ import time
 import pytest
 
 from fjmpc_lab.app.rawclient import RawClient
-from fjmpc_lab.app.server import LabServer, ShareRefused, serve
+from fjmpc_lab.app.server import LabServer, ShareRefused
 
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
-
-
-@pytest.fixture(scope="module")
-def lab_server():
-    server = serve(port=0, block=False)
-    yield server
-    server.stop()
 
 
 def _wait(cond, timeout: float = 10.0) -> None:
