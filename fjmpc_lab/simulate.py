@@ -8,8 +8,6 @@ state x_k, the command computed from it and the torque the drive then holds over
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 
 from fjmpc_lab.controllers import Controller, make_controller
@@ -19,20 +17,13 @@ from fjmpc_lab.params import PRESETS, Gains, JointParams, Spec, check_number
 from fjmpc_lab.plant import Plant
 from fjmpc_lab.references import Reference, make_reference
 from fjmpc_lab.safety import SafetyEnvelope, SafetyStop
-from fjmpc_lab.trajectory import LOG_COLUMNS, Trajectory
+from fjmpc_lab.schema import LOG_COLUMNS, Block
+from fjmpc_lab.trajectory import Trajectory
 
 MAX_STEPS = 10_000_000  # one run: 10⁷ steps (about 2.8 h at 1 kHz)
 _DURATION = Spec("float", 0.0, 3600.0, "s", "Duration", lo_open=True)
 
-
-class Block(NamedTuple):
-    """Logged arrays of consecutive steps: time [s], reference (n, 3), τ_ext [N·m], log."""
-
-    t: np.ndarray
-    r: np.ndarray
-    tau_ext: np.ndarray
-    log: np.ndarray  # columns LOG_COLUMNS
-    stop: SafetyStop | None
+__all__ = ["MAX_STEPS", "Block", "Runner", "simulate"]
 
 
 class Runner:
@@ -99,7 +90,7 @@ class Runner:
             tm = cmd if -tau_max <= cmd <= tau_max else (tau_max if cmd > 0 else -tau_max)
             if cmd != cmd:  # NaN command: the drive outputs nothing
                 tm = 0.0
-            append((*x, *out, tm))
+            append((*x, *out, tm))  # the columns of schema.LOG
             x = step(x, tm, ext[i])
             i += 1
             q, dq, th, _ = x

@@ -5,43 +5,47 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, overload
 
 import numpy as np
 
 from fjmpc_lab.controllers.base import STATUS_FALLBACK
 from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.safety import SafetyStop
+from fjmpc_lab.schema import CSV, CSV_COLUMNS, LOG_COLUMNS, Block, csv_columns
 
 if TYPE_CHECKING:
     from fjmpc_lab.controllers import Controller
     from fjmpc_lab.references import Reference
-    from fjmpc_lab.simulate import Block
 
-#: columns of ``Block.log``: state, controller output, applied torque
-LOG_COLUMNS = (
-    "q",
-    "dq",
-    "theta",
-    "dtheta",
-    "tau_m_cmd",
-    "tau_m_slow",
-    "tau_m_fast",
-    "qp_solve_s",
-    "qp_status",
-    "tau_m",
-)
+__all__ = ["CSV_COLUMNS", "LOG_COLUMNS", "Trajectory", "compute_metrics"]
 
-#: columns of the CSV export, in order (SI units)
-CSV_COLUMNS = (
-    "t", "q_d", "dq_d", "q", "dq", "theta", "dtheta", "tau", "tau_m_cmd", "tau_m",
-    "tau_m_slow", "tau_m_fast", "qp_solve_s", "qp_status", "tau_ext",
-)  # fmt: skip
+
+class _Column:
+    """A column of ``Trajectory.columns`` read as an attribute (``tr.q``), typed np.ndarray."""
+
+    def __init__(self, doc: str) -> None:
+        self.__doc__ = doc
+        self.name = ""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    @overload
+    def __get__(self, obj: None, owner: type) -> _Column: ...
+    @overload
+    def __get__(self, obj: Trajectory, owner: type) -> np.ndarray: ...
+    def __get__(self, obj: Trajectory | None, owner: type) -> np.ndarray | _Column:
+        return self if obj is None else obj.columns[self.name]
+
+
+_DOC = {c.name: f"{c.description} [{c.unit}], one entry per step" if c.unit else c.description for c in CSV}
 
 
 @dataclass
 class Trajectory:
-    """Arrays of one run, one entry per control step (see ``CSV_COLUMNS`` for their names)."""
+    """Arrays of one run, one entry per control step: ``columns`` by name (``CSV_COLUMNS``),
+    each also an attribute (``tr.q``, ``tr.tau_m_cmd``; units in ``fjmpc_lab.schema``)."""
 
     columns: dict[str, np.ndarray]
     controller: str
@@ -52,27 +56,28 @@ class Trajectory:
     stop: SafetyStop | None = None
     _metrics: dict[str, float] | None = field(default=None, repr=False)
 
+    t = _Column(_DOC["t"])
+    q_d = _Column(_DOC["q_d"])
+    dq_d = _Column(_DOC["dq_d"])
+    q = _Column(_DOC["q"])
+    dq = _Column(_DOC["dq"])
+    theta = _Column(_DOC["theta"])
+    dtheta = _Column(_DOC["dtheta"])
+    tau = _Column(_DOC["tau"])
+    tau_m_cmd = _Column(_DOC["tau_m_cmd"])
+    tau_m = _Column(_DOC["tau_m"])
+    tau_m_slow = _Column(_DOC["tau_m_slow"])
+    tau_m_fast = _Column(_DOC["tau_m_fast"])
+    qp_solve_s = _Column(_DOC["qp_solve_s"])
+    qp_status = _Column(_DOC["qp_status"])
+    tau_ext = _Column(_DOC["tau_ext"])
+
     @classmethod
     def from_block(cls, block: Block, controller: Controller, reference: Reference) -> Trajectory:
-        log = {name: block.log[:, i] for i, name in enumerate(LOG_COLUMNS)}
-        K = controller.joint.K
-        cols = {
-            "t": block.t,
-            "q_d": block.r[:, 0],
-            "dq_d": block.r[:, 1],
-            **{k: log[k] for k in ("q", "dq", "theta", "dtheta")},
-            "tau": K * (log["theta"] - log["q"]),
-            **{k: log[k] for k in ("tau_m_cmd", "tau_m", "tau_m_slow", "tau_m_fast", "qp_solve_s", "qp_status")},
-            "tau_ext": block.tau_ext,
-        }
+        """The trajectory of a finished run's ``block`` (τ from the controller's joint stiffness)."""
+        cols = csv_columns(block, controller.joint.K)
         name = type(reference).__name__.lower()
         return cls(cols, controller.name, name, controller.joint, controller.gains, reference.final, block.stop)
-
-    def __getattr__(self, name: str) -> np.ndarray:
-        cols = self.__dict__.get("columns", {})
-        if name in cols:
-            return cols[name]
-        raise AttributeError(name)
 
     def __len__(self) -> int:
         return len(self.columns["t"])

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import fjmpc_lab
-from fjmpc_lab import PRESETS, JointParams, PendulumImpact, Runner, SafetyEnvelope, make_controller, simulate
+from fjmpc_lab import PRESETS, JointParams, PendulumImpact, Runner, SafetyEnvelope, make_controller, schema, simulate
 from fjmpc_lab.controllers import Controller, ControlOutput
 from fjmpc_lab.references import Chirp, Septic, Step
-from fjmpc_lab.trajectory import CSV_COLUMNS
+from fjmpc_lab.trajectory import CSV_COLUMNS, Trajectory
 
 
 @pytest.mark.parametrize("name", ["sp", "mpc-fast", "mpc-full"])
@@ -19,10 +19,10 @@ def test_blocks_of_any_size_give_the_same_run(name):
     whole = simulate(name, "septic", duration=0.6, disturbance=PendulumImpact(t_impact=0.2))
     for size in (1, 7, 33):
         runner = Runner(make_controller(name), Septic(), disturbance=PendulumImpact(t_impact=0.2))
-        logs = [runner.advance(size).log for _ in range(600 // size)]
-        logs.append(runner.advance(600 - size * (600 // size)).log)
+        states = [runner.advance(size).x for _ in range(600 // size)]
+        states.append(runner.advance(600 - size * (600 // size)).x)
         np.testing.assert_array_equal(
-            np.vstack(logs)[:, :4], np.column_stack([whole.q, whole.dq, whole.theta, whole.dtheta])
+            np.vstack(states), np.column_stack([whole.q, whole.dq, whole.theta, whole.dtheta])
         )
 
 
@@ -34,7 +34,7 @@ def test_a_parameter_change_applies_at_the_next_step_and_keeps_the_state():
     joint = dataclasses.replace(JointParams(), K=800.0)
     runner.set_controller(make_controller("mpc-fast", joint, PRESETS["mpc-fast"]))
     block = runner.advance(10)
-    assert block.log[0, :4].tolist() == list(x_before)
+    assert block.x[0].tolist() == list(x_before)
     assert block.t[0] == pytest.approx(k_before * 1e-3)
     assert runner.plant.params.K == 800.0
 
@@ -84,6 +84,25 @@ def test_csv_round_trip(tmp_path):
     data = np.genfromtxt(path, delimiter=",", names=True)
     assert data.dtype.names == CSV_COLUMNS
     np.testing.assert_allclose(data["tau_m_fast"], tr.tau_m_fast, rtol=1e-9, atol=1e-12)
+
+
+def test_the_log_is_the_state_the_controller_output_and_the_applied_torque():
+    """Block.log's columns (schema.LOG) are laid out as Runner appends them: x, ControlOutput, τ_m."""
+    assert schema.LOG_COLUMNS[:4] == ("q", "dq", "theta", "dtheta")
+    assert len(schema.OUTPUT) == len(ControlOutput._fields) and schema.LOG_COLUMNS[-1] == "tau_m"
+    block = Runner(make_controller("mpc-fast"), Step()).advance(300)
+    tr = simulate("mpc-fast", Step(), duration=0.3)
+    for name in set(schema.LOG_COLUMNS) - {"qp_solve_s"}:  # a wall time differs from run to run
+        np.testing.assert_array_equal(block.column(name), getattr(tr, name))
+
+
+def test_every_csv_column_is_a_typed_attribute():
+    """Trajectory has one attribute per CSV column (no __getattr__), each the array of ``columns``."""
+    tr = simulate("sp", "septic", duration=0.1)
+    assert not hasattr(Trajectory, "__getattr__") and list(tr.columns) == list(CSV_COLUMNS)
+    for name in CSV_COLUMNS:
+        assert getattr(tr, name) is tr.columns[name] and inspect.getdoc(vars(Trajectory)[name])
+    assert set(schema.UNITS) == set(CSV_COLUMNS) and schema.UNITS["tau"] == "N·m"
 
 
 def test_public_functions_are_documented():
