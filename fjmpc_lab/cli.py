@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -52,7 +53,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors and exit status 2."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(2, f"fjmpc-lab: error: {message} (see fjmpc-lab {self.prog.split()[-1]} --help)\n")
+        self.exit(2, f"fjmpc-lab: error: {message} (see {self.prog} --help)\n")
 
 
 def _parse_sets(items: list[str]) -> dict[str, Any]:
@@ -110,16 +111,30 @@ def _disturbance(name: str | None, sets: dict[str, Any]) -> PendulumImpact | Non
 
 
 def _check_out(path: str | None, is_dir: bool = False) -> Path | None:
+    """The output path, checked writable *before* anything runs (ParameterError if not)."""
     if path is None:
         return None
+    if not path.strip():
+        raise ParameterError("--out", "a directory" if is_dir else "a file path", path)
     p = Path(path)
-    parent = p if is_dir else p.parent
-    if is_dir:
-        if p.exists() and not p.is_dir():
-            raise ParameterError("--out", "a directory", path)
-        return p
-    if not parent.is_dir():
-        raise ParameterError("--out", "a file path in an existing directory", path)
+    try:
+        if is_dir:
+            if p.exists() and not p.is_dir():
+                raise ParameterError("--out", "a directory (this is a file)", path)
+            p.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=p):
+                pass
+            return p
+        if p.is_dir():
+            raise ParameterError("--out", "a file path (this is a directory)", path)
+        existed = p.exists()
+        with open(p, "ab"):
+            pass
+        if not existed:
+            p.unlink()
+    except OSError as exc:
+        raise ParameterError("--out", "a writable " + ("directory" if is_dir else "file path"),
+                             f"{path}: {exc.strerror}") from None  # fmt: skip
     return p
 
 
@@ -285,6 +300,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args))
     except FjmpcLabError as e:
         print(f"fjmpc-lab: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # e.g. the disk filled up while writing the output
+        print(f"fjmpc-lab: error: cannot write {e.filename or 'the output'}: {e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -203,9 +203,10 @@ def test_reproduce_writes_png_and_csv(tmp_path) -> None:  # noqa: ANN001
 def test_live_map_marks_the_point() -> None:
     """The rendered validity map paints a marker where the session's (K, γ_rf) is."""
     from fjmpc_lab.analysis import live
+    from fjmpc_lab.app.maps import render
 
     vm = validity.validity_map(live.LIVE_K[::4], live.LIVE_GAMMA[::4], (15.0,), duration=0.5)
-    m = live.render(vm)
+    m = render(vm)
     a, b = m.marked([(362.0, 2.0)]), m.marked([(2000.0, 6.0)])
     assert a.shape == m.rgb.shape and not np.array_equal(a, b)
     r, c = (int(round(v)) for v in m.to_pixel[0](362.0, 2.0))

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -38,22 +37,24 @@ def _wait(pred, timeout: float = 20.0) -> bool:  # noqa: ANN001
     return False
 
 
-def test_analysis_tab_marks_and_follows_the_session(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_analysis_tab_marks_and_follows_the_session() -> None:
     """The tab shows both maps, re-marks on update and queues a new map when ω_n changes."""
     from fjmpc_lab.app.analysis_tab import AnalysisTab
+    from fjmpc_lab.app.maps import AnalysisMaps
     from fjmpc_lab.app.rawclient import RawClient
+    from fjmpc_lab.app.workers import Workers
 
-    monkeypatch.setattr(live, "compute_data", _fast_maps)
-    pools = {"validity": ThreadPoolExecutor(max_workers=1), "feasibility": ThreadPoolExecutor(max_workers=1)}
-    monkeypatch.setattr(live, "_pools", dict(pools))
-    monkeypatch.setattr(live, "_cache", {})
+    maps = AnalysisMaps(_fast_maps, processes=False)
+    workers = Workers(1)
+    box = workers.mailbox()
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     tabs: list = []
 
     @server.on_client_connect
     def _(client) -> None:  # noqa: ANN001
         with client.gui.add_tab_group().add_tab("Analysis"):
-            tabs.append(AnalysisTab(client))
+            tabs.append(AnalysisTab(client, maps, request=lambda: box.put("refresh", tabs[0].refresh)))
+        tabs[0].refresh()
 
     rc = RawClient(server.get_port())
     try:
@@ -66,12 +67,16 @@ def test_analysis_tab_marks_and_follows_the_session(monkeypatch: pytest.MonkeyPa
         tab.update(JointParams(K=2000.0), PRESETS["sp"])
         assert _wait(lambda: "K = 2000" in tab._val_md.content)
         assert not np.array_equal(before, np.array(tab._val_img.image))
-        assert "separated" in tab._sep_md.content
+        from fjmpc_lab.analysis.eigen import sp_separation
+
+        sep = sp_separation(JointParams(K=2000.0), PRESETS["sp"])  # the verdict shown is the analysis' own
+        assert ("✅ time scales separated" in tab._sep_md.content) is bool(sep.separated)
         tab.update(JointParams(K=2000.0), dataclasses.replace(PRESETS["sp"], omega_n=8.0))
         assert _wait(lambda: "ω_n = 8 rad/s:" in tab._val_md.content)
         tab.close()
+        assert maps.waiting() == 0  # a closed tab leaves no waiter behind
     finally:
         rc.close()
         server.stop()
-        for pool in pools.values():
-            pool.shutdown(wait=True)
+        workers.stop()
+        maps.stop()

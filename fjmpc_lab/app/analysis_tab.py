@@ -3,103 +3,98 @@
 Built by the lab inside its "Analysis" tab container::
 
     with tab_group.add_tab("Analysis"):
-        analysis = AnalysisTab(client)
+        analysis = AnalysisTab(client, maps, request=lambda: mailbox.put("analysis", analysis.refresh))
     ...
-    analysis.update(joint, gains)   # on every parameter change (cheap)
+    analysis.update(joint, gains)   # on every parameter change (cheap: asks for a refresh)
 
-Maps are computed once per key in a worker process (``fjmpc_lab.analysis.live``) and
-cached for every client; ``update`` only re-marks (a few pixels into a copy of the rendered
-image) unless ω_n, ζ, ζ_f or the joint's inertias/limit changed (validity) or the solver
-changed (feasibility), in which case the new map is queued and shown when ready.
+The tab owns no thread: ``refresh`` runs as a job of the tab's work queue. Maps come from
+the server's ``AnalysisMaps`` (computed once per key in a worker process, cached for every
+client); a refresh only re-marks unless ω_n, ζ, ζ_f or the joint's inertias/limit changed
+(validity) or the solver changed (feasibility), in which case the new map is queued and
+the tab asks for another refresh when it is ready.
 """
 
 from __future__ import annotations
 
 import threading
-import time
+from collections.abc import Callable
 
 import numpy as np
 import viser
 
 from fjmpc_lab.analysis import live
 from fjmpc_lab.analysis.eigen import sp_separation
+from fjmpc_lab.app.maps import AnalysisMaps
 from fjmpc_lab.params import PRESETS, Gains, JointParams
 
 
-def _placeholder(text: str, shape: tuple[int, int] = (120, 460)) -> np.ndarray:
+def _placeholder(shape: tuple[int, int] = (120, 460)) -> np.ndarray:
     img = np.full(shape + (3,), 245, np.uint8)
     img[:2], img[-2:], img[:, :2], img[:, -2:] = 200, 200, 200, 200
-    del text  # the caption (markdown) says what is coming
     return img
 
 
 class AnalysisTab:
-    """SP validity (Fig. 5) and feasibility (Fig. 4) maps with the session's point marked."""
+    """SP validity (Fig. 5) and feasibility (Fig. 4) maps with the session's point marked.
 
-    def __init__(self, client: viser.ClientHandle) -> None:
+    Args:
+        client: the tab; the widgets go into the current GUI container.
+        maps: the server's map cache and workers.
+        request: asks for ``refresh`` to run soon, off the event loop (coalesced).
+    """
+
+    def __init__(self, client: viser.ClientHandle, maps: AnalysisMaps, request: Callable[[], None]) -> None:
         gui = client.gui
-        self._client = client
+        self._owner = client.client_id
+        self._maps = maps
+        self._request = request
         self._lock = threading.Lock()
-        self._wake = threading.Event()
         self._closed = False
         self._joint = JointParams()
         self._gains = PRESETS["sp"]
         self._shown: dict[str, object] = {}  # what each image shows now (skip identical re-sends)
         with gui.add_folder("SP validity (paper Fig. 5)"):
             self._val_md = gui.add_markdown("Computing the validity map …")
-            self._val_img = gui.add_image(_placeholder("validity"), format="png")
+            self._val_img = gui.add_image(_placeholder(), format="png")
             self._sep_md = gui.add_markdown("")
         with gui.add_folder("Real-time feasibility (paper Fig. 4)"):
             self._feas_md = gui.add_markdown("Measuring QP solve times (a few seconds, in the background) …")
-            self._feas_img = gui.add_image(_placeholder("feasibility", (110, 900)), format="png")
+            self._feas_img = gui.add_image(_placeholder((110, 900)), format="png")
             self._remeasure = gui.add_button("Re-measure solve times", hint="time the QP again on this machine")
+        self._remeasure.on_click(self._on_remeasure)
 
-        @self._remeasure.on_click
-        def _(_event: object) -> None:
-            with self._lock:
-                joint, gains = self._joint, self._gains
-            live.forget(live.feasibility_key(joint, gains))
-            self._shown.pop("feasibility", None)
-            self._feas_md.content = "Measuring QP solve times …"
-            self._wake.set()
-
-        self._thread = threading.Thread(target=self._run, name="analysis-tab", daemon=True)
-        self._thread.start()
-        self._wake.set()
+    async def _on_remeasure(self, _event: object) -> None:
+        with self._lock:
+            joint, gains = self._joint, self._gains
+        self._maps.forget(live.feasibility_key(joint, gains))
+        self._shown.pop("feasibility", None)
+        self._feas_md.content = "Measuring QP solve times …"
+        self._request()
 
     def close(self) -> None:
-        """Stop updating (the client is gone)."""
+        """Stop updating (the client is gone) and drop this tab's map waiters."""
         self._closed = True
-        self._wake.set()
+        self._maps.release(self._owner)
 
     def update(self, joint: JointParams, gains: Gains) -> None:
-        """Re-mark both maps for ``joint`` and ``gains`` (returns at once; the tab's own
-        thread redraws at most every ``MIN_INTERVAL`` s, newest parameters first)."""
+        """Show ``joint`` and ``gains`` from the next ``refresh`` on (returns at once)."""
         with self._lock:
             self._joint, self._gains = joint, gains
-        self._wake.set()
+        self._request()
 
-    MIN_INTERVAL = 0.05  #: [s] between two redraws of the tab
+    def _map_ready(self) -> None:
+        if not self._closed:
+            self._request()
 
-    def _run(self) -> None:
-        while True:
-            self._wake.wait()
-            self._wake.clear()
-            if self._closed:
-                return
-            with self._lock:
-                joint, gains = self._joint, self._gains
-            try:
-                self._update_separation(joint, gains)
-                self._update_validity(joint, gains)
-                self._update_feasibility(joint, gains)
-            except Exception:  # the client went away under us
-                self._closed = True
-                return
-            time.sleep(self.MIN_INTERVAL)
-
-    def _refresh(self) -> None:
-        self._wake.set()
+    def refresh(self) -> None:
+        """Redraw the separation text and both maps for the newest parameters."""
+        if self._closed:
+            return
+        with self._lock:
+            joint, gains = self._joint, self._gains
+        self._update_separation(joint, gains)
+        self._update_validity(joint, gains)
+        self._update_feasibility(joint, gains)
 
     def _update_separation(self, joint: JointParams, gains: Gains) -> None:
         sep = sp_separation(joint, gains)
@@ -117,7 +112,7 @@ class AnalysisTab:
 
     def _update_validity(self, joint: JointParams, gains: Gains) -> None:
         key = live.validity_key(joint, gains)
-        m = live.get_map(key, joint, gains, done=self._refresh)
+        m = self._maps.get_map(key, joint, gains, owner=self._owner, done=self._map_ready)
         if m is None:
             self._val_md.content = f"Computing the validity map for ω_n = {gains.omega_n:g} rad/s …"
             self._shown.pop("validity", None)
@@ -135,7 +130,7 @@ class AnalysisTab:
 
     def _update_feasibility(self, joint: JointParams, gains: Gains) -> None:
         key = live.feasibility_key(joint, gains)
-        m = live.get_map(key, joint, gains, done=self._refresh)
+        m = self._maps.get_map(key, joint, gains, owner=self._owner, done=self._map_ready)
         if m is None:
             return
         shown = (key, m.to_pixel[0](gains.N_P, gains.N_C))

@@ -15,7 +15,7 @@ import numpy as np
 import viser
 import viser.uplot as U
 
-from fjmpc_lab.app.push import push
+from fjmpc_lab.app.viser_adapter import push
 from fjmpc_lab.params import Gains, JointParams
 
 SP_USERS = ("sp", "mpc-slow", "mpc-fast")

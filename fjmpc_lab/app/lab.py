@@ -4,24 +4,29 @@
 UI frames at ``FRAME_HZ`` (36 Hz): scene poses every frame, plots on 2 of 3 (24 Hz),
 the status line on 1 of 6,
 (never per 1 ms step), raises the safety-stop notification, and hands parameter changes
-to the analysis worker (eigenvalues, Analysis tab), throttled and off the loop.
+to the tab's work queue (eigenvalues, Analysis tab), throttled and off the loop.
+
+Building a lab takes a while (hundreds of GUI elements); ``cancelled`` is polled between
+its parts so a tab closed meanwhile stops the build (``BuildCancelled``) and leaves
+nothing behind.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
 import logging
-import threading
 import time
-from typing import Any
+from collections.abc import Callable
 
 import viser
 
+from fjmpc_lab.app.analysis_tab import AnalysisTab
 from fjmpc_lab.app.eigen_view import EigenView
+from fjmpc_lab.app.maps import AnalysisMaps
 from fjmpc_lab.app.panels import ControlPanel
 from fjmpc_lab.app.plots import LivePlots
 from fjmpc_lab.app.scene import JointScene, pendulum_angle
 from fjmpc_lab.app.session import COL, LabSession
+from fjmpc_lab.app.workers import Mailbox
 
 FRAME_HZ = 36.0  # UI frames per second: scene poses every frame (margin above 30 Hz)
 PLOT_SKIP = 3  # plots skip every 3rd frame: 24 Hz
@@ -31,31 +36,36 @@ ANALYSIS_HZ = 5.0  # at most this many eigen/analysis refreshes per second while
 log = logging.getLogger("fjmpc_lab.app")
 
 
+class BuildCancelled(Exception):
+    """The tab closed while its lab was being built."""
+
+
 class ClientLab:
     """The lab of one client (browser tab).
 
-    Parameters
-    ----------
-    client : viser.ClientHandle
-        The tab; everything here lives in its own ``client.gui`` / ``client.scene``.
-    analysis_pool : Executor
-        Where eigenvalue and Analysis-tab refreshes run (not the loop thread).
-    phase : float
-        Offset of this lab's UI updates in [0, 1) of a period, to spread the work of many
-        sessions over time.
+    Args:
+        client: the tab; everything here lives in its own ``client.gui`` / ``client.scene``.
+        maps: the server's analysis maps (cache and worker processes).
+        mailbox: the tab's work queue (parameter changes, buttons, analysis refreshes).
+        phase: offset of this lab's UI updates in [0, 1) of a period, to spread the work
+            of many sessions over time.
+        cancelled: polled during the build; True aborts it with ``BuildCancelled``.
     """
 
-    def __init__(self, client: viser.ClientHandle, analysis_pool: concurrent.futures.Executor,
-                 *, phase: float = 0.0) -> None:  # fmt: skip
+    def __init__(self, client: viser.ClientHandle, *, maps: AnalysisMaps, mailbox: Mailbox, phase: float = 0.0,
+                 cancelled: Callable[[], bool] = lambda: False) -> None:  # fmt: skip
+        def checkpoint() -> None:
+            if cancelled():
+                raise BuildCancelled
+
         self.client = client
         self.session = LabSession()
-        self.pool = analysis_pool
+        self.mailbox = mailbox
         self.phase = phase
         self.failed: str | None = None
         self.closed = False  # set on disconnect: no more frames for this tab
         self._stop_notified = False
         self._analysis_version = -1
-        self._analysis_busy = threading.Lock()
         self._next: dict[str, float] = {}
         self._frame = 0
         self._shown_misses = 0
@@ -68,16 +78,11 @@ class ClientLab:
         tabs = gui.add_tab_group()
         with tabs.add_tab("Lab"):
             self.status = gui.add_markdown("starting…")
-            self.panel = ControlPanel(client, self.session, on_change=self._changed)
-        self.analysis: Any = None
+            self.panel = ControlPanel(client, self.session, mailbox, on_change=self._changed)
+        checkpoint()
         with tabs.add_tab("Analysis"):
-            try:
-                from fjmpc_lab.app.analysis_tab import AnalysisTab
-
-                self.analysis = AnalysisTab(client)
-            except Exception as exc:  # missing or broken: the lab runs without it
-                log.warning("Analysis tab unavailable: %s", exc)
-                gui.add_markdown(f"*Analysis tab unavailable: {type(exc).__name__}: {exc}*")
+            self.analysis = AnalysisTab(client, maps, request=self._request_analysis_tab)
+        checkpoint()
         self.plots_panel = gui.add_panel()
         with self.plots_panel.add_tab("Live plots"):
             self.plots = LivePlots(client)
@@ -89,7 +94,17 @@ class ClientLab:
             gui.main_panel.set_width(380)
         except Exception:  # older viser: the control panel floats
             pass
+        checkpoint()
         self.scene = JointScene(client)
+
+    def _request_analysis_tab(self) -> None:
+        self.mailbox.put("analysis-tab", self.analysis.refresh)
+
+    def close(self) -> None:
+        """The tab is gone: no more frames, no queued work, no map waiters."""
+        self.closed = True
+        self.mailbox.close()
+        self.analysis.close()
 
     # ---- called from callbacks -----------------------------------------------------------
 
@@ -176,8 +191,6 @@ class ClientLab:
         )
 
     def _refresh_analysis(self) -> None:
-        if not self._analysis_busy.acquire(blocking=False):
-            return  # one refresh at a time per lab; the next tick picks up newer values
         s = self.session
         with s.lock:
             version = s.version
@@ -185,17 +198,9 @@ class ClientLab:
 
         def job() -> None:
             if self.closed:
-                self._analysis_busy.release()
                 return
-            try:
-                self.eigen.update(*args)
-                if self.analysis is not None:
-                    self.analysis.update(args[1], args[2])
-                self._analysis_version = version
-            except Exception:
-                log.exception("analysis refresh failed")
-                self._analysis_version = version
-            finally:
-                self._analysis_busy.release()
+            self._analysis_version = version  # set first: a failing refresh is not retried every tick
+            self.eigen.update(*args)
+            self.analysis.update(args[1], args[2])
 
-        self.pool.submit(job)
+        self.mailbox.put("analysis", job)

@@ -1,10 +1,12 @@
 """The control panel of one session: folders of labelled inputs bound to a ``LabSession``.
 
-Every input's callback hands the raw client value to ``LabSession.set_value``, which
-validates it (type, finiteness, range, buildable controller) before anything changes. A
-refused value raises a notification in that browser and the input is put back to the
-session's value; the loop keeps running. Values set from code (``client is None``) are
-the panel refreshing itself and are ignored.
+A value a browser sends is checked twice: first raw, before viser casts it, by the
+validator this panel gives the server's message gate for each input (``validators``);
+then as a change of the session (``LabSession.set_value``: buildable controller, N_C ≤
+N_P). Callbacks only queue a job in the tab's ``Mailbox`` (keyed by the input, so a drag
+applies its last value once); the jobs run on the server's workers, one at a time per
+tab. A refused value raises a notification in that browser (at most one per input per
+``NOTICE_S``) and the input is put back to the session's value; the loop keeps running.
 """
 
 from __future__ import annotations
@@ -18,11 +20,19 @@ from typing import Any
 import viser
 
 from fjmpc_lab.app.session import LabSession
-from fjmpc_lab.app.specs import CONTROLS, USES, format_weights
-from fjmpc_lab.errors import FjmpcLabError
+from fjmpc_lab.app.specs import CONTROLS, USES, check_value, format_weights
+from fjmpc_lab.app.workers import Mailbox
+from fjmpc_lab.errors import FjmpcLabError, ParameterError
 
 _PRESETS = {"Table I gains of this controller": "table-i", "Paper defaults (joint + every Table I)": "paper"}
 MAX_UPLOAD = 100_000  # largest parameter file accepted [B]
+NOTICE_S = 1.0  # at most one refusal notice per input per this many seconds [s]
+
+
+def _button_click(raw: Any) -> bool:
+    if raw is not True:
+        raise ParameterError("button", "a click (true)", raw if len(repr(raw)) < 40 else repr(raw)[:37] + "...")
+    return True
 
 
 class ControlPanel:
@@ -36,26 +46,29 @@ class ControlPanel:
         The last refusal messages sent to this client (newest last).
     """
 
-    def __init__(self, client: viser.ClientHandle, session: LabSession, on_change: Callable[[], None]) -> None:
-        self.client, self.session, self.on_change = client, session, on_change
+    def __init__(self, client: viser.ClientHandle, session: LabSession, mailbox: Mailbox,
+                 on_change: Callable[[], None]) -> None:  # fmt: skip
+        self.client, self.session, self.mailbox, self.on_change = client, session, mailbox, on_change
         self.inputs: dict[str, Any] = {}
         self.refused: collections.deque[str] = collections.deque(maxlen=50)
-        self._lock = threading.RLock()
+        self.validators: dict[str, Callable[[Any], Any]] = {}  # uuid -> raw-value check (for the gate)
+        self._names: dict[str, str] = {}  # uuid -> control name
+        self._notice: dict[str, tuple[float, int]] = {}  # input -> (time of last notice, refusals since)
+        self._pause_clicks = 0  # clicks on Pause not yet applied (two clicks cancel out)
+        self._clicks_lock = threading.Lock()
         gui = client.gui
         with gui.add_folder("Run"):
             self._add("controller")
             self._add("reference")
             self._add("amplitude")
-            self.pause = gui.add_button("Pause", hint="pause or resume the loop")
-            self.pause.on_click(self._on_pause)
-            self.reset = gui.add_button("Reset", hint="start over at rest at t = 0")
-            self.reset.on_click(self._guard(lambda _e: session.reset()))
+            self.pause = self._button("Pause", "pause or resume the loop", self._on_pause)
+            self.reset = self._button("Reset", "start over at rest at t = 0", lambda: session.reset())
             self._add("speed")
             self._add("max_speed")
             self._add("safety")
         with gui.add_folder("Pendulum impact (Fig. 9)"):
-            self.release = gui.add_button("Release pendulum", hint="it swings down and strikes the link")
-            self.release.on_click(self._guard(lambda _e: session.release_pendulum()))
+            self.release = self._button("Release pendulum", "it swings down and strikes the link",
+                                        lambda: session.release_pendulum())  # fmt: skip
             self._add("m_p")
             self._add("release_angle")
         with gui.add_folder("Plant (eqs. 1–2)"):
@@ -72,15 +85,18 @@ class ControlPanel:
                 self._add(name)
         with gui.add_folder("Presets"):
             self.preset = gui.add_dropdown("Preset", tuple(_PRESETS), hint="Table I of the paper")
-            self.apply_preset = gui.add_button("Apply preset")
-            self.apply_preset.on_click(self._on_preset)
+            self._names[self.preset._impl.uuid] = "preset"
+            self.validators[self.preset._impl.uuid] = self._choice(tuple(_PRESETS), "preset")
+            self.apply_preset = self._button("Apply preset", "", self._on_preset)
         with gui.add_folder("Data", expand_by_default=False):
-            self.export = gui.add_button("Export run as CSV", hint="the kept history, as `fjmpc-lab run`")
-            self.export.on_click(self._guard(self._on_export))
-            self.save = gui.add_button("Save parameters (JSON)")
-            self.save.on_click(self._guard(self._on_save))
+            self.export = self._button("Export run as CSV", "the kept history, as `fjmpc-lab run`", self._on_export)
+            self.save = self._button("Save parameters (JSON)", "", self._on_save)
             self.load = gui.add_upload_button("Load parameters (JSON)", mime_type="application/json")
-            self.load.on_upload(self._guard(self._on_load))
+
+            async def on_upload(_event: Any) -> None:
+                self._queue("load", self._on_load)
+
+            self.load.on_upload(on_upload)
         with gui.add_folder("View"):
             self._add("exaggeration")
         self.refresh()
@@ -90,28 +106,77 @@ class ControlPanel:
     def _add(self, name: str) -> None:
         c, gui, value = CONTROLS[name], self.client.gui, self.session.value(name)
         h: Any
+        choices = self.session.solvers if name == "solver" else None
         if c.kind in ("float", "int"):
             cast = int if c.kind == "int" else float
             h = gui.add_slider(c.label, min=cast(c.lo), max=cast(c.hi), step=cast(c.step),
                                initial_value=cast(value), hint=c.hint)  # fmt: skip
+            wire: Callable[[Any], Any] = cast
         elif c.kind == "bool":
             h = gui.add_checkbox(c.label, initial_value=bool(value), hint=c.hint)
+            wire = bool
         elif c.kind == "choice":
-            options = self.session.solvers if name == "solver" else c.choices
-            h = gui.add_dropdown(c.label, options, initial_value=value, hint=c.hint)
-        else:  # weights
+            h = gui.add_dropdown(c.label, choices or c.choices, initial_value=value, hint=c.hint)
+            wire = str
+        else:  # weights: the text box keeps the text the student typed
             h = gui.add_text(c.label, initial_value=format_weights(value), hint=c.hint)
+            wire = None  # type: ignore[assignment]
         self.inputs[name] = h
+        uuid = h._impl.uuid
+        self._names[uuid] = name
 
-        def on_update(event: viser.GuiEvent) -> None:
+        def validate(raw: Any) -> Any:  # the raw client value, before viser's cast
+            checked = check_value(name, raw, choices)
+            return raw if wire is None else wire(checked)
+
+        self.validators[uuid] = validate
+
+        async def on_update(event: viser.GuiEvent) -> None:
             if event.client is None:  # set from code: our own refresh
                 return
-            # callbacks run on a thread pool, possibly out of order: one at a time, each
-            # reading the newest value, so the last value sent is the one that stays
-            with self._lock:
-                self._apply(name, h.value)
+            value = h.value  # already validated by the gate; the last one queued wins
+            self._queue("set:" + name, lambda: self._apply(name, value))
 
         h.on_update(on_update)
+
+    def _button(self, label: str, hint: str, action: Callable[[], Any]) -> Any:
+        h = self.client.gui.add_button(label, hint=hint or None)
+        self._names[h._impl.uuid] = label
+        self.validators[h._impl.uuid] = _button_click
+
+        async def on_click(_event: Any) -> None:
+            if h is self.__dict__.get("pause"):
+                with self._clicks_lock:
+                    self._pause_clicks += 1
+            self._queue("button:" + label, action)
+
+        h.on_click(on_click)
+        return h
+
+    def _choice(self, options: tuple[str, ...], name: str) -> Callable[[Any], Any]:
+        def validate(raw: Any) -> str:
+            if not isinstance(raw, str) or raw not in options:
+                raise ParameterError(name, "one of " + ", ".join(options), str(raw)[:40])
+            return raw
+
+        return validate
+
+    def _queue(self, key: str, job: Callable[[], Any]) -> None:
+        """Run ``job`` on the tab's work queue; errors become a notice, never a traceback."""
+
+        def run() -> None:
+            try:
+                job()
+            except FjmpcLabError as exc:
+                self.refuse(str(exc))
+            except Exception as exc:  # anything else must not escape into a worker either
+                self.refuse(f"{type(exc).__name__}: {exc}"[:300])
+            if not key.startswith("set:"):
+                self.refresh()
+            self.on_change()
+
+        if not self.mailbox.put(key, run):
+            self.refuse("too many changes at once: this one was dropped, please retry")
 
     # ---- applying ------------------------------------------------------------------------
 
@@ -120,43 +185,44 @@ class ControlPanel:
         try:
             self.session.set_value(name, raw)
         except FjmpcLabError as exc:
-            self.refuse(str(exc))
+            self.refuse(str(exc), name)
             self.refresh((name,))  # put this input back to the session's value
-        except Exception as exc:  # anything else must not escape into viser's pool either
-            self.refuse(f"{name}: {type(exc).__name__}: {exc}")
-            self.refresh((name,))
         else:
             # show only what the change changed elsewhere (a controller's gains, a reference's
             # amplitude): rewriting an untouched input could clobber a value still in flight
             after = self._shown_values()
             skip = name if from_input else None  # the input that sent it already shows it
             self.refresh(tuple(n for n in after if n != skip and after[n] != before[n]))
-        self.on_change()
 
     def _shown_values(self) -> dict[str, Any]:
         return {n: self.session.value(n) for n in self.inputs}
 
-    def refuse(self, message: str) -> None:
-        """Tell this client a value was refused (the session carries on unchanged)."""
+    def refused_raw(self, uuid: str, message: str) -> None:
+        """The gate refused a raw value for ``uuid``: tell the client, show the session's value."""
+        name = self._names.get(uuid, "input")
+
+        def job() -> None:
+            self.refuse(message, name)
+            if name in self.inputs:
+                self.refresh((name,))
+
+        self.mailbox.put("refused:" + name, job)
+
+    def refuse(self, message: str, key: str = "") -> None:
+        """Tell this client a value was refused (the session carries on unchanged).
+
+        At most one notice per ``key`` per ``NOTICE_S``; the next one says how many more
+        were refused in between.
+        """
         self.refused.append(message)
-        self.client.add_notification("Value refused", message, auto_close_seconds=8.0, color="red")
-
-    def _guard(self, fn: Callable[[Any], Any]) -> Callable[[Any], None]:
-        def run(event: Any) -> None:
-            with self._lock:
-                self._run_guarded(fn, event)
-
-        return run
-
-    def _run_guarded(self, fn: Callable[[Any], Any], event: Any) -> None:
-        try:
-            fn(event)
-        except FjmpcLabError as exc:
-            self.refuse(str(exc))
-        except Exception as exc:
-            self.refuse(f"{type(exc).__name__}: {exc}")
-        self.refresh()
-        self.on_change()
+        now = time.monotonic()
+        last, count = self._notice.get(key, (-1e9, 0))
+        if now - last < NOTICE_S:
+            self._notice[key] = (last, count + 1)
+            return
+        self._notice[key] = (now, 0)
+        more = f" ({count} more refused)" if count else ""
+        self.client.add_notification("Value refused", message + more, auto_close_seconds=8.0, color="red")
 
     def refresh(self, names: tuple[str, ...] | None = None) -> None:
         """Show the session's values of ``names`` (all if None), and which gains are in use."""
@@ -179,30 +245,30 @@ class ControlPanel:
 
     # ---- buttons -------------------------------------------------------------------------
 
-    def _on_pause(self, _event: Any) -> None:
-        with self._lock:
+    def _on_pause(self) -> None:
+        with self._clicks_lock:
+            clicks, self._pause_clicks = self._pause_clicks, 0
+        if clicks % 2:
             self._apply("paused", not self.session.paused, from_input=False)
 
-    def _on_preset(self, _event: Any) -> None:
+    def _on_preset(self) -> None:
         key = _PRESETS.get(self.preset.value)
         if key is None:
-            self.refuse(f"unknown preset {self.preset.value!r}")
-        else:
-            self._guard(lambda _e: self.session.apply_preset(key))(None)
+            raise ParameterError("preset", "one of " + ", ".join(_PRESETS), self.preset.value)
+        self.session.apply_preset(key)
 
-    def _on_export(self, _event: Any) -> None:
+    def _on_export(self) -> None:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.client.send_file_download(f"fjmpc_lab_run_{stamp}.csv", self.session.csv_bytes(), save_immediately=True)
 
-    def _on_save(self, _event: Any) -> None:
+    def _on_save(self) -> None:
         self.client.send_file_download("fjmpc_lab_parameters.json", self.session.to_json().encode(),
                                        save_immediately=True)  # fmt: skip
 
-    def _on_load(self, _event: Any) -> None:
+    def _on_load(self) -> None:
         f = self.load.value
         content = getattr(f, "content", b"")
         if not isinstance(content, bytes) or len(content) > MAX_UPLOAD:
-            self.refuse(f"parameter file must be JSON of at most {MAX_UPLOAD} bytes")
-            return
+            raise ParameterError("file", f"JSON of at most {MAX_UPLOAD} bytes")
         self.session.load_json(content)
-        self.client.add_notification("Parameters loaded", getattr(f, "name", "file"), auto_close_seconds=4.0)
+        self.client.add_notification("Parameters loaded", str(getattr(f, "name", "file"))[:80], auto_close_seconds=4.0)

@@ -14,8 +14,8 @@ import numpy as np
 import viser
 import viser.uplot as U
 
-from fjmpc_lab.app.push import push
 from fjmpc_lab.app.session import COL, LabSession
+from fjmpc_lab.app.viser_adapter import push
 
 WINDOW_S = 5.0  # shown history [s of simulated time]
 POINTS = 200  # points per series after decimation

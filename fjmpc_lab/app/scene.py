@@ -16,8 +16,8 @@ import math
 import numpy as np
 import viser
 
-from fjmpc_lab.app.push import push
 from fjmpc_lab.app.session import SWING_TIME
+from fjmpc_lab.app.viser_adapter import push
 
 Z_ROTOR, Z_LINK = 0.20, 0.56  # heights of the rotor bar and the link [m]
 L_LINK = 0.8  # drawn link length [m]

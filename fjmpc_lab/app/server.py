@@ -1,103 +1,112 @@
-"""``fjmpc-lab serve``: the viser server with one lab per browser tab.
+"""``fjmpc-lab serve``: the viser server with one lab per browser tab, built for a class.
 
-- binds 127.0.0.1 unless another host is asked for (viser's own default is 0.0.0.0);
-- never opens a public share tunnel: the share-URL request handlers are removed from the
-  websocket server and ``request_share_url`` is disabled on the instance, so a raw client
-  that sends ``ShareUrlRequest`` gets a refusal notification, not a tunnel;
-- a session per client (``on_client_connect``), freed on disconnect; a reload is a new
-  client and so a fresh session;
-- one scheduler thread steps all sessions; eigen/analysis refreshes run in a small pool.
+- binds 127.0.0.1 unless another host is asked for (viser's own default is 0.0.0.0), and
+  refuses a busy port instead of silently taking the next one;
+- never opens a public share tunnel, and checks every client message before viser's
+  handlers (``viser_adapter.MessageGate``): raw values are validated before viser's casts,
+  relayed and unused message types are dropped, uploads are bounded as they arrive;
+- a session per client, built on a worker (the event loop stays free) and cancelled if
+  the tab closes meanwhile; a disconnect frees everything the tab held;
+- one owner for every thread and process: the scheduler thread steps all sessions, a few
+  worker threads run every tab's queued changes fairly (``workers``), the analysis maps'
+  worker processes belong to ``AnalysisMaps``; ``stop()`` ends them all, and ``serve``
+  calls it on Ctrl-C and on SIGTERM.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
+import gc
 import itertools
 import logging
+import signal
+import socket
 import sys
 import threading
 import time
 import warnings
 
 import viser
-from viser import _messages
 
-from fjmpc_lab.app.lab import ClientLab
+from fjmpc_lab.app.lab import BuildCancelled, ClientLab
+from fjmpc_lab.app.maps import AnalysisMaps
+from fjmpc_lab.app.panels import MAX_UPLOAD
 from fjmpc_lab.app.scheduler import Scheduler
+from fjmpc_lab.app.viser_adapter import (
+    MessageGate,
+    ShareRefused,
+    bounded_loop_errors,
+    check_compatible,
+    disable_share_tunnel,
+    quiet_transport_logs,
+)
+from fjmpc_lab.app.workers import Workers
+from fjmpc_lab.errors import ParameterError
 
 log = logging.getLogger("fjmpc_lab.app")
 # a frame may be pushed while its tab is closing; viser then warns once per client
 warnings.filterwarnings("ignore", message="Queued a .* on a closed connection")
 
+WORKERS = 3  #: threads running the tabs' queued changes (one tab's burst holds at most one)
 
-def _preimport() -> None:
-    try:
-        import fjmpc_lab.app.analysis_tab  # noqa: F401
-    except Exception:  # reported when a client connects
-        pass
+__all__ = ["LabServer", "ShareRefused", "serve"]
 
 
-class ShareRefused(RuntimeError):
-    """Raised by the disabled ``request_share_url``: this lab never opens a public tunnel."""
-
-
-def disable_share_tunnel(server: viser.ViserServer, on_request=None) -> None:
-    """Make ``server`` refuse share-URL requests from any client, on the server side.
-
-    viser registers handlers for ``ShareUrlRequest`` / ``ShareUrlDisconnect`` that open a
-    tunnel to share.viser.studio; they are replaced by ``on_request(client_id)`` (if
-    given), and ``server.request_share_url`` raises ``ShareRefused``.
-    """
-
-    def refused(*_args: object, **_kwargs: object) -> None:
-        raise ShareRefused("fjmpc-lab does not open public share URLs")
-
-    server.request_share_url = refused  # type: ignore[method-assign]
-    ws = server._websock_server
-    for msg_cls in (_messages.ShareUrlRequest, _messages.ShareUrlDisconnect):
-        if msg_cls in ws._incoming_handlers:
-            ws.unregister_handler(msg_cls)
-
-    def handler(client_id: int, _msg: object) -> None:
-        log.warning("share-URL request from client %s refused", client_id)
-        if on_request is not None:
-            on_request(client_id)
-
-    ws.register_handler(_messages.ShareUrlRequest, handler)
+def _check_port_free(host: str, port: int) -> None:
+    if port == 0:
+        return
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise ParameterError("--port", f"a free TCP port ({port} on {host}: {exc.strerror})", port) from None
 
 
 class LabServer:
     """A running lab server.
 
-    Attributes
-    ----------
-    server : viser.ViserServer
-    scheduler : Scheduler
-    labs : dict
-        Client id -> ``ClientLab`` of each connected tab.
-    share_requests_refused : int
+    Attributes:
+        server: the viser server.
+        scheduler: the loop thread stepping every session.
+        workers: the threads running every tab's queued changes.
+        maps: the analysis maps' cache and worker processes.
+        gate: the check of every client message.
+        labs: client id -> ``ClientLab`` of each connected tab.
+        share_requests_refused: share-URL requests refused so far.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8080) -> None:
+    def __init__(self, host: str = "127.0.0.1", port: int = 8080, *, maps: AnalysisMaps | None = None) -> None:
+        _check_port_free(host, port)
         # the loop thread and viser's event loop share the GIL; hand it over every 1 ms
         # instead of 5 ms so neither waits long for the other (measured: +2 Hz scene rate
         # and real time held with 30 sessions)
         sys.setswitchinterval(min(sys.getswitchinterval(), 0.001))
         self.server = viser.ViserServer(host=host, port=port, label="fjmpc-lab", verbose=False)
+        if port and self.server.get_port() != port:  # viser moves on to the next port when one is busy
+            self.server.stop()
+            raise ParameterError("--port", f"a free TCP port ({port} on {host} is in use)", port)
+        check_compatible(self.server)
         self.host = host
         self.labs: dict[int, ClientLab] = {}
         self.share_requests_refused = 0
+        self._building: dict[int, threading.Event] = {}  # tabs being built -> their cancel flag
         self._lock = threading.Lock()
         self._phase = itertools.count()
-        self.pool = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="fjmpc-analysis")
+        self.workers = Workers(WORKERS)
+        self.maps = maps or AnalysisMaps()
         self.scheduler = Scheduler()
-        disable_share_tunnel(self.server, self._on_share_request)
+        disable_share_tunnel(self.server)
+        self.gate = MessageGate(self.server, on_refused=self._on_refused, on_share=self._on_share_request,
+                                max_upload=MAX_UPLOAD)  # fmt: skip
+        quiet_transport_logs(self.gate.warn)
+        bounded_loop_errors(self.server, self.gate.warn)
         self.server.gui.configure_theme(show_share_button=False)
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
+        # what exists now lives as long as the server: keep it out of the collector's scans,
+        # whose full passes over it paused the 1 kHz loop for 10-20 ms
+        gc.collect()
+        gc.freeze()
         self.scheduler.start()
-        # the Analysis tab's imports take ~2 s: load them now, not at the first client
-        threading.Thread(target=_preimport, name="fjmpc-lab-preimport", daemon=True).start()
 
     @property
     def port(self) -> int:
@@ -110,31 +119,65 @@ class LabServer:
         host = "127.0.0.1" if self.host in ("127.0.0.1", "localhost") else self.host
         return f"http://{host}:{self.port}"
 
-    def _connect(self, client: viser.ClientHandle) -> None:
+    # ---- sessions ----------------------------------------------------------------------
+
+    async def _connect(self, client: viser.ClientHandle) -> None:
+        cancel = threading.Event()
+        with self._lock:
+            self._building[client.client_id] = cancel
+        self.workers.submit(lambda: self._build(client, cancel))
+
+    def _build(self, client: viser.ClientHandle, cancel: threading.Event) -> None:
+        cid = client.client_id
+        mailbox = self.workers.mailbox()
         phase = (next(self._phase) * 0.618) % 1.0  # spread the UI work of many sessions
         try:
-            lab = ClientLab(client, self.pool, phase=phase)
-        except Exception:
-            log.exception("could not build the lab for client %s", client.client_id)
+            lab = ClientLab(client, maps=self.maps, mailbox=mailbox, phase=phase, cancelled=cancel.is_set)
+        except Exception as exc:
+            mailbox.close()
+            with self._lock:
+                self._building.pop(cid, None)
+            if not isinstance(exc, BuildCancelled):
+                why = f"{type(exc).__name__}: {exc}"[:200]
+                self.gate.warn("build", "could not build the lab for client %s: %s", cid, why)
             return
-        with self._lock:
-            self.labs[client.client_id] = lab
-        self.scheduler.add(client.client_id, lab)
+        with self._lock:  # one critical section with _disconnect: registered, or cancelled, never both
+            self._building.pop(cid, None)
+            if cancel.is_set():
+                lab.close()
+                return
+            self.labs[cid] = lab
+            self.gate.bind(cid, lab.panel.validators, uploads=frozenset({lab.panel.load._impl.uuid}))
+            self.scheduler.add(cid, lab)
 
-    def _disconnect(self, client: viser.ClientHandle) -> None:
-        lab = self.labs.get(client.client_id)
-        if lab is not None:
-            lab.closed = True
-        self.scheduler.remove(client.client_id)
+    async def _disconnect(self, client: viser.ClientHandle) -> None:
+        cid = client.client_id
         with self._lock:
-            self.labs.pop(client.client_id, None)
+            cancel = self._building.pop(cid, None)
+            if cancel is not None:
+                cancel.set()
+            lab = self.labs.pop(cid, None)
+            self.scheduler.remove(cid)
+            self.gate.unbind(cid)
+        if lab is not None:
+            lab.close()
+
+    def _on_refused(self, client_id: int, uuid: str, text: str) -> None:
+        lab = self.labs.get(client_id)
+        if lab is not None:
+            lab.panel.refused_raw(uuid, text)
 
     def _on_share_request(self, client_id: int) -> None:
         self.share_requests_refused += 1
+        self.gate.warn("share", "share-URL request from client %s refused", client_id)
         lab = self.labs.get(client_id)
         if lab is not None:
-            lab.client.add_notification("Share URL refused", "this lab never opens a public tunnel", color="red",
-                                        auto_close_seconds=8.0)  # fmt: skip
+            lab.panel.refused_raw("share", "this lab never opens a public share URL")
+
+    def building(self) -> int:
+        """Tabs whose lab is being built now."""
+        with self._lock:
+            return len(self._building)
 
     def wait_for_labs(self, n: int, timeout: float = 20.0) -> list[ClientLab]:
         """Block until at least ``n`` labs are connected; returns them (oldest first)."""
@@ -148,38 +191,48 @@ class LabServer:
         raise TimeoutError(f"{n} lab sessions did not connect within {timeout} s")
 
     def stop(self) -> None:
-        """Stop the loop, the analysis pool and the server (frees the port)."""
+        """Stop the loop, the workers, the analysis processes and the server (frees the port)."""
         self.scheduler.stop()
-        self.pool.shutdown(wait=False, cancel_futures=True)
+        with self._lock:
+            labs = list(self.labs.values())
+            self.labs.clear()
+            for cancel in self._building.values():
+                cancel.set()
+        for lab in labs:
+            lab.close()
+        self.workers.stop()
+        self.maps.stop()
         self.server.stop()
+        gc.unfreeze()
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, *, block: bool = True) -> LabServer:
     """Start the lab at ``http://host:port`` and print the URL.
 
-    Parameters
-    ----------
-    host : str
-        Interface to bind; 127.0.0.1 (this machine only) unless asked otherwise.
-    port : int
-        TCP port; 0 picks a free one (see ``.port``).
-    block : bool
-        Serve until Ctrl-C (then stop) if True; else return the running server at once.
+    Args:
+        host: interface to bind; 127.0.0.1 (this machine only) unless asked otherwise.
+        port: TCP port; 0 picks a free one (see ``.port``); a busy port is refused.
+        block: serve until Ctrl-C or SIGTERM (then stop everything) if True; else return
+            the running server at once.
 
-    Returns
-    -------
-    LabServer
-        With ``.port``, ``.url`` and ``.stop()``.
+    Returns:
+        The ``LabServer``, with ``.port``, ``.url`` and ``.stop()``.
     """
     lab = LabServer(host, port)
     print(f"fjmpc-lab: open {lab.url} in a browser (Ctrl-C to stop)", flush=True)
     if not block:
         return lab
+    done = threading.Event()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda *_: done.set())
     try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
+        while not done.wait(1.0):
+            pass
         print("fjmpc-lab: stopping", flush=True)
     finally:
         lab.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return lab

@@ -1,0 +1,274 @@
+"""The analysis maps of the lab, owned by the server: computed in worker processes, cached, rendered.
+
+``AnalysisMaps`` is created and stopped by ``LabServer``: one worker *process* (spawned)
+per kind of map ("validity", "feasibility"), so the maps' CPU work never holds the lab's
+GIL, a long feasibility measurement does not delay a new validity map, and QP timings are
+not disturbed by the lab's own threads. Each map is computed once per key
+(``fjmpc_lab.analysis.live``), rendered once with matplotlib (no pyplot), and kept
+(at most ``MAX_CACHED``); moving the session's marker only paints a few pixels into a
+copy of the rendered image.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+from collections.abc import Callable
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
+from dataclasses import dataclass
+from functools import partial
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from fjmpc_lab.analysis import live
+from fjmpc_lab.analysis.feasibility import FeasibilityMap
+from fjmpc_lab.analysis.validity import ValidityMap
+from fjmpc_lab.params import Gains, JointParams
+
+MAX_CACHED = 32  #: rendered maps kept (oldest dropped first)
+
+Compute = Callable[[tuple, JointParams, Gains], ValidityMap | FeasibilityMap]
+
+
+class AnalysisMaps:
+    """Cache, worker processes and waiters of the lab's maps; ``stop()`` ends every worker.
+
+    Args:
+        compute: the function that computes a map (``live.compute_data``; tests pass a
+            smaller one).
+        processes: run it in spawned processes (else in threads, e.g. for tests).
+    """
+
+    def __init__(self, compute: Compute = live.compute_data, *, processes: bool = True) -> None:
+        self._compute = compute
+        self._processes = processes
+        self._lock = threading.RLock()
+        self._cache: dict[tuple, RenderedMap] = {}
+        self._pending: dict[tuple, Future] = {}
+        self._pools: dict[str, Executor] = {}
+        self._waiters: dict[tuple, dict[int, Callable[[], None]]] = {}
+        self._stopped = False
+
+    def _executor(self, kind: str) -> Executor:
+        pool = self._pools.get(kind)
+        if pool is None:
+            pool = None
+            if self._processes:
+                try:
+                    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                except (OSError, ValueError):  # no process support here
+                    pool = None
+            if pool is None:
+                pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"fjmpc-{kind}")
+            self._pools[kind] = pool
+        return pool
+
+    def get_map(self, key: tuple, joint: JointParams, gains: Gains, *, owner: int = 0,
+                done: Callable[[], None] | None = None) -> RenderedMap | None:  # fmt: skip
+        """The rendered map for ``key``, or None after queueing its computation; ``done``
+        (one per ``owner``) is then called from a pool thread once it is ready."""
+        with self._lock:
+            if key in self._cache:
+                return self._cache[key]
+            if self._stopped:
+                return None
+            if key not in self._pending:
+                try:
+                    fut = self._executor(key[0]).submit(self._compute, key, joint, gains)
+                except RuntimeError:  # a broken pool (BrokenProcessPool is one): start afresh
+                    self._pools.pop(key[0], None)
+                    fut = self._executor(key[0]).submit(self._compute, key, joint, gains)
+                self._pending[key] = fut
+                fut.add_done_callback(partial(self._store, key))
+            if done is not None:
+                self._waiters.setdefault(key, {})[owner] = done
+        return None
+
+    def _store(self, key: tuple, fut: Future) -> None:
+        rendered = None
+        if not fut.cancelled() and fut.exception() is None:
+            rendered = render(fut.result())
+        with self._lock:
+            self._pending.pop(key, None)
+            waiters = list(self._waiters.pop(key, {}).values())
+            if rendered is not None:
+                self._cache[key] = rendered
+                while len(self._cache) > MAX_CACHED:
+                    self._cache.pop(next(iter(self._cache)))
+        for w in waiters:
+            try:
+                w()
+            except Exception:  # a closed client must not break the others
+                pass
+
+    def forget(self, key: tuple) -> None:
+        """Drop a cached map (e.g. to re-measure feasibility)."""
+        with self._lock:
+            self._cache.pop(key, None)
+
+    def release(self, owner: int) -> None:
+        """Drop every waiter of ``owner`` (its tab closed): nothing keeps the tab reachable."""
+        with self._lock:
+            for waiters in self._waiters.values():
+                waiters.pop(owner, None)
+
+    def waiting(self) -> int:
+        """Waiters registered now (a closed tab must leave none)."""
+        with self._lock:
+            return sum(len(w) for w in self._waiters.values())
+
+    def stop(self) -> None:
+        """Stop every worker now (pending maps are dropped, worker processes terminated)."""
+        with self._lock:
+            self._stopped = True
+            pools = list(self._pools.values())
+            self._pools.clear()
+            self._pending.clear()
+            self._waiters.clear()
+        for pool in pools:
+            procs = list((getattr(pool, "_processes", None) or {}).values())  # a running map blocks shutdown
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:
+                proc.terminate()
+            for proc in procs:
+                proc.join(timeout=5)
+
+
+def render(data: ValidityMap | FeasibilityMap) -> RenderedMap:
+    """Render a map once (matplotlib, no pyplot)."""
+    if isinstance(data, ValidityMap):
+        return RenderedMap.of_validity(data)
+    return RenderedMap.of_feasibility(data)
+
+
+_ToPixel = Callable[[float, float], tuple[float, float]]  #: data (x, y) → pixel (row, col) of one panel
+
+
+@dataclass
+class RenderedMap:
+    """A rendered map: RGB pixels, and per panel a function data → pixel (row, col)."""
+
+    rgb: np.ndarray
+    to_pixel: list[Callable[[float, float], tuple[float, float]]]
+    data: object
+    lookup: Callable[[float, float], str] | None = None
+
+    def marked(self, points: list[tuple[float, float]]) -> np.ndarray:
+        """Copy of the image with a ring-and-cross marker at each panel's point (x, y)."""
+        img = self.rgb.copy()
+        for to_px, (x, y) in zip(self.to_pixel, points, strict=True):
+            r, c = to_px(x, y)
+            _paint_marker(img, int(round(r)), int(round(c)))
+        return img
+
+    @classmethod
+    def of_validity(cls, vm: ValidityMap) -> RenderedMap:
+        fig = Figure(figsize=(4.6, 3.6), dpi=100)
+        ax = fig.add_subplot()
+        KK, GG = np.meshgrid(vm.K, vm.gamma_rf)
+        err = np.log10(np.clip(vm.mean_abs_error[0], 1e-3, 1e2))
+        im = ax.pcolormesh(KK, GG, err, cmap="magma_r", vmin=-3, vmax=1, shading="auto")
+        ax.contour(KK, GG, np.minimum(vm.mean_abs_error[0], 10.0), levels=[vm.threshold], colors="c", linewidths=2)
+        ax.contour(KK, GG, vm.stable[0].astype(float), levels=[0.5], colors="w", linestyles="--", linewidths=1)
+        ax.contour(KK, GG, vm.separated[0].astype(float), levels=[0.5], colors="w", linestyles=":", linewidths=1)
+        ax.set_xscale("log")
+        ax.set_xlabel("K [N·m/rad]")
+        ax.set_ylabel("γ_rf")
+        title = f"SP validity, ω_n = {vm.omega_n[0]:g} rad/s\ncyan: mean|e| = 0.26 rad, --: stability, ··: separation"
+        ax.set_title(title, fontsize=8)
+        fig.colorbar(im, ax=ax, label="log10 mean |e| [rad]")
+        fig.tight_layout()
+        rgb, px = _render(fig, [ax])
+        x_lo, x_hi, y_lo, y_hi = vm.K[0], vm.K[-1], vm.gamma_rf[0], vm.gamma_rf[-1]
+
+        def to_px(x: float, y: float, f: Callable = px[0]) -> tuple[float, float]:
+            return f(min(max(x, x_lo), x_hi), min(max(y, y_lo), y_hi))
+
+        def lookup(K: float, gamma: float) -> str:
+            k = int(np.argmin(np.abs(np.log(vm.K) - np.log(K))))
+            g = int(np.argmin(np.abs(vm.gamma_rf - gamma)))
+            e = vm.mean_abs_error[0, g, k]
+            where = "" if x_lo <= K <= x_hi and y_lo <= gamma <= y_hi else " (outside the map: nearest edge)"
+            verdict = "invalid" if e > vm.threshold else "valid"
+            return f"simulated mean |e| ≈ {e:.3g} rad → SP {verdict} (nearest grid point{where})"
+
+        return cls(rgb, [to_px], vm, lookup)
+
+    @classmethod
+    def of_feasibility(cls, fm: FeasibilityMap) -> RenderedMap:
+        n = len(fm.structures)
+        fig = Figure(figsize=(3.0 * n, 3.2), dpi=100)
+        axes = [fig.add_subplot(1, n, i + 1) for i in range(n)]
+        ok = fm.feasible()
+        xs, ys = np.arange(len(fm.N_C)), np.arange(len(fm.N_P))
+        for s, ax in enumerate(axes):
+            img = np.log10(fm.p99[s, 0] * 1e6)
+            ax.imshow(img, origin="lower", cmap="viridis", aspect="auto", vmin=0.5, vmax=4.0)
+            top = np.array([np.max(np.flatnonzero(ok[s, 0, a]), initial=-1) for a in ys], float)
+            ax.step(top + 0.5, ys, where="mid", color="r", lw=2)
+            ax.set_xticks(xs, [str(n) for n in fm.N_C], fontsize=6)  # labels as matplotlib would print them
+            ax.set_yticks(ys, [str(n) for n in fm.N_P], fontsize=6)
+            ax.set_xlabel("N_C", fontsize=7)
+            ax.set_ylabel("N_P", fontsize=7)
+            ax.set_title(f"{fm.structures[s]}", fontsize=8)
+        fig.suptitle(f"p99 QP time, {fm.solvers[0]} (red: ≤ {fm.margin * fm.Ts * 1e3:g} ms border)", fontsize=8)
+        fig.tight_layout()
+        rgb, px = _render(fig, axes)
+
+        def index(v: float, grid: tuple[int, ...]) -> float:
+            return float(np.interp(np.log(max(v, 1e-9)), np.log(grid), np.arange(len(grid))))
+
+        def panel(f: _ToPixel) -> _ToPixel:
+            def to_px(npv: float, ncv: float) -> tuple[float, float]:
+                return f(index(ncv, fm.N_C), index(npv, fm.N_P))
+
+            return to_px
+
+        to_pixel = [panel(f) for f in px]
+
+        def lookup(N_P: float, N_C: float) -> str:
+            a = int(np.argmin(np.abs(np.log(fm.N_P) - np.log(N_P))))
+            b = int(np.argmin(np.abs(np.log(fm.N_C) - np.log(N_C))))
+            parts = []
+            for s, st in enumerate(fm.structures):
+                v = fm.p99[s, 0, a, b]
+                parts.append(f"{st} {v * 1e6:.0f} µs" if np.isfinite(v) else f"{st} –")
+            return f"p99 QP at N_P={fm.N_P[a]}, N_C={fm.N_C[b]} (nearest): " + ", ".join(parts)
+
+        return cls(rgb, to_pixel, fm, lookup)
+
+
+def _render(fig: Figure, axes: list) -> tuple[np.ndarray, list[_ToPixel]]:
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    rgb = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+    h = rgb.shape[0]
+    px: list[_ToPixel] = []
+    for ax in axes:
+        trans = ax.transData.frozen()
+
+        def f(x: float, y: float, trans=trans) -> tuple[float, float]:  # noqa: ANN001
+            X, Y = trans.transform((x, y))
+            return h - Y, X
+
+        px.append(f)
+    return rgb, px
+
+
+def _paint_marker(img: np.ndarray, r: int, c: int, radius: int = 7) -> None:
+    h, w = img.shape[:2]
+    rr, cc = np.ogrid[-radius - 2 : radius + 3, -radius - 2 : radius + 3]
+    d = np.sqrt(rr**2 + cc**2)
+    ring = (d >= radius - 1.5) & (d <= radius + 1.0)
+    halo = (d >= radius - 3.0) & (d <= radius + 2.5)
+    cross = ((np.abs(rr) <= 0) | (np.abs(cc) <= 0)) & (d <= radius - 3)
+    for mask, color in ((halo, (255, 255, 255)), (ring, (0, 200, 0)), (cross, (0, 200, 0))):
+        ys, xs = np.nonzero(mask)
+        ys, xs = ys + r - radius - 2, xs + c - radius - 2
+        keep = (ys >= 0) & (ys < h) & (xs >= 0) & (xs < w)
+        img[ys[keep], xs[keep]] = color
+
+
+__all__ = ["AnalysisMaps", "RenderedMap", "render"]

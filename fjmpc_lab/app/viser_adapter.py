@@ -1,0 +1,355 @@
+"""Every use of viser's private API, in one module, for the viser minor versions tested.
+
+The lab needs three things viser's public API does not give:
+
+- **fast pushes** (``push``): several properties of a handle in one update message,
+  without viser's per-assignment type casting (≈200 µs for a uPlot data tuple);
+- **no public tunnel** (``disable_share_tunnel``): viser opens one on any client's
+  ``ShareUrlRequest``, whatever the page shows;
+- **a gate on every client→server message** (``MessageGate``): viser casts client values
+  with ``int()``/``bool()`` before callbacks see them, relays ``GuiFormDirtyMessage`` to
+  every client (kept in its persistent buffer), and assembles uploads whole. The gate sees
+  each raw message first and passes, rewrites or drops it (see ``MessageGate`` for the
+  policy per message type).
+
+``check_compatible()`` fails loudly (``ViserIncompatible``) if a new viser moved any of
+these internals; the server calls it at start and a test calls it too.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import viser
+from viser import _messages, infra
+
+TESTED_MINOR = ("1.1",)  #: viser minor versions whose internals this module was checked against
+MAX_FRAME = 1 << 20  #: largest websocket message a client may send [B] (an upload part is 512 KiB)
+UPLOAD_PART = 512 * 1024  #: viser's upload part size [B]
+
+log = logging.getLogger("fjmpc_lab.app")
+
+
+class ViserIncompatible(RuntimeError):
+    """The installed viser lacks an internal this module relies on."""
+
+
+def check_compatible(server: viser.ViserServer | None = None) -> None:
+    """Raise ``ViserIncompatible`` unless viser's internals are as this module expects."""
+    minor = ".".join(viser.__version__.split(".")[:2])
+    problems = [] if minor in TESTED_MINOR else [f"viser {viser.__version__} (tested: {', '.join(TESTED_MINOR)})"]
+    need = {
+        infra.WebsockClientConnection: ("_handle_incoming_message", "register_handler", "queue_message"),
+        infra.WebsockServer: ("_handle_incoming_message", "on_client_connect", "unregister_handler"),
+    }
+    for cls, attrs in need.items():
+        problems += [f"{cls.__name__}.{a}" for a in attrs if not hasattr(cls, a) and a not in cls.__dict__]
+    for name in ("GuiUpdateMessage", "SceneNodeUpdateMessage", "ShareUrlRequest", "FileTransferStartUpload",
+                 "FileTransferPart", "ViewerCameraMessage", "GuiFormDirtyMessage"):  # fmt: skip
+        if not hasattr(_messages, name):
+            problems.append(f"viser._messages.{name}")
+    if server is not None:
+        problems += [f"ViserServer.{a}" for a in ("_websock_server", "_connected_clients") if not hasattr(server, a)]
+        ws = getattr(server, "_websock_server", None)
+        for a in ("_incoming_handlers", "_live_connections", "_client_connect_cb", "_background_event_loop"):
+            if not hasattr(ws, a):
+                problems.append(f"WebsockServer.{a}")
+    if problems:
+        raise ViserIncompatible("fjmpc_lab needs viser internals that are missing: " + ", ".join(problems))
+
+
+# ---- fast pushes ------------------------------------------------------------------------
+
+
+def push(handle: Any, **props: Any) -> None:
+    """Set ``props`` on a viser GUI or scene handle and send them in one message.
+
+    Values must already have the wire types (float32 arrays for batched poses, float64
+    arrays for uPlot data) and must not be mutated by the caller afterwards.
+    """
+    impl = handle._impl
+    for name, value in props.items():
+        setattr(impl.props, name, value)
+    if hasattr(impl, "gui_api"):
+        impl.gui_api._websock_interface.queue_message(_messages.GuiUpdateMessage(impl.uuid, props))
+    else:
+        impl.api._queue_scene_message(_messages.SceneNodeUpdateMessage(impl.name, props))
+
+
+# ---- share tunnel -----------------------------------------------------------------------
+
+
+class ShareRefused(RuntimeError):
+    """Raised by the disabled ``request_share_url``: this lab never opens a public tunnel."""
+
+
+def disable_share_tunnel(server: viser.ViserServer) -> None:
+    """Remove viser's share-URL handlers and make ``server.request_share_url`` raise."""
+
+    def refused(*_args: object, **_kwargs: object) -> None:
+        raise ShareRefused("fjmpc-lab does not open public share URLs")
+
+    server.request_share_url = refused  # type: ignore[method-assign]
+    ws = server._websock_server
+    for msg_cls in (_messages.ShareUrlRequest, _messages.ShareUrlDisconnect):
+        if msg_cls in ws._incoming_handlers:
+            ws.unregister_handler(msg_cls)
+
+
+# ---- the message gate -------------------------------------------------------------------
+
+Validator = Callable[[Any], Any]  #: raw client value -> value to pass on; raises to refuse
+
+
+@dataclass
+class _Transfer:
+    client_id: int
+    parts: int
+    size: int
+    received: int = 0
+    seen: int = 0
+
+
+class RateLimitedLog:
+    """At most ``burst`` log lines per ``window_s`` [s] per key; the rest are counted."""
+
+    def __init__(self, burst: int = 5, window_s: float = 10.0) -> None:
+        self.burst, self.window_s = burst, window_s
+        self._seen: dict[str, tuple[float, int]] = {}
+        self.suppressed = 0
+
+    def __call__(self, key: str, text: str, *args: object) -> None:
+        now = time.monotonic()
+        t0, n = self._seen.get(key, (now, 0))
+        if now - t0 > self.window_s:
+            t0, n = now, 0
+        self._seen[key] = (t0, n + 1)
+        if n < self.burst:
+            log.warning(text[:300], *args)
+        else:
+            self.suppressed += 1
+        if len(self._seen) > 1000:  # keys come from clients: keep the table bounded
+            self._seen.clear()
+
+
+class MessageGate:
+    """Sees every client→server message before viser's handlers; passes, rewrites or drops it.
+
+    Policy (each message type the viser 1.1 client can send):
+
+    - ``ViewerCameraMessage``: passed if every field is finite and of the right size (viser
+      registers a client on its first camera message);
+    - ``GuiUpdateMessage``: passed only for an input the lab bound (``bind``) and only a
+      ``value`` update; the raw value goes through the input's validator *before* viser's
+      cast, and the validator's result is what viser sees. A refused value is dropped and
+      reported through ``on_refused(client_id, uuid, text)``;
+    - ``FileTransferStartUpload`` / ``FileTransferPart``: only for a bound upload input, at
+      most ``max_upload`` bytes declared, one transfer per client at a time, parts counted
+      as they arrive; anything beyond is dropped and the transfer discarded;
+    - ``ShareUrlRequest``: dropped, reported through ``on_share(client_id)``;
+    - every other type (``GuiFormDirtyMessage``, ``GuiFormSubmitMessage``,
+      ``GuiButtonHoldMessage``, ``CommandTriggerMessage``, ``ScenePointerMessage``,
+      ``SceneNodeClickMessage``, ``SceneNodeDragMessage``, ``TransformControls*``,
+      ``GetRenderResponseMessage``, ``LocalStorageGetItemResponseMessage``,
+      ``ShareUrlDisconnect``, and server→client types): dropped; the lab uses none of them.
+
+    The server-level handlers (``server.gui``/``server.scene``, shared by all tabs) get no
+    client message at all: the lab builds everything per tab.
+    """
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        *,
+        on_refused: Callable[[int, str, str], None],
+        on_share: Callable[[int], None],
+        max_upload: int,
+    ) -> None:
+        self.server = server
+        self.on_refused, self.on_share = on_refused, on_share
+        self.max_upload = max_upload
+        self._inputs: dict[int, dict[str, Validator]] = {}
+        self._uploads: dict[int, frozenset[str]] = {}
+        self._transfers: dict[str, _Transfer] = {}
+        self.passed = 0
+        self.dropped: dict[str, int] = {}
+        self.warn = RateLimitedLog()
+        ws = server._websock_server
+        ws._handle_incoming_message = self._server_level  # type: ignore[method-assign]
+        ws.on_client_connect(self._on_connection)
+        ws.on_client_disconnect(self._on_connection_closed)
+
+    # ---- what the lab declares ---------------------------------------------------------
+
+    def bind(self, client_id: int, inputs: dict[str, Validator], uploads: frozenset[str] = frozenset()) -> None:
+        """Accept value updates for ``inputs`` (uuid → validator) and uploads to ``uploads``."""
+        self._inputs[client_id] = dict(inputs)
+        self._uploads[client_id] = uploads
+
+    def unbind(self, client_id: int) -> None:
+        """Forget a client (its tab closed)."""
+        self._inputs.pop(client_id, None)
+        self._uploads.pop(client_id, None)
+        for tid in [t for t, tr in self._transfers.items() if tr.client_id == client_id]:
+            self._transfers.pop(tid, None)
+
+    # ---- hooks into viser's infra ------------------------------------------------------
+
+    async def _server_level(self, client_id: int, message: Any) -> None:
+        if isinstance(message, _messages.ShareUrlRequest):
+            self.on_share(client_id)
+
+    async def _on_connection(self, conn: infra.WebsockClientConnection) -> None:
+        connection = self.server._websock_server._live_connections.get(conn.client_id)
+        if connection is not None:  # websockets refuses bigger frames before they are buffered
+            connection.protocol.max_message_size = MAX_FRAME
+        inner = conn._handle_incoming_message
+
+        async def gated(client_id: int, message: Any) -> None:
+            checked = self._check(client_id, message)
+            if checked is not None:
+                self.passed += 1
+                await inner(client_id, checked)
+
+        conn._handle_incoming_message = gated  # type: ignore[method-assign]
+
+    async def _on_connection_closed(self, conn: infra.WebsockClientConnection) -> None:
+        self.unbind(conn.client_id)
+
+    def _drop(self, message: Any, why: str = "") -> None:
+        name = type(message).__name__[:60]
+        self.dropped[name] = self.dropped.get(name, 0) + 1
+        if why:
+            self.warn(name, "client message %s dropped: %s", name, why[:200])
+
+    # ---- the policy --------------------------------------------------------------------
+
+    def _check(self, client_id: int, m: Any) -> Any | None:
+        if isinstance(m, _messages.GuiUpdateMessage):
+            return self._check_gui(client_id, m)
+        if isinstance(m, _messages.ViewerCameraMessage):
+            return m if _camera_ok(m) else self._drop(m, "malformed camera")
+        if isinstance(m, _messages.FileTransferStartUpload):
+            return self._check_upload_start(client_id, m)
+        if isinstance(m, _messages.FileTransferPart):
+            return self._check_upload_part(client_id, m)
+        return self._drop(m)  # the share request is answered at the server level
+
+    def _check_gui(self, client_id: int, m: Any) -> Any | None:
+        validators = self._inputs.get(client_id, {})
+        check = validators.get(m.uuid) if isinstance(m.uuid, str) else None
+        if check is None or not isinstance(m.updates, dict) or set(m.updates) != {"value"}:
+            return self._drop(m)
+        try:
+            m.updates = {"value": check(m.updates["value"])}
+        except Exception as exc:  # ParameterError (one line) or anything a validator raises
+            self._drop(m)
+            self.on_refused(client_id, m.uuid, str(exc)[:300])
+            return None
+        return m
+
+    def _check_upload_start(self, client_id: int, m: Any) -> Any | None:
+        ok_ints = all(isinstance(v, int) and not isinstance(v, bool) for v in (m.size_bytes, m.part_count))
+        if m.source_component_uuid not in self._uploads.get(client_id, frozenset()) or not ok_ints:
+            return self._drop(m, "upload to an unknown input")
+        if any(tr.client_id == client_id for tr in self._transfers.values()):
+            self._drop(m, "second upload while one is in progress")
+            self.on_refused(client_id, m.source_component_uuid, "one upload at a time")
+            return None
+        if not (0 <= m.size_bytes <= self.max_upload and m.part_count == math.ceil(m.size_bytes / UPLOAD_PART)):
+            self._drop(m, "upload too large or inconsistent")
+            self.on_refused(client_id, m.source_component_uuid, f"parameter file must be at most {self.max_upload} B")
+            return None
+        if m.part_count > 0:
+            self._transfers[m.transfer_uuid] = _Transfer(client_id, m.part_count, m.size_bytes)
+        return m
+
+    def _check_upload_part(self, client_id: int, m: Any) -> Any | None:
+        tr = self._transfers.get(m.transfer_uuid) if isinstance(m.transfer_uuid, str) else None
+        if tr is None or tr.client_id != client_id or not isinstance(m.content, bytes):
+            return self._drop(m)
+        tr.received += len(m.content)
+        tr.seen += 1
+        if tr.received > tr.size or tr.seen > tr.parts:
+            self._transfers.pop(m.transfer_uuid, None)
+            self._discard_transfer(client_id, m.transfer_uuid)
+            self._drop(m, "upload larger than declared")
+            return None
+        if tr.seen == tr.parts:
+            self._transfers.pop(m.transfer_uuid, None)
+        return m
+
+    def _discard_transfer(self, client_id: int, transfer_uuid: str) -> None:
+        client = self.server._connected_clients.get(client_id)
+        if client is not None:
+            client.gui._current_file_upload_states.pop(transfer_uuid, None)
+
+
+def _finite(v: Any, n: int) -> bool:
+    return (
+        isinstance(v, (tuple, list))
+        and len(v) == n
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+    )
+
+
+def _camera_ok(m: Any) -> bool:
+    return (
+        _finite(m.wxyz, 4) and _finite(m.position, 3) and _finite(m.look_at, 3) and _finite(m.up_direction, 3)
+        and _finite((m.fov, m.near, m.far), 3)
+        and all(isinstance(v, int) and not isinstance(v, bool) and 0 < v <= 1 << 15
+                for v in (m.image_height, m.image_width))
+    )  # fmt: skip
+
+
+def quiet_transport_logs(limiter: RateLimitedLog) -> None:
+    """One bounded, rate-limited line per transport event instead of tracebacks.
+
+    websockets logs every failed handshake (a bare TCP connect-and-close) with a traceback,
+    and asyncio logs every exception of a handler task with the offending value in it.
+    """
+
+    class _Bound(logging.Filter):
+        def filter(self, record: logging.LogRecord) -> bool:
+            text = record.getMessage()
+            if record.exc_info and record.exc_info[1] is not None:
+                text += f": {type(record.exc_info[1]).__name__}"
+            limiter("ws:" + record.getMessage()[:40], "websocket: %s", text[:200])
+            return False
+
+    for name in ("websockets", "websockets.server", "websockets.asyncio.server"):
+        lg = logging.getLogger(name)
+        if not any(isinstance(f, _Bound) for f in lg.filters):
+            lg.addFilter(_Bound())
+
+
+def bounded_loop_errors(server: viser.ViserServer, limiter: RateLimitedLog) -> None:
+    """Make exceptions of viser's event-loop tasks one bounded line each (no traceback)."""
+    loop = server._websock_server._background_event_loop
+
+    def handler(_loop: Any, context: dict[str, Any]) -> None:
+        exc = context.get("exception")
+        what = f"{type(exc).__name__}: {str(exc)[:120]}" if exc is not None else str(context.get("message"))[:160]
+        limiter("loop:" + what[:30], "viser event loop: %s", what)
+
+    if loop is not None:
+        loop.call_soon_threadsafe(loop.set_exception_handler, handler)
+
+
+__all__ = [
+    "MAX_FRAME",
+    "MessageGate",
+    "RateLimitedLog",
+    "ShareRefused",
+    "ViserIncompatible",
+    "bounded_loop_errors",
+    "check_compatible",
+    "disable_share_tunnel",
+    "push",
+    "quiet_transport_logs",
+]

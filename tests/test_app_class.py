@@ -1,0 +1,259 @@
+"""The lab server under a class: tabs opened and closed, floods, hostile messages, shutdown.
+
+Raw websocket clients on loopback only; every loop is bounded in count and time.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import weakref
+
+import pytest
+
+from fjmpc_lab.app.lab import ClientLab
+from fjmpc_lab.app.rawclient import RawClient
+from fjmpc_lab.app.server import LabServer
+
+pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
+
+
+def _wait(cond, timeout: float = 20.0, step: float = 0.01) -> float:  # noqa: ANN001
+    """Wait until ``cond()``; returns the seconds it took."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if cond():
+            return time.monotonic() - t0
+        time.sleep(step)
+    raise AssertionError("condition not met in time")
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
+def _new_lab(server: LabServer, before: set[int]) -> ClientLab:
+    _wait(lambda: set(server.labs) - before)
+    (cid,) = set(server.labs) - before
+    return server.labs[cid]
+
+
+def _idle(server: LabServer) -> dict[str, int]:
+    """What a server holds for its tabs (all zero when no tab is open), and its threads."""
+    return {
+        "labs": len(server.labs),
+        "building": server.building(),
+        "scheduled": len(server.scheduler.labs()),
+        "gate_bindings": len(server.gate._inputs),
+        "map_waiters": server.maps.waiting(),
+        "threads": threading.active_count(),
+    }
+
+
+@pytest.fixture(scope="module")
+def server():
+    s = LabServer("127.0.0.1", 0)
+    # warm up: the first tab loads the lazy imports and the analysis maps
+    rc = RawClient(s.port)
+    lab = _new_lab(s, set())
+    _wait(lambda: "p99" in lab.analysis._feas_md.content, timeout=60.0, step=0.1)
+    rc.close()
+    _wait(lambda: not s.labs)
+    yield s
+    s.stop()
+
+
+def test_two_hundred_tabs_opened_and_closed_leave_nothing_behind(server: LabServer) -> None:
+    """200 tabs, 50 closed within 0.2 s of connecting: sessions, threads and memory return."""
+    gc.collect()
+    idle, rss0 = _idle(server), _rss_mb()
+    alive: list[weakref.ref] = []
+    for i in range(200):
+        quick = i % 4 == 0  # 50 of them close while their lab is still being built
+        before = set(server.labs)
+        rc = RawClient(server.port)
+        if quick:
+            time.sleep(0.2 * (i % 3) / 2)  # 0, 0.1 or 0.2 s
+        else:
+            alive.append(weakref.ref(_new_lab(server, before)))
+        rc.close()
+    _wait(lambda: not server.labs and not server.building(), timeout=60.0)
+    time.sleep(1.0)  # any late build would register now: there must be none
+    gc.collect()
+    assert _idle(server) == idle
+    assert not [r for r in alive if r() is not None], "closed tabs' labs are still reachable"
+    assert _rss_mb() - rss0 < 50.0
+
+
+def test_one_tabs_flood_does_not_delay_another_tab(server: LabServer) -> None:
+    """10,000 slider values in a second from one tab; another tab's K applies within 0.5 s."""
+    flood, other = RawClient(server.port), RawClient(server.port)
+    try:
+        labs = server.wait_for_labs(2)
+        a, b = labs[-2], labs[-1]
+        if a.client.client_id > b.client.client_id:
+            a, b = b, a  # a: the flooding tab (connected first)
+        uuid_a, uuid_b = a.panel.inputs["K"]._impl.uuid, b.panel.inputs["K"]._impl.uuid
+        sent = threading.Event()
+
+        def send() -> None:
+            t0 = time.monotonic()
+            for i in range(10_000):
+                flood.send_gui_value(uuid_a, 100.0 + i % 2000)
+                if i % 100 == 0:  # 10,000 in about a second
+                    time.sleep(max(0.0, t0 + i / 10_000 - time.monotonic()))
+            flood.send_gui_value(uuid_a, 777.0)
+            sent.set()
+
+        th = threading.Thread(target=send)
+        th.start()
+        time.sleep(0.3)  # mid-flood
+        other.send_gui_value(uuid_b, 1234.0)
+        took = _wait(lambda: b.session.joint.K == 1234.0, timeout=5.0, step=0.005)
+        th.join(10)
+        assert sent.is_set()
+        assert took < 0.5, f"the bystander's change took {took:.2f} s"
+        _wait(lambda: a.session.joint.K == 777.0, timeout=10.0)  # the flood's last value sticks
+        assert a.mailbox.wait_idle(10.0)
+        assert a.session.joint.K == 777.0 and a.panel.inputs["K"].value == 777.0
+    finally:
+        flood.close()
+        other.close()
+
+
+def test_nan_flood_and_reset_burst_leave_the_sender_responsive(server: LabServer) -> None:
+    """10,000 NaN and 500 Reset clicks: refused/coalesced, and the sender's next change applies."""
+    rc = RawClient(server.port)
+    try:
+        lab = _new_lab(server, set(server.labs) - set())
+        k, reset = lab.panel.inputs["K"]._impl.uuid, lab.panel.reset._impl.uuid
+        for _ in range(10_000):
+            rc.send_gui_value(k, math.nan)
+        for _ in range(500):
+            rc.send_gui_value(reset, True)
+        rc.send_gui_value(k, 900.0)
+        took = _wait(lambda: lab.session.joint.K == 900.0, timeout=10.0)
+        assert took < 5.0
+        assert lab.session.joint.K == 900.0
+        assert len(lab.panel.refused) >= 1 and "nan" in lab.panel.refused[0]
+        assert server.gate.dropped.get("GuiUpdateMessage", 0) >= 10_000
+    finally:
+        rc.close()
+
+
+def test_relayed_and_unused_messages_are_dropped(server: LabServer) -> None:
+    """GuiFormDirtyMessage (any uuid, any size) is neither relayed nor kept; nor are the others."""
+    rc, watcher = RawClient(server.port), RawClient(server.port)
+    try:
+        server.wait_for_labs(2)
+        buf = server.server._websock_server._broadcast_buffer
+        kept = len(buf.message_from_id)
+        got = watcher.received_bytes
+        rss0 = _rss_mb()
+        blob = "x" * 500_000
+        for i in range(100):
+            rc.send("GuiFormDirtyMessage", uuid=f"u{i}-{blob}")
+        for name, fields in [("GuiFormSubmitMessage", {"uuid": "f"}), ("CommandTriggerMessage", {"uuid": "c"}),
+                             ("GuiButtonHoldMessage", {"uuid": "b", "frequency": 10.0}),
+                             ("ShareUrlDisconnect", {})]:  # fmt: skip
+            rc.send(name, **fields)
+        _wait(lambda: server.gate.dropped.get("GuiFormDirtyMessage", 0) >= 100)
+        time.sleep(0.3)
+        assert len(buf.message_from_id) == kept
+        assert watcher.received_bytes - got < 1_000_000  # no 50 MB relayed to the other tab
+        assert _rss_mb() - rss0 < 50.0
+    finally:
+        rc.close()
+        watcher.close()
+
+
+def test_uploads_are_bounded_as_they_arrive(server: LabServer) -> None:
+    """A huge declared upload is refused at its start; parts beyond the declared size are dropped."""
+    rc = RawClient(server.port)
+    try:
+        lab = _new_lab(server, set())
+        up = lab.panel.load._impl.uuid
+        states = lab.client.gui._current_file_upload_states
+        rc.send("FileTransferStartUpload", source_component_uuid=up, transfer_uuid="big", filename="a.json",
+                mime_type="application/json", part_count=630, size_bytes=315 * 2**20)  # fmt: skip
+        for i in range(20):
+            rc.send("FileTransferPart", source_component_uuid=up, transfer_uuid="big", part_index=i,
+                    content=b"\0" * 512 * 1024)  # fmt: skip
+        _wait(lambda: any("at most" in m for m in lab.panel.refused))
+        assert "big" not in states
+        # a small declared file whose parts lie about their size
+        rc.send("FileTransferStartUpload", source_component_uuid=up, transfer_uuid="liar", filename="b.json",
+                mime_type="application/json", part_count=1, size_bytes=10)  # fmt: skip
+        rc.send("FileTransferPart", source_component_uuid=up, transfer_uuid="liar", part_index=0,
+                content=b"\0" * 400_000)  # fmt: skip
+        _wait(lambda: server.gate.dropped.get("FileTransferPart", 0) >= 21)
+        assert "liar" not in states and not server.gate._transfers
+        assert lab.session.joint.K == 362.0  # nothing was loaded
+    finally:
+        rc.close()
+
+
+@pytest.mark.parametrize(
+    ("control", "raw"),
+    [("N_P", 200.199), ("N_P", 40.5), ("N_P", "40"), ("N_P", 1e400), ("safety", ""), ("safety", 0),
+     ("safety", None), ("safety", "false"), ("controller", 5), ("Q_y", [1, 2])],
+)  # fmt: skip
+def test_values_are_checked_before_viser_casts_them(server: LabServer, control: str, raw: object) -> None:
+    """Fractional and out-of-range integers and non-bool checkbox values are refused with a notice."""
+    rc = RawClient(server.port)
+    try:
+        lab = _new_lab(server, set())
+        before = lab.session.value(control)
+        rc.send_gui_value(lab.panel.inputs[control]._impl.uuid, raw)
+        _wait(lambda: len(lab.panel.refused) >= 1)
+        assert f"'{control}'" in lab.panel.refused[-1]
+        assert lab.mailbox.wait_idle()
+        assert lab.session.value(control) == before and lab.session.safety_on
+    finally:
+        rc.close()
+
+
+def test_sigterm_leaves_no_child_process(tmp_path) -> None:  # noqa: ANN001
+    """``fjmpc-lab serve`` stopped by SIGTERM ends its analysis worker processes too."""
+    proc = subprocess.Popen([sys.executable, "-m", "fjmpc_lab.cli", "serve", "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    try:
+        line = ""
+        t0 = time.monotonic()
+        while "open http" not in line and time.monotonic() - t0 < 30:
+            line = proc.stdout.readline()
+        port = int(line.split("http://127.0.0.1:")[1].split()[0])
+        rc = RawClient(port)
+
+        def children() -> set[int]:
+            out = set()
+            for task in os.listdir(f"/proc/{proc.pid}/task"):
+                with open(f"/proc/{proc.pid}/task/{task}/children") as f:
+                    out |= {int(p) for p in f.read().split()}
+            return out
+
+        _wait(lambda: len(children()) >= 2, timeout=30.0, step=0.1)  # the maps' worker processes
+        kids = children()
+        rc.close()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(20) == 0
+        time.sleep(0.5)
+        assert not [k for k in kids if os.path.exists(f"/proc/{k}") and "zombie" not in _state(k)]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def _state(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return f.read().lower()
+    except OSError:
+        return "zombie"
