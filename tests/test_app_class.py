@@ -257,3 +257,33 @@ def _state(pid: int) -> str:
             return f.read().lower()
     except OSError:
         return "zombie"
+
+
+def test_a_parameter_file_is_checked_against_every_controller_it_names() -> None:
+    """A 3-entry Q_y for mpc-fast (not the current controller) refuses the whole file."""
+    import json
+
+    from fjmpc_lab.app.session import LabSession
+    from fjmpc_lab.errors import ParameterError
+
+    s = LabSession("sp")
+    doc = json.loads(s.to_json())
+    doc["gains"]["mpc-fast"]["Q_y"] = [1.0, 2.0, 3.0]
+    with pytest.raises(ParameterError, match=r"gains\.mpc-fast\.Q_y"):
+        s.load_json(json.dumps(doc))
+    assert s.gains_by_controller["mpc-fast"].Q_y == (1.0, 5e-3)
+    s.set_value("controller", "mpc-fast")  # still switchable: nothing was loaded
+    assert s.controller_name == "mpc-fast"
+
+
+def test_a_refused_horizon_names_the_parameter_that_was_changed() -> None:
+    """With N_P = 200 and N_C = 50, N_P = 10 is refused as N_P (not as N_C)."""
+    from fjmpc_lab.app.session import LabSession
+    from fjmpc_lab.errors import ParameterError
+
+    s = LabSession("mpc-fast")
+    s.set_value("N_P", 200)
+    s.set_value("N_C", 50)
+    with pytest.raises(ParameterError, match=r"parameter 'N_P' must be an integer in \[N_C=50"):
+        s.set_value("N_P", 10)
+    assert s.gains.N_P == 200

@@ -116,6 +116,9 @@ class LabSession:
             controller cannot be built (e.g. N_C > N_P); nothing changes then.
         """
         v = check_value(name, value, self.solvers if name == "solver" else None)
+        if name == "N_P" and v < self.gains.N_C:  # name the parameter that was changed, not N_C
+            allowed = f"an integer in [N_C={self.gains.N_C}, {CONTROLS['N_P'].hi:g}] (lower N_C first)"
+            raise ParameterError("N_P", allowed, v)
         if name in JOINT_FIELDS or name in GAIN_FIELDS or name == "controller":
             with self._config_lock:
                 joint, gains_by = self.joint, dict(self.gains_by_controller)
@@ -207,6 +210,11 @@ class LabSession:
                 checked = {k: (check_value(k, v, self.solvers if k == "solver" else None) if k in CONTROLS else v)
                            for k, v in g.items()}  # fmt: skip
                 gains_by[name] = Gains(**checked)
+            for name in doc["gains"]:  # every controller the file names must be buildable, not just the current
+                try:
+                    self._build(joint, gains_by[name], name)
+                except ParameterError as exc:
+                    raise ParameterError(f"gains.{name}.{exc.name}"[:60], exc.allowed, exc.got) from None
             ctrl = check_value("controller", doc["controller"])
             ref = check_value("reference", doc["reference"]["name"])
             amp = check_value("amplitude", doc["reference"]["amplitude"])
