@@ -7,10 +7,10 @@ Headless use::
     print(tr.metrics["pos_rmse"])
 """
 
-from fjmpc_lab.controllers import CONTROLLERS, make_controller
+from fjmpc_lab.controllers import CONTROLLERS, PRESETS, make_controller
 from fjmpc_lab.disturbances import PendulumImpact
 from fjmpc_lab.errors import FjmpcLabError, ParameterError, SolverError
-from fjmpc_lab.params import PRESETS, Gains, JointParams
+from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.references import REFERENCES, make_reference
 from fjmpc_lab.safety import SafetyEnvelope
 from fjmpc_lab.simulate import Runner, simulate

@@ -11,16 +11,16 @@ from typing import Any
 
 import numpy as np
 
-from fjmpc_lab.controllers import CONTROLLERS, make_controller
+from fjmpc_lab.controllers import CONTROLLERS, PRESETS
 from fjmpc_lab.controllers.mpc import CondensedMPC
 from fjmpc_lab.controllers.mpc_fast import MPCFast
-from fjmpc_lab.params import PRESETS, JointParams
+from fjmpc_lab.params import JointParams
 from fjmpc_lab.references import make_reference
 from fjmpc_lab.simulate import simulate
 from fjmpc_lab.solvers import DEFAULT_SOLVER, make_backend, qpsolvers_backends
 
 
-def loop_speed(controller: str = "mpc-fast", reference: str = "chirp", repeats: int = 3) -> dict[str, Any]:
+def loop_speed(controller: str = MPCFast.name, reference: str = "chirp", repeats: int = 3) -> dict[str, Any]:
     """Real-time factor of a whole run (simulated time / wall time), best and median of repeats."""
     ref = make_reference(reference)
     walls, sim_t = [], 0.0
@@ -61,8 +61,7 @@ def qp_times(max_qps: int = 4000) -> dict[str, Any]:
     alone included, then solves the same QPs (at most ``max_qps``, evenly spread, with
     every QP whose bounds are active kept), and its answer is compared with DAQP's.
     """
-    ctrl = make_controller("mpc-fast")
-    assert isinstance(ctrl, MPCFast)
+    ctrl = MPCFast(JointParams(), PRESETS[MPCFast.name])
     rec = _Recorder(ctrl.mpc)
     ctrl.mpc.solve_state = rec  # type: ignore[method-assign]
     tr = simulate(ctrl, "chirp")
@@ -129,7 +128,7 @@ def all_controllers(reference: str = "chirp") -> list[dict[str, Any]]:
 def format_report(loop: dict[str, Any], qp: dict[str, Any], others: list[dict[str, Any]]) -> str:
     """The bench's printed report."""
     j = JointParams()
-    g = PRESETS["mpc-fast"]
+    g = PRESETS[MPCFast.name]
     lines = [
         f"Loop: {loop['controller']} on a {loop['sim_s']:.0f} s {loop['reference']} at {1 / j.Ts:.0f} Hz "
         f"(N_P={g.N_P}, N_C={g.N_C}): {loop['wall_best_s']:.3f} s wall, "

@@ -13,10 +13,11 @@ import tempfile
 from pathlib import Path
 from typing import Any, NoReturn
 
-from fjmpc_lab.controllers import CONTROLLERS, Controller, make_controller
+from fjmpc_lab.controllers import CONTROLLERS, PRESETS, Controller, MPCFast, make_controller
+from fjmpc_lab.controllers.registry import controller_class
 from fjmpc_lab.disturbances import PendulumImpact
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
-from fjmpc_lab.params import PRESETS, SPECS, JointParams, apply_overrides, parse_value
+from fjmpc_lab.params import SPECS, JointParams, apply_overrides, parse_value
 from fjmpc_lab.references import REFERENCES, Reference, make_reference
 from fjmpc_lab.safety import SAFETY_SPECS, SafetyEnvelope
 
@@ -84,8 +85,7 @@ def _parse_sets(items: list[str]) -> dict[str, Any]:
 
 
 def _build(controller: str, sets: dict[str, Any]) -> Controller:
-    if controller not in CONTROLLERS:
-        raise ParameterError("controller", "one of " + ", ".join(CONTROLLERS), controller)
+    controller_class(controller)  # refuses an unknown name, listing the registered ones
     plant_and_gains = {k: v for k, v in sets.items() if k in SPECS}
     joint, gains = apply_overrides(JointParams(), PRESETS[controller], plant_and_gains)
     return make_controller(controller, joint, gains)
@@ -215,7 +215,10 @@ def cmd_bench(a: argparse.Namespace) -> int:
         raise ParameterError("--repeats", "an integer in [1, 100]", a.repeats)
     if not 1.0 <= a.session_seconds <= 600.0:
         raise ParameterError("--session-seconds", "a number in [1, 600]", a.session_seconds)
-    loop = bench.loop_speed("mpc-fast", "chirp", repeats=a.repeats)
+    if a.klass is not None:  # the class benchmark alone (it takes minutes)
+        _bench_class(a)
+        return 0
+    loop = bench.loop_speed(MPCFast.name, "chirp", repeats=a.repeats)
     others = bench.all_controllers("chirp")
     qp = bench.qp_times()
     print(bench.format_report(loop, qp, others))
@@ -248,6 +251,22 @@ def _session_counts(text: str) -> list[int]:
     return counts
 
 
+def _bench_class(a: argparse.Namespace) -> None:
+    from fjmpc_lab.app.bench import bench_class
+
+    if not 1 <= a.klass <= 50:
+        raise ParameterError("--class", "an integer in [1, 50]", a.klass)
+    if not 10.0 <= a.class_seconds <= 3600.0:
+        raise ParameterError("--class-seconds", "a number in [10, 3600]", a.class_seconds)
+    r = bench_class(a.klass, 50, a.class_seconds)
+    print(f"\nA class: {r['steady']} tabs open while {r['churn']} are opened and closed in a loop, "
+          f"{r['seconds']:g} s ({r['tabs_opened']} tabs opened and closed):")
+    print(f"  steady tabs: RTF min {r['rtf_min']:.3f}, worst step {r['worst_step_ms']:.2f} ms, "
+          f"{r['deadline_misses']} missed 1 ms deadlines")
+    print(f"  server RSS: start {r['rss_start_mb']:.0f} MB, peak {r['rss_peak_mb']:.0f} MB, "
+          f"end {r['rss_end_mb']:.0f} MB; tabs left besides the steady ones: {r['labs_left']}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="fjmpc-lab",
@@ -263,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_serve)
 
     r = sub.add_parser("run", help="simulate one controller on one reference; print metrics, write CSV")
-    r.add_argument("--controller", default="mpc-fast", help="one of " + ", ".join(CONTROLLERS))
+    r.add_argument("--controller", default=MPCFast.name, help="one of " + ", ".join(CONTROLLERS))
     r.add_argument("--reference", default="septic", help="one of " + ", ".join(REFERENCES))
     r.add_argument("--disturbance", default=None, help="'impact': the pendulum strikes the link (Fig. 9)")
     r.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: the reference's)")
@@ -271,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=None, metavar="FILE.csv", help="write the trajectory as CSV")
     r.set_defaults(func=cmd_run)
 
-    c = sub.add_parser("compare", help="all five controllers on one reference, beside the paper's Table II")
+    c = sub.add_parser("compare", help="every controller on one reference, beside the paper's Table II")
     c.add_argument("--reference", default="chirp", help="one of " + ", ".join(REFERENCES))
     c.add_argument("--duration", type=float, default=None, help="simulated time [s]")
     c.add_argument("--set", nargs="+", action="extend", default=[], metavar="NAME=VALUE", help=SET_HELP)
@@ -289,6 +308,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--sessions", type=_session_counts, default=None, metavar="N,N,...",
                    help="also run N lab sessions at once and report each one's real-time factor")  # fmt: skip
     b.add_argument("--session-seconds", type=float, default=10.0, help="wall time per session benchmark [s]")
+    b.add_argument("--class", dest="klass", type=int, default=None, metavar="N",
+                   help="only the class benchmark: N tabs stay open while 50 are opened and closed in a loop")
+    b.add_argument("--class-seconds", type=float, default=300.0, help="wall time of the class benchmark [s]")
     b.set_defaults(func=cmd_bench)
     return p
 

@@ -1,4 +1,8 @@
-"""All five controllers on one reference, beside the paper's hardware figures (Table II)."""
+"""Every registered controller on one reference, beside the paper's hardware figures (Table II).
+
+The paper's figures (hardware, chirp 0 → ~4 Hz, 20 s: position RMSE [rad], velocity RMSE
+[rad/s], remark) are each controller's ``paper_table2`` and ``paper_note``.
+"""
 
 from __future__ import annotations
 
@@ -6,18 +10,9 @@ import math
 from typing import Any
 
 from fjmpc_lab.controllers import CONTROLLERS
+from fjmpc_lab.controllers.registry import paper_table2
 from fjmpc_lab.simulate import simulate
 from fjmpc_lab.trajectory import Trajectory
-
-#: Table II of the paper (hardware, chirp 0 → ~4 Hz, 20 s): position RMSE [rad],
-#: velocity RMSE [rad/s], remark.
-PAPER_TABLE_II: dict[str, tuple[float, float, str]] = {
-    "motor-pd": (0.1945, 2.1071, "-"),
-    "sp": (0.0893, 1.4248, "safety stop"),
-    "mpc-full": (0.1364, 1.5461, "-"),
-    "mpc-slow": (0.1509, 1.7658, "-"),
-    "mpc-fast": (0.0803, 0.7692, "-"),
-}
 
 
 def run_comparison(reference: str = "chirp", **kwargs: Any) -> dict[str, Trajectory]:
@@ -30,7 +25,7 @@ def table_rows(runs: dict[str, Trajectory]) -> list[dict[str, Any]]:
     rows = []
     for name, tr in runs.items():
         m = tr.metrics
-        paper = PAPER_TABLE_II[name]
+        paper = paper_table2(name)
         rows.append(
             {
                 "controller": name,

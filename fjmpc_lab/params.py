@@ -182,18 +182,18 @@ class Gains:
         return self.gamma_rf - 1.0
 
 
-_TABLE_I: dict[str, dict[str, Any]] = {
-    "motor-pd": {"omega_n": 14.0, "zeta": 0.7},
-    "sp": {"omega_n": 15.0, "zeta": 1.0, "gamma_rf": 2.0, "zeta_f": 1.0},
-    "mpc-full": {"Q_y": (60.0, 2e-2, 5e-4), "Q_u": (2e-6,)},
-    # the Riccati terminal cost of the rigid model (20) pushes MPC-slow's outer loop into
-    # the band of its SP torque loop (closed loop unstable, poles 1.05 ± 16.9j 1/s): off here
-    "mpc-slow": {"gamma_rf": 2.0, "zeta_f": 1.0, "Q_y": (5.0, 1e-2), "Q_u": (1e-5,), "terminal_cost": False},
-    "mpc-fast": {"omega_n": 15.0, "zeta": 1.0, "Q_y": (1.0, 5e-3), "Q_u": (1.3,)},
-}
+#: Paper Table I, one ``Gains`` per controller (N_P = 50, N_C = 5 for every MPC). Each
+#: controller class declares its own (``preset``); the registry builds this dict, the
+#: same object as ``fjmpc_lab.controllers.PRESETS``, read here on first use.
+PRESETS: dict[str, Gains]
 
-#: Paper Table I, one ``Gains`` per controller (N_P = 50, N_C = 5 for every MPC).
-PRESETS: dict[str, Gains] = {name: Gains(**values) for name, values in _TABLE_I.items()}
+
+def __getattr__(name: str) -> Any:
+    if name == "PRESETS":  # late: the registry imports this module
+        from fjmpc_lab.controllers import PRESETS
+
+        return PRESETS
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def parse_value(name: str, text: str) -> Any:

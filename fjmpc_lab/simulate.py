@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from fjmpc_lab.controllers import Controller, make_controller
+from fjmpc_lab.controllers import Controller, MPCFast, make_controller
 from fjmpc_lab.disturbances import PendulumImpact
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.params import PRESETS, Gains, JointParams, Spec, check_number
+from fjmpc_lab.params import Gains, JointParams, Spec, check_number
 from fjmpc_lab.plant import Plant
 from fjmpc_lab.references import Reference, make_reference
 from fjmpc_lab.safety import SafetyEnvelope, SafetyStop
@@ -114,7 +114,7 @@ def _as_int_steps(duration: float, Ts: float) -> int:
 
 
 def simulate(
-    controller: str | Controller = "mpc-fast",
+    controller: str | Controller = MPCFast.name,
     reference: str | Reference = "septic",
     *,
     joint: JointParams | None = None,
@@ -127,7 +127,7 @@ def simulate(
     """Run one closed-loop experiment and return its trajectory.
 
     Args:
-        controller: a name (motor-pd, sp, mpc-fast, mpc-slow, mpc-full) or a Controller.
+        controller: a registered name (``fjmpc_lab.CONTROLLERS``) or a Controller.
         reference: a name (step, septic, chirp, sine, hold) or a reference object.
         joint: joint parameters (paper defaults if None); ignored for a Controller.
         gains: controller gains (the controller's Table I preset if None).
@@ -137,9 +137,7 @@ def simulate(
         x0: initial state [q, q̇, θ, θ̇] (rest at zero if None).
     """
     if isinstance(controller, str):
-        if controller not in PRESETS:
-            raise ParameterError("controller", "one of " + ", ".join(PRESETS), controller)
-        controller = make_controller(controller, joint or JointParams(), gains or PRESETS[controller])
+        controller = make_controller(controller, joint or JointParams(), gains)
     ref = make_reference(reference) if isinstance(reference, str) else reference
     n = _as_int_steps(ref.duration if duration is None else duration, controller.joint.Ts)
     runner = Runner(controller, ref, disturbance=disturbance, safety=safety, x0=x0)

@@ -54,6 +54,7 @@ class Trajectory:
     gains: Gains
     final: float | None = None  # final value of a step-like reference [rad]
     stop: SafetyStop | None = None
+    has_qp: bool = False  # the controller solves a QP every step (``Controller.has_qp``)
     _metrics: dict[str, float] | None = field(default=None, repr=False)
 
     t = _Column(_DOC["t"])
@@ -77,7 +78,8 @@ class Trajectory:
         """The trajectory of a finished run's ``block`` (τ from the controller's joint stiffness)."""
         cols = csv_columns(block, controller.joint.K)
         name = type(reference).__name__.lower()
-        return cls(cols, controller.name, name, controller.joint, controller.gains, reference.final, block.stop)
+        return cls(cols, controller.name, name, controller.joint, controller.gains, reference.final, block.stop,
+                   type(controller).has_qp)  # fmt: skip
 
     def __len__(self) -> int:
         return len(self.columns["t"])
@@ -113,7 +115,7 @@ def compute_metrics(tr: Trajectory) -> dict[str, Any]:
     nan = math.nan
     tau_max, Ts = tr.joint.tau_max, tr.joint.Ts
     solve = c["qp_solve_s"]
-    has_qp = tr.controller.startswith("mpc") and n > 0
+    has_qp = tr.has_qp and n > 0
     m: dict[str, Any] = {
         "steps": n,
         "pos_rmse": float(np.sqrt(np.mean((c["q"] - c["q_d"]) ** 2))) if n else nan,

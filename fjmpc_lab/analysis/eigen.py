@@ -271,12 +271,10 @@ def mpc_slow_separation(joint: JointParams, gains: Gains) -> Separation:
     −[H⁻¹F_z]₀ on A_d,slow, B_d,slow); ``fast``: the ideal torque loop of ``sp_separation``.
     ``omega_ratio`` is max|slow| / ω_f. Gravity is not linearised here (mgl ignored).
     """
-    from fjmpc_lab.controllers import make_controller
     from fjmpc_lab.controllers.mpc_slow import MPCSlow, slow_model
 
     j = dataclasses.replace(joint, mgl=0.0)
-    ctrl = make_controller("mpc-slow", j, gains)
-    assert isinstance(ctrl, MPCSlow)  # "mpc-slow" is always an MPCSlow: narrows for .mpc and .law
+    ctrl = MPCSlow(j, gains)
     z = np.linalg.eigvals(discrete_closed_loop(ctrl))
     k = -(ctrl.mpc.H_inv @ ctrl.mpc.Fz)[0]
     inertia = ctrl.law.inertia if gains.slow_inertia == "shaped" else j.M + j.B
@@ -293,12 +291,10 @@ def mpc_fast_separation(joint: JointParams, gains: Gains) -> Separation:
     ``slow``: eq. (9) under (10), s² + 2ζω_n s + ω_n²; ``fast``: the MPC's own loop on its
     model (19). ``omega_ratio`` is ω_n / min|fast|.
     """
-    from fjmpc_lab.controllers import make_controller
     from fjmpc_lab.controllers.mpc_fast import MPCFast, fast_model
 
     j = dataclasses.replace(joint, mgl=0.0)
-    ctrl = make_controller("mpc-fast", j, gains)
-    assert isinstance(ctrl, MPCFast)  # "mpc-fast" is always an MPCFast: narrows for .mpc
+    ctrl = MPCFast(j, gains)
     z = np.linalg.eigvals(discrete_closed_loop(ctrl))
     k = -(ctrl.mpc.H_inv @ ctrl.mpc.Fz)[0]
     Afd, Bfd = zoh(*fast_model(j), j.Ts)

@@ -1,6 +1,7 @@
 """Real-time feasibility of the MPCs over N_P × N_C (paper Fig. 4), measured on this machine.
 
-For each MPC structure and each (N_P, N_C) of the grid the controller is built with
+For each MPC structure (the registered controllers with an ``mpc_structure``, in its
+``order``) and each (N_P, N_C) of the grid the controller is built with
 ``make_controller`` (the QP's Hessian H is fixed per parameter set), run on a short step
 response so that its QPs are realistic (bounds active during the transient, inactive
 later), and the linear terms f with bounds (lb, ub) it handed to its backend are recorded.
@@ -31,15 +32,17 @@ from typing import Protocol, cast
 
 import numpy as np
 
-from fjmpc_lab.controllers import ControlOutput, make_controller
+from fjmpc_lab.controllers import PRESETS, ControlOutput, make_controller
 from fjmpc_lab.controllers.base import RefRows
-from fjmpc_lab.params import PRESETS, Gains, JointParams
+from fjmpc_lab.controllers.registry import mpc_structures
+from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.references import Step
 from fjmpc_lab.safety import SafetyEnvelope
 from fjmpc_lab.simulate import Runner
 from fjmpc_lab.solvers import QPResult, available_solvers, make_backend
 
-STRUCTURES = ("mpc-fast", "mpc-slow", "mpc-full")
+#: the MPC structures registered when this module was imported (``mpc_structures()`` is read at use)
+STRUCTURES: tuple[str, ...] = mpc_structures()
 N_P_GRID = (10, 20, 50, 100, 200, 400)
 N_C_GRID = (1, 2, 5, 10, 20, 50, 100, 200)
 MARGIN = 0.5  #: feasible if p99 solve time ≤ MARGIN · Ts
@@ -60,7 +63,7 @@ class _RecordableMPC(Protocol):
 
 
 class _MPCController(Protocol):
-    """MPCFast, MPCSlow and MPCFull (the names in STRUCTURES): controllers with a ``CondensedMPC``."""
+    """A controller with an ``mpc_structure``: its QP is the ``CondensedMPC`` in ``mpc``."""
 
     mpc: _RecordableMPC
 
@@ -102,7 +105,7 @@ def record_problems(
     ctrl.compute = timed  # type: ignore[method-assign]
     Runner(ctrl, ref, safety=SafetyEnvelope(enabled=False)).advance(steps)
     del ctrl.compute
-    # every structure is an MPC (MPCFast, MPCSlow, MPCFull), whose ``mpc`` is a CondensedMPC
+    # every structure is an MPC controller, whose ``mpc`` is a CondensedMPC
     mpc = cast(_MPCController, ctrl).mpc
     rec = _Recorder(mpc.backend)
     backend, check = mpc.backend, mpc.exact_check
@@ -203,7 +206,7 @@ class FeasibilityMap:
 
 
 def feasibility_map(
-    structures: tuple[str, ...] = STRUCTURES,
+    structures: tuple[str, ...] | None = None,
     N_P: tuple[int, ...] = N_P_GRID,
     N_C: tuple[int, ...] = N_C_GRID,
     solvers: tuple[str, ...] | None = None,
@@ -219,8 +222,10 @@ def feasibility_map(
 
     To bound the time, a solver whose median already exceeds ``skip_factor`` × the limit at
     some N_C is not timed at larger N_C for the same structure and N_P (QP size grows with
-    N_C only); those cells are inf (infeasible) with ``failures`` NaN.
+    N_C only); those cells are inf (infeasible) with ``failures`` NaN. ``structures``:
+    controller names, every registered MPC structure (``mpc_structures()``) if None.
     """
+    structures = mpc_structures() if structures is None else tuple(structures)
     j = joint or JointParams()
     solvers = tuple(solvers or available_solvers())
     shape = (len(structures), len(solvers), len(N_P), len(N_C))

@@ -15,15 +15,10 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from fjmpc_lab.analysis.feasibility import FeasibilityMap  # noqa: E402
 from fjmpc_lab.analysis.validity import ValidityMap  # noqa: E402
+from fjmpc_lab.controllers import MPCFast  # noqa: E402
+from fjmpc_lab.controllers.registry import color  # noqa: E402
 from fjmpc_lab.trajectory import Trajectory  # noqa: E402
 
-COLORS = {
-    "motor-pd": "tab:gray",
-    "sp": "tab:red",
-    "mpc-full": "tab:purple",
-    "mpc-slow": "tab:orange",
-    "mpc-fast": "tab:blue",
-}
 W_COLORS = ("tab:green", "tab:blue", "tab:red", "tab:purple", "tab:brown")
 
 
@@ -40,7 +35,7 @@ def plot_table2(rows: list[dict]) -> Figure:
     for ax, key, unit in ((axes[0], "pos", "rad"), (axes[1], "vel", "rad/s")):
         ours = [r[f"{key}_rmse"] for r in rows]
         paper = [r[f"paper_{key}_rmse"] for r in rows]
-        ax.bar(x - 0.2, ours, 0.4, label="simulation (ours)", color=[COLORS[n] for n in names])
+        ax.bar(x - 0.2, ours, 0.4, label="simulation (ours)", color=[color(n) for n in names])
         ax.bar(x + 0.2, paper, 0.4, label="paper (hardware)", color="none", edgecolor="k", hatch="//")
         for i, r in enumerate(rows):
             if r["stop"] != "-":
@@ -129,7 +124,7 @@ def plot_fig6(runs: dict[str, Trajectory]) -> Figure:
     first = next(iter(runs.values()))
     axes[0].plot(first.t, first.q_d, "k--", lw=1, label="q_d")
     for name, tr in runs.items():
-        c = COLORS[name]
+        c = color(name)
         axes[0].plot(tr.t, tr.q, color=c, label=f"{name} q")
         axes[0].plot(tr.t, tr.theta, color=c, lw=0.8, ls=":", label=f"{name} θ")
         axes[1].plot(tr.t, tr.dq, color=c, label=name)
@@ -152,9 +147,9 @@ def plot_fig7(runs: dict[str, Trajectory]) -> Figure:
     first = next(iter(runs.values()))
     axes[0].plot(first.t, first.q_d, "k--", lw=1, label="q_d")
     for name, tr in runs.items():
-        axes[0].plot(tr.t, tr.q, color=COLORS[name], label=name)
-        axes[1].plot(tr.t, tr.q - tr.q_d, color=COLORS[name], label=name)
-    fast = runs["mpc-fast"]
+        axes[0].plot(tr.t, tr.q, color=color(name), label=name)
+        axes[1].plot(tr.t, tr.q - tr.q_d, color=color(name), label=name)
+    fast = runs[MPCFast.name]
     axes[2].plot(fast.t, fast.tau_m_slow, color="tab:green", label="τ_m,slow")
     axes[2].plot(fast.t, fast.tau_m_fast, color="tab:orange", label="τ_m,fast")
     axes[2].plot(fast.t, fast.tau_m, color="k", lw=1.2, label="τ_m (total)")
@@ -173,7 +168,7 @@ def plot_fig8(runs: dict[str, Trajectory]) -> Figure:
     n = len(runs)
     fig, axes = plt.subplots(n, 2, figsize=(12, 1.8 * n + 1), sharex=True, constrained_layout=True)
     for i, (name, tr) in enumerate(runs.items()):
-        c = COLORS[name]
+        c = color(name)
         axes[i, 0].plot(tr.t, tr.dq_d, "k", lw=0.6, label="q̇_d")
         axes[i, 0].plot(tr.t, tr.dq, color=c, lw=0.8, label=f"{name} q̇")
         axes[i, 1].plot(tr.t, tr.tau_m_cmd, color=c, lw=0.6, label=f"{name} τ_m,cmd")
@@ -198,7 +193,7 @@ def plot_fig9(runs: dict[str, Trajectory]) -> Figure:
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True, constrained_layout=True)
     first = next(iter(runs.values()))
     for name, tr in runs.items():
-        c = COLORS[name]
+        c = color(name)
         axes[0].plot(tr.t, tr.q, color=c, label=name)
         axes[1].plot(tr.t, tr.dq, color=c, label=name)
         axes[2].plot(tr.t, tr.tau_m_cmd, color=c, label=name)

@@ -16,9 +16,11 @@ import viser
 import viser.uplot as U
 
 from fjmpc_lab.app.viser_adapter import push
+from fjmpc_lab.controllers.registry import SP_LAW_USERS
 from fjmpc_lab.params import Gains, JointParams
 
-SP_USERS = ("sp", "mpc-slow", "mpc-fast")
+#: the controllers that run the SP law (each class's ``uses_sp_law``), read at each use
+SP_USERS = SP_LAW_USERS
 
 
 def eigen_series(sep: Any) -> tuple[np.ndarray, ...]:

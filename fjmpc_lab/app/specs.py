@@ -163,16 +163,9 @@ CONTROLS: dict[str, Control] = {
     )  # fmt: skip
 }
 
-#: gains each controller reads (the other gain controls are greyed out for it)
-USES: dict[str, frozenset[str]] = {
-    "motor-pd": frozenset({"omega_n", "zeta"}),
-    "sp": frozenset({"omega_n", "zeta", "gamma_rf", "zeta_f"}),
-    "mpc-full": frozenset({"N_P", "N_C", "Q_y", "Q_u", "solver", "terminal_cost"}),
-    "mpc-slow": frozenset({"omega_n", "zeta", "gamma_rf", "zeta_f", "N_P", "N_C", "Q_y", "Q_u", "solver",
-                           "terminal_cost", "slow_inertia"}),
-    "mpc-fast": frozenset({"omega_n", "zeta", "gamma_rf", "zeta_f", "N_P", "N_C", "Q_y", "Q_u", "solver",
-                           "terminal_cost"}),
-}  # fmt: skip
+#: gains each controller reads (the other gain controls are greyed out for it): each
+#: registered class's ``uses``
+USES: dict[str, frozenset[str]] = {name: cls.uses for name, cls in CONTROLLERS.items()}
 
 
 def check_value(name: str, value: Any, choices: tuple[str, ...] | None = None) -> Any:

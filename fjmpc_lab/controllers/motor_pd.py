@@ -17,6 +17,10 @@ class MotorPD(Controller):
     """Classical motor-side PD with gravity compensation at the desired position."""
 
     name = "motor-pd"
+    preset = {"omega_n": 14.0, "zeta": 0.7}
+    uses = frozenset({"omega_n", "zeta"})
+    color = "tab:gray"
+    paper_table2 = (0.1945, 2.1071)
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fjmpc_lab.controllers.base import Controller, ControlOutput, RefRows
+from fjmpc_lab.controllers.base import Controller, ControlOutput, MPCStructure, RefRows
 from fjmpc_lab.controllers.mpc import CondensedMPC
 from fjmpc_lab.controllers.singular_perturbation import SPLaw
 from fjmpc_lab.params import Gains, JointParams
@@ -41,6 +41,14 @@ class MPCFast(Controller):
     """MPC on the torque vibration (19); the link-side PD (10) gives the slow part."""
 
     name = "mpc-fast"
+    preset = {"omega_n": 15.0, "zeta": 1.0, "Q_y": (1.0, 5e-3), "Q_u": (1.3,)}
+    uses = frozenset({"omega_n", "zeta", "gamma_rf", "zeta_f", "N_P", "N_C", "Q_y", "Q_u", "solver",
+                      "terminal_cost"})  # fmt: skip
+    uses_sp_law = True
+    has_qp = True
+    mpc_structure = MPCStructure("fast torque dynamics (19), z = [τ_fast, τ̇_fast]", states=2, order=0)
+    color = "tab:blue"
+    paper_table2 = (0.0803, 0.7692)
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)

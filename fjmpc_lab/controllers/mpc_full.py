@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fjmpc_lab.controllers.base import Controller, ControlOutput, RefRows
+from fjmpc_lab.controllers.base import Controller, ControlOutput, MPCStructure, RefRows
 from fjmpc_lab.controllers.mpc import CondensedMPC
 from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.plant import continuous_model, zoh
@@ -23,6 +23,12 @@ class MPCFull(Controller):
     """MPC on the four-state flexible joint (21)."""
 
     name = "mpc-full"
+    preset = {"Q_y": (60.0, 2e-2, 5e-4), "Q_u": (2e-6,)}
+    uses = frozenset({"N_P", "N_C", "Q_y", "Q_u", "solver", "terminal_cost"})
+    has_qp = True
+    mpc_structure = MPCStructure("full joint (21), z = [q, q̇, θ, θ̇]", states=4, order=2)
+    color = "tab:purple"
+    paper_table2 = (0.1364, 1.5461)
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)

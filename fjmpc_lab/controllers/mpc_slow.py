@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fjmpc_lab.controllers.base import Controller, ControlOutput, RefRows
+from fjmpc_lab.controllers.base import Controller, ControlOutput, MPCStructure, RefRows
 from fjmpc_lab.controllers.mpc import CondensedMPC
 from fjmpc_lab.controllers.singular_perturbation import SPLaw
 from fjmpc_lab.params import Gains, JointParams
@@ -39,6 +39,16 @@ class MPCSlow(Controller):
     """MPC on the rigid link model (20); the SP torque loop (3) closes the fast part."""
 
     name = "mpc-slow"
+    # the Riccati terminal cost of the rigid model (20) pushes MPC-slow's outer loop into
+    # the band of its SP torque loop (closed loop unstable, poles 1.05 ± 16.9j 1/s): off here
+    preset = {"gamma_rf": 2.0, "zeta_f": 1.0, "Q_y": (5.0, 1e-2), "Q_u": (1e-5,), "terminal_cost": False}
+    uses = frozenset({"omega_n", "zeta", "gamma_rf", "zeta_f", "N_P", "N_C", "Q_y", "Q_u", "solver",
+                      "terminal_cost", "slow_inertia"})  # fmt: skip
+    uses_sp_law = True
+    has_qp = True
+    mpc_structure = MPCStructure("slow link dynamics (20), z = [q, q̇]", states=2, order=1)
+    color = "tab:orange"
+    paper_table2 = (0.1509, 1.7658)
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)

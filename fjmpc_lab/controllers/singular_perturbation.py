@@ -55,6 +55,12 @@ class SingularPerturbation(Controller):
     """Classical SP control: eq. (3) with K_T = γ_rf − 1 under the link-side PD (10)."""
 
     name = "sp"
+    preset = {"omega_n": 15.0, "zeta": 1.0, "gamma_rf": 2.0, "zeta_f": 1.0}
+    uses = frozenset({"omega_n", "zeta", "gamma_rf", "zeta_f"})
+    uses_sp_law = True
+    color = "tab:red"
+    paper_table2 = (0.0893, 1.4248)
+    paper_note = "safety stop"
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)

@@ -1,0 +1,142 @@
+"""One controller registry: a controller registered here runs everywhere controllers are listed."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from fjmpc_lab import simulate
+from fjmpc_lab.app import specs  # imported before any test registers: its tuples are fixed at import
+from fjmpc_lab.cli import main
+from fjmpc_lab.controllers import (
+    CONTROLLERS,
+    STATUS_OK,
+    Controller,
+    ControlOutput,
+    SPLaw,
+    controller_names,
+    make_controller,
+    register,
+    registry,
+    unregister,
+)
+from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.params import Gains, JointParams
+
+
+class _SoftSP(Controller):
+    """Test-only: the SP law (3)+(10) with a soft outer loop, defined and registered by this test."""
+
+    name = "test-soft-sp"
+    preset = {"omega_n": 8.0, "zeta": 1.0, "gamma_rf": 2.0}
+    uses = frozenset({"omega_n", "zeta", "gamma_rf", "zeta_f"})
+    uses_sp_law = True
+    color = "tab:green"
+
+    def __init__(self, joint: JointParams, gains: Gains) -> None:
+        super().__init__(joint, gains)
+        self.law = SPLaw(joint, gains)
+
+    def compute(self, x, r):  # noqa: ANN001, ANN201
+        q, dq, th, dth = x
+        qd, dqd, ddqd = r[0]
+        K = self.joint.K
+        slow, fast = self.law.split(self.law.tau_d(q, dq, qd, dqd, ddqd), q, K * (th - q), K * (dth - dq))
+        return ControlOutput(slow + fast, slow, fast, 0.0, STATUS_OK)
+
+
+NAME = _SoftSP.name
+
+
+@pytest.fixture
+def soft_sp():
+    """_SoftSP registered for one test, removed after it whatever happens."""
+    register(_SoftSP)
+    try:
+        yield NAME
+    finally:
+        unregister(NAME)
+
+
+def test_a_registered_controller_runs_in_simulate(soft_sp: str) -> None:
+    """simulate() builds it by name with its own Table I-like preset."""
+    tr = simulate(soft_sp, "septic")
+    assert tr.controller == NAME and tr.gains.omega_n == 8.0 and tr.gains.gamma_rf == 2.0
+    assert tr.stop is None and tr.metrics["pos_rmse"] < 0.05
+    assert not tr.has_qp and np.isnan(tr.metrics["qp_solve_median_s"])
+
+
+def test_a_registered_controller_runs_from_the_command_line(soft_sp: str, tmp_path, capsys) -> None:  # noqa: ANN001
+    """`run --controller NAME` and `compare` (which lists it beside the paper's five) both take it."""
+    out = tmp_path / "soft.csv"
+    assert main(["run", "--controller", NAME, "--reference", "step", "--duration", "0.5", "--out", str(out)]) == 0
+    assert capsys.readouterr().out.startswith(f"{NAME} on step: 500 steps")
+    assert len(list(csv.DictReader(out.open()))) == 500
+    assert main(["compare", "--reference", "septic", "--duration", "0.5", "--out", str(tmp_path / "cmp")]) == 0
+    rows = [ln.split() for ln in capsys.readouterr().out.splitlines()]
+    assert [r[0] for r in rows if r and r[0] in CONTROLLERS] == [*controller_names()]
+    mine = next(r for r in rows if r and r[0] == NAME)
+    assert mine[6:] == ["nan", "nan", "-", "|", "-"]  # no paper figures, no stop, no remark
+    assert (tmp_path / "cmp" / f"septic_{NAME}.csv").exists()
+    assert len(list((tmp_path / "cmp").glob("*.csv"))) == len(CONTROLLERS) == 6
+
+
+def test_a_registered_controller_is_offered_by_the_lab(soft_sp: str) -> None:
+    """The lab's lists (controllers, presets, gains in use, SP users) all read the registry."""
+    from fjmpc_lab.app.eigen_view import SP_USERS
+    from fjmpc_lab.params import PRESETS
+
+    assert NAME in controller_names()
+    assert specs.check_value("controller", NAME, controller_names()) == NAME
+    assert PRESETS[NAME] == Gains(omega_n=8.0, zeta=1.0, gamma_rf=2.0)
+    assert registry.USES[NAME] == _SoftSP.uses
+    assert NAME in SP_USERS and "mpc-full" not in SP_USERS
+    assert registry.color(NAME) == "tab:green"
+
+
+def test_unregister_removes_it_everywhere() -> None:
+    """After unregister the name is refused again and no list holds it."""
+    register(_SoftSP)
+    unregister(NAME)
+    assert NAME not in CONTROLLERS and NAME not in controller_names() and NAME not in registry.SP_LAW_USERS
+    with pytest.raises(ParameterError, match="'controller'"):
+        make_controller(NAME)
+    with pytest.raises(ParameterError, match="'controller'"):
+        simulate(NAME, "hold")
+
+
+def test_register_checks_the_declarations() -> None:
+    """A taken name, an unknown gain or an out-of-range preset is refused at registration."""
+
+    class Twin(_SoftSP):
+        name = "sp"
+
+    class Typo(_SoftSP):
+        name = "test-typo"
+        uses = frozenset({"omega"})
+
+    class Wild(_SoftSP):
+        name = "test-wild"
+        preset = {"omega_n": -1.0}
+
+    before = dict(registry.PRESETS)
+    for cls, error in ((Twin, ValueError), (Typo, ValueError), (Wild, ParameterError)):
+        with pytest.raises(error):
+            register(cls)
+    assert registry.PRESETS == before and CONTROLLERS["sp"].__name__ == "SingularPerturbation"
+
+
+def test_every_list_is_derived_from_the_registry() -> None:
+    """The paper's five, in order; their MPC structures, SP users, QP users and Table II rows."""
+    from fjmpc_lab.analysis.feasibility import STRUCTURES
+
+    names = ("motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast")
+    assert controller_names() == names and specs.CONTROLS["controller"].choices == names
+    assert registry.mpc_structures() == STRUCTURES == ("mpc-fast", "mpc-slow", "mpc-full")
+    assert set(registry.SP_LAW_USERS) == {"sp", "mpc-slow", "mpc-fast"}
+    assert set(registry.QP_USERS) == {"mpc-full", "mpc-slow", "mpc-fast"}
+    assert registry.paper_table2("sp") == (0.0893, 1.4248, "safety stop")
+    assert registry.paper_table2("mpc-fast") == (0.0803, 0.7692, "-")
+    assert specs.USES == {n: CONTROLLERS[n].uses for n in names}
