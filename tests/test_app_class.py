@@ -287,3 +287,41 @@ def test_a_refused_horizon_names_the_parameter_that_was_changed() -> None:
     with pytest.raises(ParameterError, match=r"parameter 'N_P' must be an integer in \[N_C=50"):
         s.set_value("N_P", 10)
     assert s.gains.N_P == 200
+
+
+def test_attacks_log_one_bounded_line_each(server: LabServer, caplog) -> None:  # noqa: ANN001
+    """Bare TCP connects and 1 MB values: a few short lines, no traceback, no value echoed."""
+    import logging
+    import socket
+
+    caplog.set_level(logging.INFO)
+    for _ in range(30):
+        with socket.create_connection(("127.0.0.1", server.port)):
+            pass
+    rc = RawClient(server.port)
+    try:
+        lab = _new_lab(server, set())
+        huge = "9" * 1_000_000
+        for _ in range(5):
+            rc.send_gui_value(lab.panel.inputs["K"]._impl.uuid, huge)
+        _wait(lambda: server.gate.dropped.get("GuiUpdateMessage", 0) >= 5 and lab.panel.refused)
+        time.sleep(0.5)
+    finally:
+        rc.close()
+    records = [r for r in caplog.records if r.name.startswith(("fjmpc_lab", "websockets", "asyncio"))]
+    assert len(records) <= 10
+    assert all(r.exc_info is None and len(r.getMessage()) <= 400 for r in records)
+    assert all(len(m) <= 300 for m in lab.panel.refused)
+
+
+def test_the_viser_internals_the_lab_relies_on_are_there(server: LabServer) -> None:
+    """The adapter's checks pass on the installed viser and fail loudly on one without them."""
+    from fjmpc_lab.app import viser_adapter
+
+    viser_adapter.check_compatible(server.server)  # raises on a viser that moved them
+
+    class Bare:
+        pass
+
+    with pytest.raises(viser_adapter.ViserIncompatible, match="_websock_server"):
+        viser_adapter.check_compatible(Bare())  # type: ignore[arg-type]

@@ -11,6 +11,7 @@ window (1.0 = holds real time; the pacing never runs ahead, so it cannot exceed 
 
 from __future__ import annotations
 
+import math
 import os
 import resource
 import subprocess
@@ -119,6 +120,66 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()
+        lab.stop()
+
+
+def _rss_mb(pid: int | None = None) -> float:
+    with open(f"/proc/{pid or 'self'}/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
+def bench_class(steady: int = 10, churn: int = 50, seconds: float = 300.0, *, sample_s: float = 5.0) -> dict[str, Any]:
+    """A class: ``churn`` tabs opened and closed in a loop for ``seconds`` while ``steady`` stay open.
+
+    The steady tabs run MPC-fast at 1× (raw clients in one process, the churning ones in
+    another). Returns the steady tabs' real-time factor (worst over the samples), their
+    worst step (the loop's largest single-step time, as the QP solve-time column records
+    it), the server's RSS at start, end and peak [MB], and the tabs opened.
+    """
+    from fjmpc_lab.app.server import LabServer
+    from fjmpc_lab.app.session import COL
+
+    lab = LabServer("127.0.0.1", 0)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    run = [sys.executable, "-m", "fjmpc_lab.app.rawclient"]
+    steady_proc = subprocess.Popen([*run, str(lab.port), str(steady), str(seconds + 120)], env=env,
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    churn_proc = None
+    try:
+        labs = lab.wait_for_labs(steady, timeout=60.0 + 2.0 * steady)
+        time.sleep(3.0)
+        rss0 = _rss_mb()
+        churn_proc = subprocess.Popen([*run, "churn", str(lab.port), str(churn), str(seconds)], env=env,
+                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+        rss_peak, rtf_min, worst_step = rss0, math.inf, 0.0
+        t_end = time.perf_counter() + seconds
+        last = (time.perf_counter(), [lb.session.t for lb in labs])
+        while time.perf_counter() < t_end:
+            time.sleep(sample_s)
+            now = (time.perf_counter(), [lb.session.t for lb in labs])
+            wall = now[0] - last[0]
+            rtf_min = min(rtf_min, *((b - a) / wall for a, b in zip(last[1], now[1], strict=True)))
+            last = now
+            rss_peak = max(rss_peak, _rss_mb())
+            for lb in labs:
+                with lb.session.lock:
+                    hist = lb.session.history.last()
+                if len(hist):
+                    worst_step = max(worst_step, float(np.max(hist[:, COL["qp_solve_s"]])))
+        opened = int((churn_proc.communicate(timeout=120)[0] or "0").split()[-1])
+        time.sleep(2.0)
+        return {
+            "steady": steady, "churn": churn, "seconds": seconds, "tabs_opened": opened,
+            "rtf_min": round(rtf_min, 4), "worst_step_ms": round(worst_step * 1e3, 2),
+            "deadline_misses": sum(lb.session.deadline_misses for lb in labs),
+            "rss_start_mb": round(rss0, 1), "rss_end_mb": round(_rss_mb(), 1), "rss_peak_mb": round(rss_peak, 1),
+            "labs_left": len(lab.labs) - steady,
+        }  # fmt: skip
+    finally:
+        for proc in (churn_proc, steady_proc):
+            if proc is not None and proc.poll() is None:
+                proc.terminate()
+                proc.wait(timeout=10)
         lab.stop()
 
 

@@ -70,12 +70,32 @@ class RawClient:
             self._thread.join(timeout=5)
 
 
+def _churn(port: int, n: int, seconds: float) -> int:
+    """Open ``n`` clients, close them (every fourth at once, the rest after 0.5 s), repeat; returns the count."""
+    import time
+
+    opened, end = 0, time.monotonic() + seconds
+    while time.monotonic() < end:
+        clients = [RawClient(port) for _ in range(n)]
+        opened += n
+        for c in clients[::4]:
+            c.close()
+        time.sleep(0.5)
+        for c in clients:
+            c.close()
+    return opened
+
+
 def _main(argv: list[str] | None = None) -> None:
-    """``python -m fjmpc_lab.app.rawclient PORT N SECONDS``: N idle clients for the benchmark."""
+    """``python -m fjmpc_lab.app.rawclient PORT N SECONDS``: N idle clients for the benchmark;
+    ``... churn PORT N SECONDS``: N clients opened and closed in a loop (prints the count)."""
     import sys
     import time
 
     args = sys.argv[1:] if argv is None else argv
+    if args[0] == "churn":
+        print(_churn(int(args[1]), int(args[2]), float(args[3])), flush=True)
+        return
     port, n, seconds = int(args[0]), int(args[1]), float(args[2])
     clients = [RawClient(port) for _ in range(n)]
     print(f"rawclient: {n} connected", flush=True)
