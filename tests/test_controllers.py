@@ -3,9 +3,15 @@
 import numpy as np
 import pytest
 
-from fjmpc_lab import PRESETS, JointParams, PendulumImpact, make_controller, simulate
+from fjmpc_lab import PRESETS, Gains, JointParams, PendulumImpact, make_controller, simulate
 from fjmpc_lab.compare import run_comparison
-from fjmpc_lab.controllers.singular_perturbation import SPLaw
+from fjmpc_lab.controllers.singular_perturbation import (
+    SPLaw,
+    desired_torque,
+    quasi_steady_torque,
+    sp_gains,
+    torque_loop,
+)
 
 ALL = list(PRESETS)
 
@@ -93,3 +99,24 @@ def test_impact_energy_reaches_the_link():
     peak = np.max(np.abs(tr.dq))
     H = d.impulse(1.0)
     assert 0.5 * H < peak < 1.05 * H
+
+
+def test_the_sp_law_is_one_function_on_floats_and_arrays():
+    """The law's functions on arrays give, entry by entry, exactly what they give on floats."""
+    rng = np.random.default_rng(4)
+    K, gamma, omega = rng.uniform(50, 5000, 20), rng.uniform(1, 8, 20), rng.uniform(5, 30, 20)
+    sig = [rng.normal(size=20) for _ in range(8)]  # g, q, q̇, q_d, q̇_d, q̈_d, τ, τ̇
+    batch = sp_gains(1.0, 0.598, K, gamma, omega, 1.0, 0.7)
+    td = desired_torque(*sig[:6], batch.inertia, batch.K_q, batch.D_q)
+    ts = quasi_steady_torque(td, sig[0], 1.0, batch.B_d, batch.inertia)
+    slow, fast = torque_loop(td, ts, sig[6], sig[7], batch.gamma, batch.K_T, batch.eps_K_S)
+    for i in range(20):
+        gains = Gains(omega_n=float(omega[i]), zeta=1.0, gamma_rf=float(gamma[i]), zeta_f=0.7)
+        law = SPLaw(JointParams(K=float(K[i])), gains)
+        one = sp_gains(1.0, 0.598, float(K[i]), float(gamma[i]), float(omega[i]), 1.0, 0.7)
+        assert [float(v[i]) for v in batch] == list(one) and law.omega_f == one.omega_f
+        s = [float(v[i]) for v in sig]
+        td_i = desired_torque(*s[:6], one.inertia, one.K_q, one.D_q)
+        ts_i = quasi_steady_torque(td_i, s[0], 1.0, one.B_d, one.inertia)
+        assert (td[i], ts[i]) == (td_i, ts_i)
+        assert (slow[i], fast[i]) == torque_loop(td_i, ts_i, s[6], s[7], one.gamma, one.K_T, one.eps_K_S)

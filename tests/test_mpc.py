@@ -8,7 +8,7 @@ import qpsolvers
 
 from fjmpc_lab import PRESETS, JointParams, make_controller, simulate
 from fjmpc_lab.controllers import STATUS_FALLBACK
-from fjmpc_lab.controllers.mpc import CondensedMPC, prediction_matrices
+from fjmpc_lab.controllers.mpc import CondensedMPC, gain_rows, prediction_matrices
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.plant import Plant
 from fjmpc_lab.references import Chirp, Step
@@ -89,6 +89,36 @@ def test_unconstrained_check_gives_the_exact_solution(name):
     for f, lb, ub in qps:
         U, _, _ = mpc.solve(f, lb, ub)
         np.testing.assert_allclose(U, mpc.backend.solve(f, lb, ub).x, atol=1e-7)
+
+
+@pytest.mark.parametrize("n", [1, 2, 4, 7])
+def test_gain_rows_are_the_matrix_product_for_any_state_size(n):
+    """gain_rows(K)(z) is K·z, each entry summed left to right as plain floats."""
+    rng = np.random.default_rng(n)
+    K, z = rng.normal(size=(5, n)), tuple(rng.normal(size=n).tolist())
+    U = gain_rows(K)(z)
+    naive = [sum(k * zj for k, zj in zip(row, z, strict=True)) for row in K.tolist()]
+    assert U == naive and all(isinstance(u, float) for u in U)
+    np.testing.assert_allclose(U, K @ np.array(z), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["mpc-fast", "mpc-full"])
+def test_solve_state_for_any_state_size(name):
+    """solve_state (zero reference) gives the backend's U_0 with or without the check, for 2 and 4 states."""
+    mpc = make_controller(name).mpc
+    rng = np.random.default_rng(3)
+    hits = 0
+    for _ in range(200):
+        z = tuple((rng.normal(size=mpc.n) * rng.choice([1e-3, 1.0, 1e2])).tolist())
+        lo, hi = -rng.uniform(1.0, 100.0), rng.uniform(1.0, 100.0)
+        exact = mpc.backend.solve(mpc.Fz @ np.array(z), np.full(mpc.N_C, lo), np.full(mpc.N_C, hi)).x
+        for check in (True, False):
+            mpc.exact_check = check
+            U0, seconds, status = mpc.solve_state(z, lo, hi)
+            assert status == 0 and seconds >= 0.0
+            assert U0 == pytest.approx(exact[0], rel=1e-7, abs=1e-7)
+        hits += bool(np.isclose(exact, lo).any() or np.isclose(exact, hi).any())
+    assert 0 < hits < 200  # both free and bound-active states were posed
 
 
 @pytest.mark.parametrize("name", MPCS)

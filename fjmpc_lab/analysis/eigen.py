@@ -48,12 +48,19 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import control
 import numpy as np
 
-from fjmpc_lab.controllers.singular_perturbation import SPLaw
+from fjmpc_lab.controllers.singular_perturbation import (
+    SPGains,
+    SPLaw,
+    desired_torque,
+    quasi_steady_torque,
+    sp_gains,
+    torque_loop,
+)
 from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.plant import continuous_model, zoh
 
@@ -117,16 +124,27 @@ class Separation:
         return self.closed_loop[2:]
 
 
+def _law_row(sp: SPGains, M: float, K: Any, dg: Any = 0.0) -> list[Any]:
+    """The SP law (3)+(10) at r = 0 evaluated on each unit state e_i: its feedback row F.
+
+    The law is linear in the state once g(q) is linearised to dg·q, so τ_m(x) = F·x with
+    F_i = τ_m(e_i). Entries are floats, or arrays for batched gains (``sp_gains`` on arrays).
+    """
+    row = []
+    for q, dq, th, dth in ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0)):
+        g = dg * q
+        tau_d = desired_torque(g, q, dq, 0.0, 0.0, 0.0, sp.inertia, sp.K_q, sp.D_q)
+        tau_slow = quasi_steady_torque(tau_d, g, M, sp.B_d, sp.inertia)
+        slow, fast = torque_loop(tau_d, tau_slow, K * (th - q), K * (dth - dq), sp.gamma, sp.K_T, sp.eps_K_S)
+        row.append(slow + fast)
+    return row
+
+
 def sp_feedback(joint: JointParams, gains: Gains, q0: float = 0.0) -> np.ndarray:
     """Row F with τ_m = F·[q, q̇, θ, θ̇] for SP's law (3)+(10), linearised at q0, r = 0."""
-    law = SPLaw(joint, gains)
-    K = joint.K
+    sp = sp_gains(joint.M, joint.B, joint.K, gains.gamma_rf, gains.omega_n, gains.zeta, gains.zeta_f)
     dg = joint.mgl * math.cos(q0)  # ∂g/∂q at q0 [N·m/rad]
-    # τ_d = dg·q − K_q q − D_q q̇ ; τ = K(θ − q) ; τ̇ = K(θ̇ − q̇)
-    tau_d = np.array([dg - law.K_q, -law.D_q, 0.0, 0.0])
-    tau = np.array([-K, 0.0, K, 0.0])
-    dtau = np.array([0.0, -K, 0.0, K])
-    return law.gamma * tau_d - law.K_T * tau - law.eps_K_S * dtau
+    return np.array(_law_row(sp, joint.M, joint.K, dg))
 
 
 def sp_closed_loop(joint: JointParams, gains: Gains, q0: float = 0.0) -> np.ndarray:
@@ -314,26 +332,22 @@ def closed_loop_poles_batch(
 ) -> np.ndarray:
     """Closed-loop SP eigenvalues for broadcast arrays K, γ_rf, ω_n; shape (..., 4), slow first.
 
-    Same model as ``sp_closed_loop`` without gravity and friction (M, B from ``joint``).
+    Same model as ``sp_closed_loop`` without gravity and friction (M, B from ``joint``):
+    the plant (1)-(2) with the law's feedback row (``sp_gains`` and the law on arrays).
     """
     j = joint or JointParams()
     M, B = j.M, j.B
     K, g, w = np.broadcast_arrays(np.asarray(K, float), np.asarray(gamma_rf, float), np.asarray(omega_n, float))
-    inertia = M + B / g
-    Kq, Dq = inertia * w**2, 2.0 * zeta * w * inertia
-    wf = np.sqrt(K * (g / B + 1.0 / M))
-    eKS = 2.0 * zeta_f * wf * B / K
-    KT = g - 1.0
+    F = _law_row(sp_gains(M, B, K, g, w, zeta, zeta_f), M, K)
     A = np.zeros(K.shape + (4, 4))
     A[..., 0, 1] = 1.0
     A[..., 1, 0] = -K / M
     A[..., 1, 2] = K / M
     A[..., 2, 3] = 1.0
-    # B θ̈ = τ_m − K(θ − q), τ_m = γ(−K_q q − D_q q̇) − K_T K(θ − q) − εK_S K(θ̇ − q̇)
-    A[..., 3, 0] = (-g * Kq + KT * K + K) / B
-    A[..., 3, 1] = (-g * Dq + eKS * K) / B
-    A[..., 3, 2] = (-KT * K - K) / B
-    A[..., 3, 3] = -eKS * K / B
+    A[..., 3, 0] = K / B
+    A[..., 3, 2] = -K / B
+    for i in range(4):  # B θ̈ = τ_m − K(θ − q) with τ_m = F·x
+        A[..., 3, i] += F[i] / B
     p = np.linalg.eigvals(A)
     order = np.argsort(np.abs(p) + 1e-9 * p.imag, axis=-1)
     return np.take_along_axis(p, order, axis=-1)

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fjmpc_lab.analysis.eigen import closed_loop_poles_batch, separated_batch
+from fjmpc_lab.controllers.singular_perturbation import desired_torque, quasi_steady_torque, sp_gains, torque_loop
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.params import JointParams
 from fjmpc_lab.plant import continuous_model, zoh
@@ -86,14 +87,8 @@ def simulate_sp_batch(
     Kf, gf, wf = Kb.ravel(), gb.ravel(), wb.ravel()
     n = Kf.size
     M, B, Ts, tau_max = j.M, j.B, j.Ts, j.tau_max
-    # per-point gains, exactly as SPLaw computes them
-    B_d = B / gf
-    inertia = M + B_d
-    K_q = inertia * wf**2
-    D_q = 2.0 * zeta * wf * inertia
-    K_T = gf - 1.0
-    omega_f = np.sqrt(Kf * (gf / B + 1.0 / M))
-    eps_K_S = 2.0 * zeta_f * omega_f * B / Kf
+    # per-point gains of the SP law, the controllers' own functions on arrays
+    sp = sp_gains(M, B, Kf, gf, wf, zeta, zeta_f)
     # exact ZOH of each distinct K: G[i, c, p] maps column c of [x; τ_m] to x_i⁺ at point p
     G = np.empty((4, 5, n))
     Ku, inv = np.unique(Kf, return_inverse=True)
@@ -115,9 +110,10 @@ def simulate_sp_batch(
         err_sum += np.abs(q - qd)
         tau = Kf * (th - q)
         dtau = Kf * (dth - dq)
-        tau_d = inertia * ddqd - K_q * (q - qd) - D_q * (dq - dqd)
-        ts = M * tau_d / inertia
-        cmd = (gf * tau_d - K_T * ts) + (K_T * (ts - tau) - eps_K_S * dtau)
+        tau_d = desired_torque(0.0, q, dq, qd, dqd, ddqd, sp.inertia, sp.K_q, sp.D_q)  # (10), no gravity
+        ts = quasi_steady_torque(tau_d, 0.0, M, sp.B_d, sp.inertia)  # (14)
+        slow, fast = torque_loop(tau_d, ts, tau, dtau, sp.gamma, sp.K_T, sp.eps_K_S)  # (3) as (8)
+        cmd = slow + fast
         np.maximum(max_cmd, np.abs(cmd), out=max_cmd)
         X[4] = np.clip(cmd, -tau_max, tau_max)
         Xn = np.einsum("icp,cp->ip", G, X)

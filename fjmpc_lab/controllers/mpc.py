@@ -18,13 +18,16 @@ has a fixed H: it is built once here and only f and the bounds change per step.
 With the default solver, a step first takes the unconstrained minimiser U* = −H⁻¹f: when it
 satisfies the bounds it is the QP's unique solution (H ≻ 0), exactly, and DAQP is called
 only when a bound is active. Other solvers are called every step, so they can be compared.
+For a zero reference (``solve_state``) U* = −H⁻¹F_z z is a fixed gain on the state, whose
+rows are precomputed as plain floats for any state size.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from operator import le
 from time import perf_counter
+from types import FunctionType
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
@@ -32,6 +35,26 @@ from scipy.linalg import solve_discrete_are
 from fjmpc_lab.controllers.base import STATUS_FALLBACK, STATUS_OK
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.solvers import DEFAULT_SOLVER, make_backend
+
+
+def gain_rows(K: np.ndarray) -> Callable[[Sequence[float]], list[float]]:
+    """The map z ↦ [K_i·z for every row i] of a gain K (m × n), as plain float arithmetic.
+
+    For the 1 kHz loop a few float operations beat a numpy call (about 0.7 µs against 2 µs
+    for 5 × 2), so the map is generated once, for K's state size n, as straight-line
+    Python (the way ``dataclasses`` generates ``__init__``): each entry is
+    K_i0·z_0 + K_i1·z_1 + …, summed left to right.
+    """
+    n = K.shape[1]
+    zs = ", ".join(f"z{j}" for j in range(n))
+    dot = " + ".join(f"k{j} * z{j}" for j in range(n))
+    ks = ", ".join(f"k{j}" for j in range(n))
+    namespace: dict[str, object] = {}
+    exec(f"def rows(z, K):\n    ({zs},) = z\n    return [{dot} for ({ks},) in K]\n", namespace)
+    rows = namespace["rows"]
+    assert isinstance(rows, FunctionType)
+    rows.__defaults__ = (tuple(map(tuple, K.tolist())),)  # K's rows as float tuples, bound once
+    return rows
 
 
 def prediction_matrices(Ad: np.ndarray, Bd: np.ndarray, N_P: int, N_C: int) -> tuple[np.ndarray, np.ndarray]:
@@ -109,8 +132,8 @@ class CondensedMPC:
         self.lb = np.empty(N_C)
         self.ub = np.empty(N_C)
         self.exact_check = solver == DEFAULT_SOLVER
-        # rows of −H⁻¹F_z: the unconstrained U* for a zero reference, as float tuples
-        self._K_rows = tuple(map(tuple, (-(self.H_inv @ self.Fz)).tolist()))
+        #: z ↦ U* = −H⁻¹F_z z, the unconstrained minimiser for a zero reference, in floats
+        self.unconstrained = gain_rows(-(self.H_inv @ self.Fz))
         self._f = np.empty(N_C)
 
     def linear_term(self, z: np.ndarray, r_future: np.ndarray | None) -> np.ndarray:
@@ -124,18 +147,22 @@ class CondensedMPC:
         """First input U_0, time [s] and status for state z, zero reference, lo ≤ U_i ≤ hi.
 
         The flat hot path of MPC-fast: with the default solver an unconstrained step costs
-        a few float operations and no numpy call.
+        a few float operations and no numpy call, and a step with an active bound goes
+        from that check straight to the backend.
         """
-        if self.exact_check and len(z) == 2:
+        lb, ub = self.lb, self.ub
+        if self.exact_check:
             t0 = perf_counter()
-            z0, z1 = z
-            U = [a * z0 + b * z1 for a, b in self._K_rows]
+            U = self.unconstrained(z)
             if lo <= min(U) and max(U) <= hi:
                 return U[0], perf_counter() - t0, STATUS_OK
-        self.lb.fill(lo)
-        self.ub.fill(hi)
-        f = np.dot(self.Fz, np.asarray(z, dtype=float), out=self._f)
-        U_arr, seconds, status = self.solve(f, self.lb, self.ub)
+            lb.fill(lo)
+            ub.fill(hi)
+            U_arr, seconds, status = self._backend_solve(np.dot(self.Fz, z, out=self._f), lb, ub)
+        else:
+            lb.fill(lo)
+            ub.fill(hi)
+            U_arr, seconds, status = self.solve(np.dot(self.Fz, z, out=self._f), lb, ub)
         return float(U_arr[0]), seconds, status
 
     def solve(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, float, int]:
@@ -147,6 +174,10 @@ class CondensedMPC:
             Ul = U.tolist()  # comparing floats beats numpy's reductions on 5 entries
             if all(map(le, lb.tolist(), Ul)) and all(map(le, Ul, ub.tolist())):
                 return U, perf_counter() - t0, STATUS_OK
+        return self._backend_solve(f, lb, ub)
+
+    def _backend_solve(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, float, int]:
+        """The backend's U, time [s] and status, without the unconstrained check."""
         try:
             x, seconds = self.backend.solve(f, lb, ub)
         except Exception:  # a backend may raise on a degenerate problem; the loop must go on

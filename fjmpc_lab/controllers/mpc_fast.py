@@ -22,7 +22,7 @@ import numpy as np
 
 from fjmpc_lab.controllers.base import Controller, ControlOutput, MPCStructure, RefRows
 from fjmpc_lab.controllers.mpc import CondensedMPC
-from fjmpc_lab.controllers.singular_perturbation import SPLaw
+from fjmpc_lab.controllers.singular_perturbation import SPLaw, desired_torque, quasi_steady_torque
 from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.plant import zoh
 
@@ -71,13 +71,13 @@ class MPCFast(Controller):
         K, M, Ts, d_q, mgl, tau_max, J, K_q, D_q, B_d, gamma, K_T = self._c  # J = M + B_d
         tau, dtau = K * (th - q), K * (dth - dq)
         g, dg = (mgl * math.sin(q), mgl * math.cos(q) * dq) if mgl else (0.0, 0.0)
-        tau_d = g + J * ddqd - K_q * (q - qd) - D_q * (dq - dqd)  # (10)
-        tau_slow = (M * tau_d + B_d * g) / J  # (14) with (8)
-        slow = gamma * tau_d - K_T * tau_slow
-        # time derivatives of (10) and (14) along the measured motion
+        tau_d = desired_torque(g, q, dq, qd, dqd, ddqd, J, K_q, D_q)  # (10)
+        tau_slow = quasi_steady_torque(tau_d, g, M, B_d, J)  # (14) with (8)
+        slow = gamma * tau_d - K_T * tau_slow  # the slow component of (8)
+        # time derivatives of (10) and (14) along the measured motion (both are linear)
         ddq = (tau - g - d_q * dq) / M
-        dtau_d = dg + J * (r[1][2] - ddqd) / Ts - K_q * (dq - dqd) - D_q * (ddq - ddqd)
-        z = (tau - tau_slow, dtau - (M * dtau_d + B_d * dg) / J)
+        dtau_d = desired_torque(dg, dq, ddq, dqd, ddqd, (r[1][2] - ddqd) / Ts, J, K_q, D_q)
+        z = (tau - tau_slow, dtau - quasi_steady_torque(dtau_d, dg, M, B_d, J))
         fast, seconds, status = self.mpc.solve_state(z, -tau_max - slow, tau_max - slow)
         # tuple.__new__ skips NamedTuple's Python-level __new__ (0.4 µs a step)
         return _new(ControlOutput, (slow + fast, slow, fast, seconds, status))

@@ -22,7 +22,7 @@ import numpy as np
 
 from fjmpc_lab.controllers.base import Controller, ControlOutput, MPCStructure, RefRows
 from fjmpc_lab.controllers.mpc import CondensedMPC
-from fjmpc_lab.controllers.singular_perturbation import SPLaw
+from fjmpc_lab.controllers.singular_perturbation import SPLaw, quasi_steady_torque, torque_loop
 from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.plant import zoh
 
@@ -88,9 +88,10 @@ class MPCSlow(Controller):
         mpc.ub[0] = (tau_max + inner) / a - g
         U, seconds, status = mpc.solve(f, mpc.lb, mpc.ub)
         u = float(U[0]) + g
-        if self.shaped:
+        if self.shaped:  # u is τ_d of (3)
             slow, fast = law.split(u, q, tau, dtau)
-        else:
-            tau_slow = (M * u + B * g) / (M + B)  # (14)
-            slow, fast = u, law.K_T * (tau_slow - tau) - law.eps_K_S * dtau
+        else:  # u is τ_m,slow; the fast component of (8) about (14) with the natural inertia
+            tau_slow = quasi_steady_torque(u, g, M, B, M + B)
+            slow = u
+            _, fast = torque_loop(u, tau_slow, tau, dtau, law.gamma, law.K_T, law.eps_K_S)
         return ControlOutput(slow + fast, slow, fast, seconds, status)
