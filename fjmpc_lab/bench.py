@@ -5,8 +5,12 @@ Timings live here, not in the tests. Each figure is measured, printed and return
 
 from __future__ import annotations
 
+import contextlib
+import io
 import statistics
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -37,6 +41,40 @@ def loop_speed(controller: str = MPCFast.name, reference: str = "chirp", repeats
         "rtf_best": sim_t / min(walls),
         "rtf_median": sim_t / statistics.median(walls),
         "us_per_step": min(walls) / (sim_t / tr.joint.Ts) * 1e6,
+    }
+
+
+def cli_run_speed(controller: str = MPCFast.name, reference: str = "chirp", repeats: int = 3) -> dict[str, Any]:
+    """Wall time of the whole ``fjmpc-lab run --controller C --reference R --out FILE.csv``.
+
+    ``cli.main`` is called in this process (interpreter start-up and imports excluded):
+    parsing, building the controller, the run, its metrics and the CSV file. Best and first
+    of ``repeats`` calls; the printed report goes nowhere.
+    """
+    from fjmpc_lab.cli import main
+
+    walls = []
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run.csv"
+        argv = ["run", "--controller", controller, "--reference", reference, "--out", str(out)]
+        for _ in range(repeats):
+            with contextlib.redirect_stdout(io.StringIO()):
+                t0 = time.perf_counter()
+                status = main(argv)
+                walls.append(time.perf_counter() - t0)
+            if status != 0:
+                raise RuntimeError(f"fjmpc-lab {' '.join(argv)} exited with status {status}")
+        size = out.stat().st_size
+    sim_t = make_reference(reference).duration
+    return {
+        "controller": controller,
+        "reference": reference,
+        "sim_s": sim_t,
+        "wall_best_s": min(walls),
+        "wall_first_s": walls[0],
+        "rtf_best": sim_t / min(walls),
+        "rtf_first": sim_t / walls[0],
+        "csv_bytes": size,
     }
 
 
@@ -125,8 +163,10 @@ def all_controllers(reference: str = "chirp") -> list[dict[str, Any]]:
     return [loop_speed(name, reference, repeats=1) for name in CONTROLLERS]
 
 
-def format_report(loop: dict[str, Any], qp: dict[str, Any], others: list[dict[str, Any]]) -> str:
-    """The bench's printed report."""
+def format_report(
+    loop: dict[str, Any], qp: dict[str, Any], others: list[dict[str, Any]], cli: dict[str, Any] | None = None
+) -> str:
+    """The bench's printed report (``cli``: the figures of ``cli_run_speed``, if measured)."""
     j = JointParams()
     g = PRESETS[MPCFast.name]
     lines = [
@@ -134,6 +174,14 @@ def format_report(loop: dict[str, Any], qp: dict[str, Any], others: list[dict[st
         f"(N_P={g.N_P}, N_C={g.N_C}): {loop['wall_best_s']:.3f} s wall, "
         f"{loop['rtf_best']:.0f}x real time (median of runs {loop['rtf_median']:.0f}x), "
         f"{loop['us_per_step']:.1f} µs per step",
+    ]
+    if cli is not None:
+        lines.append(
+            f"CLI run: fjmpc-lab run --controller {cli['controller']} --reference {cli['reference']} --out FILE.csv "
+            f"({cli['csv_bytes'] / 1e6:.1f} MB), in-process: {cli['wall_best_s']:.3f} s wall, "
+            f"{cli['rtf_best']:.0f}x real time (first call {cli['rtf_first']:.0f}x)"
+        )
+    lines += [
         "",
         "Every controller, one run of the chirp:",
     ]

@@ -219,9 +219,10 @@ def cmd_bench(a: argparse.Namespace) -> int:
         _bench_class(a)
         return 0
     loop = bench.loop_speed(MPCFast.name, "chirp", repeats=a.repeats)
+    cli = bench.cli_run_speed(MPCFast.name, "chirp", repeats=a.repeats)
     others = bench.all_controllers("chirp")
     qp = bench.qp_times()
-    print(bench.format_report(loop, qp, others))
+    print(bench.format_report(loop, qp, others, cli))
     f5 = bench.fig5_map()
     print(
         f"\nFig. 5 SP validity map: {f5['points']} grid points x 5 s at 1 kHz in one batch: "

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any, overload
 import numpy as np
 
 from fjmpc_lab.controllers.base import STATUS_FALLBACK
+from fjmpc_lab.csvio import write_csv
 from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.safety import SafetyStop
 from fjmpc_lab.schema import CSV, CSV_COLUMNS, LOG_COLUMNS, Block, csv_columns
@@ -92,11 +93,8 @@ class Trajectory:
         return self._metrics
 
     def to_csv(self, path: str | Path) -> Path:
-        """Write the columns of ``CSV_COLUMNS`` with a header line; returns the path."""
-        path = Path(path)
-        data = np.column_stack([self.columns[c] for c in CSV_COLUMNS])
-        np.savetxt(path, data, delimiter=",", header=",".join(CSV_COLUMNS), comments="", fmt="%.10g")
-        return path
+        """Write the columns of ``CSV_COLUMNS`` with a header line, "%.10g" values; returns the path."""
+        return write_csv(path, CSV_COLUMNS, np.column_stack([self.columns[c] for c in CSV_COLUMNS]))
 
 
 def _settling_time(t: np.ndarray, q: np.ndarray, final: float, band: float = 0.02) -> float:

@@ -73,6 +73,17 @@ def test_run_writes_the_documented_csv(tmp_path, capsys):
     assert float(r["tau"]) == pytest.approx(500 * (float(r["theta"]) - float(r["q"])), rel=1e-6)
 
 
+def test_run_imports_no_plotting_control_or_browser_package(tmp_path):
+    """`fjmpc-lab run` loads neither matplotlib, python-control nor viser (start-up time)."""
+    code = (
+        "import sys; from fjmpc_lab.cli import main; "
+        f"rc = main(['run', '--reference', 'step', '--duration', '0.2', '--out', {str(tmp_path / 'r.csv')!r}]); "
+        "print(rc, sorted(m for m in ('matplotlib', 'control', 'viser', 'qpsolvers') if m in sys.modules))"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert p.stdout.splitlines()[-1] == "0 []"
+
+
 def test_run_with_impact_and_safety_stop(capsys):
     """A run that leaves the envelope stops there and says so; the metrics are still printed."""
     assert main(["run", "--controller", "sp", "--reference", "chirp", "--set", "deflection_max=0.2"]) == 0

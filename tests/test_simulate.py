@@ -77,6 +77,32 @@ def test_metrics_of_a_step_response():
     assert np.abs(tr.q[~after][-1] - 0.26) > 0.02 * 0.26
 
 
+def test_csv_is_the_text_savetxt_writes(tmp_path):
+    """to_csv writes the bytes np.savetxt(fmt="%.10g") wrote, for a run and for awkward values."""
+    import io
+
+    from fjmpc_lab.csvio import format_rows
+
+    tr = simulate("mpc-fast", "chirp", duration=2.0)
+    data = np.column_stack([tr.columns[c] for c in CSV_COLUMNS])
+    buf = io.StringIO()
+    np.savetxt(buf, data, delimiter=",", header=",".join(CSV_COLUMNS), comments="", fmt="%.10g")
+    assert tr.to_csv(tmp_path / "r.csv").read_bytes() == buf.getvalue().encode()
+    rng = np.random.default_rng(0)
+    awkward = [0.0, -0.0, np.nan, np.inf, -np.inf, 5e-324, 1e-300, 1e300, 9999999999.5, 0.5, 2.5, 12345678905.0,
+               0.00099999999995, 999.9999999999999, 1e-5, 1e16, 1e23, 0.1, 1 / 3, 2**53, -1e-4, 1e10, 99999.99999]
+    values = np.concatenate([
+        rng.normal(size=30000) * 10.0 ** rng.integers(-30, 30, 30000),  # every exponent, fixed and e±XX
+        np.round(rng.normal(size=3000), 3),  # trailing zeros
+        (rng.integers(1, 10**10, 3000) + 0.5) * 10.0 ** rng.integers(-12, 3, 3000),  # halfway cases
+        np.nextafter(10.0 ** rng.integers(-20, 20, 3000), np.inf),  # next to powers of ten
+        np.array(awkward * 3),
+    ])  # fmt: skip
+    table = values[: values.size // 3 * 3].reshape(-1, 3)
+    expected = [",".join("%.10g" % v for v in row) for row in table]  # noqa: UP031 (what savetxt does)
+    assert format_rows(table).decode().splitlines() == expected
+
+
 def test_csv_round_trip(tmp_path):
     """The CSV holds every column at full precision."""
     tr = simulate("mpc-fast", "septic", duration=0.2)
