@@ -21,7 +21,7 @@ from fjmpc_lab.controllers.mpc_fast import MPCFast
 from fjmpc_lab.params import JointParams
 from fjmpc_lab.references import make_reference
 from fjmpc_lab.simulate import simulate
-from fjmpc_lab.solvers import DEFAULT_SOLVER, make_backend, qpsolvers_backends
+from fjmpc_lab.solvers import DEFAULT_SOLVER, available_solvers, make_backend
 
 
 def loop_speed(controller: str = MPCFast.name, reference: str = "chirp", repeats: int = 3) -> dict[str, Any]:
@@ -127,7 +127,7 @@ def qp_times(max_qps: int = 4000) -> dict[str, Any]:
     # the backends alone, without the loop's unconstrained check; DAQP's answers are the reference
     daqp = make_backend(DEFAULT_SOLVER, mpc.H)
     exact = [daqp.solve(f, lb, ub).x for f, lb, ub, _ in sample]
-    names = ["daqp (workspace alone)"] + [f"qpsolvers:{n}" for n in qpsolvers_backends()]
+    names = ["daqp (workspace alone)"] + [n for n in available_solvers() if n != DEFAULT_SOLVER]
     for name in names:
         backend = make_backend(DEFAULT_SOLVER if name.startswith("daqp ") else name, mpc.H)
         times, err, fails = [], 0.0, 0

@@ -172,9 +172,9 @@ class Gains:
             raise ParameterError("terminal_cost", "true or false", self.terminal_cost)
         if self.slow_inertia not in SPECS["slow_inertia"].choices:
             raise ParameterError("slow_inertia", _describe("slow_inertia", SPECS["slow_inertia"]), self.slow_inertia)
-        from fjmpc_lab.solvers import check_solver  # late: solvers imports optional backends
+        from fjmpc_lab.solvers import check_solver_name  # the form only: make_backend checks what is installed
 
-        check_solver(self.solver)
+        check_solver_name(self.solver)
 
     @property
     def K_T(self) -> float:

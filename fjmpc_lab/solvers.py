@@ -1,14 +1,30 @@
 """QP backends for the MPCs: min ½UᵀHU + fᵀU subject to lb ≤ U ≤ ub.
 
 H is fixed per parameter change, so each backend is built once with H and then solves
-for a new (f, lb, ub) every step. ``daqp`` (the default) keeps a DAQP workspace and
-updates only f and the bounds: exact and the fastest here (DESIGN.md §6). Every other
-name is a qpsolvers backend, called through ``qpsolvers.solve_problem`` each step as a
-user of that library would; their solve times include qpsolvers' own overhead.
+for a new (f, lb, ub) every step. Three kinds, by name:
+
+* ``daqp`` (the default) keeps a DAQP workspace and updates only f and the bounds. It is
+  a dual active-set method, so its solution is exact (the QP's unique minimiser, to
+  rounding), and for the 5 inputs of the paper's MPCs it takes a few µs here
+  (``fjmpc-lab bench`` measures it against the others).
+* ``osqp`` keeps an OSQP workspace, set up once with the fixed H (sparse, upper
+  triangle) and A = I for the box, as OSQP's documentation does for MPC; each step
+  updates q = f and the bounds and solves, warm started from the previous step's
+  solution, with polishing. It is an ADMM method: its solution is accurate to its
+  tolerances (eps_abs = eps_rel = 1e−6), not exact.
+* ``qpsolvers:NAME`` is the qpsolvers backend NAME, called through
+  ``qpsolvers.solve_problem`` each step as a user of that library would; its solve
+  times include qpsolvers' own overhead.
+
+Which names are valid is checked where a backend is built (``make_backend``); a
+``Gains`` only checks the name's form (``check_solver_name``), without looking at what
+is installed.
 """
 
 from __future__ import annotations
 
+import importlib.util
+import re
 import time
 from typing import NamedTuple
 
@@ -17,6 +33,8 @@ import numpy as np
 from fjmpc_lab.errors import ParameterError
 
 DEFAULT_SOLVER = "daqp"
+OSQP = "osqp"
+_NAME = re.compile(r"(daqp|osqp|qpsolvers:[a-z][a-z0-9_]*)")
 
 
 class QPResult(NamedTuple):
@@ -34,17 +52,28 @@ def qpsolvers_backends() -> tuple[str, ...]:
 
 
 def available_solvers() -> tuple[str, ...]:
-    """Every selectable solver name: the default first, then the qpsolvers backends."""
-    return (DEFAULT_SOLVER,) + tuple(f"qpsolvers:{n}" for n in qpsolvers_backends())
+    """Every selectable solver name: the default first, osqp (if installed), then the qpsolvers backends."""
+    osqp = (OSQP,) if importlib.util.find_spec("osqp") is not None else ()
+    return (DEFAULT_SOLVER, *osqp) + tuple(f"qpsolvers:{n}" for n in qpsolvers_backends())
+
+
+def check_solver_name(name: object) -> str:
+    """Return ``name`` if it has the form of a solver name (daqp, osqp, qpsolvers:NAME), else
+    raise ParameterError. Nothing is imported: whether it is installed is ``check_solver``'s."""
+    if isinstance(name, str) and _NAME.fullmatch(name):
+        return name
+    raise ParameterError("solver", f"{DEFAULT_SOLVER}, {OSQP} or qpsolvers:NAME (a qpsolvers backend)", name)
 
 
 def check_solver(name: object) -> str:
-    """Return ``name`` if it is a selectable solver, else raise ParameterError."""
-    if isinstance(name, str):
-        if name == DEFAULT_SOLVER:
-            return name
-        if name.startswith("qpsolvers:") and name.removeprefix("qpsolvers:") in qpsolvers_backends():
-            return name
+    """Return ``name`` if it is a selectable solver here, else raise ParameterError.
+
+    Only a ``qpsolvers:`` name makes qpsolvers list its installed backends.
+    """
+    if name == DEFAULT_SOLVER or (name == OSQP and importlib.util.find_spec("osqp") is not None):
+        return name
+    if isinstance(name, str) and name.startswith("qpsolvers:") and name in available_solvers():
+        return name
     raise ParameterError("solver", "one of " + ", ".join(available_solvers()), name)
 
 
@@ -68,6 +97,47 @@ class DaqpBackend:
         model.update(f=f, bupper=ub, blower=lb)
         x, _, flag, _ = model.solve()
         return QPResult(x if flag > 0 else None, clock() - t0)
+
+
+class OsqpBackend:
+    """OSQP workspace set up once with H and A = I; each solve updates q and the bounds only.
+
+    Polishing (an active-set refinement of the ADMM solution, to about 1e−13 N·m here) is
+    asked for on the QPs whose unconstrained minimiser −H⁻¹f leaves the box, the only ones
+    it refines: on the others OSQP 1.1 skips it and prints "Polishing not needed" to
+    stdout on every solve even with verbose=False (osqp/osqp issue 785).
+    """
+
+    def __init__(self, H: np.ndarray) -> None:
+        import osqp
+        from scipy import sparse
+
+        n = H.shape[0]
+        self._solved = osqp.SolverStatus.OSQP_SOLVED
+        self._H_inv = np.linalg.inv(H)
+        self._model = osqp.OSQP()
+        inf = np.full(n, np.inf)
+        self._model.setup(
+            P=sparse.triu(H, format="csc"), q=np.zeros(n), A=sparse.identity(n, format="csc"), l=-inf, u=inf,
+            warm_starting=True, verbose=False, eps_abs=1e-6, eps_rel=1e-6, polishing=True,
+        )  # fmt: skip
+        self._polishing = True
+
+    def solve(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> QPResult:
+        t0 = time.perf_counter()
+        model = self._model
+        U = self._H_inv @ f
+        U *= -1.0
+        bound_active = not (np.all(lb <= U) and np.all(U <= ub))
+        if bound_active != self._polishing:
+            model.update_settings(polishing=bound_active)
+            self._polishing = bound_active
+        model.update(q=f, l=lb, u=ub)
+        res = model.solve(raise_error=False)
+        dt = time.perf_counter() - t0
+        if res.info.status_val != self._solved:
+            return QPResult(None, dt)
+        return QPResult(np.array(res.x), dt)  # a copy: the workspace's x is reused
 
 
 class QpsolversBackend:
@@ -94,9 +164,11 @@ class QpsolversBackend:
         return QPResult(sol.x if ok else None, dt)
 
 
-def make_backend(name: str, H: np.ndarray) -> DaqpBackend | QpsolversBackend:
-    """Build the backend ``name`` for the fixed Hessian ``H``."""
+def make_backend(name: str, H: np.ndarray) -> DaqpBackend | OsqpBackend | QpsolversBackend:
+    """Build the backend ``name`` for the fixed Hessian ``H`` (ParameterError if it is not available here)."""
     check_solver(name)
     if name == DEFAULT_SOLVER:
         return DaqpBackend(H)
+    if name == OSQP:
+        return OsqpBackend(H)
     return QpsolversBackend(H, name.removeprefix("qpsolvers:"))

@@ -159,6 +159,53 @@ def test_every_preset_is_stable():
         assert _spectral_radius(name) < 1.0, name
 
 
+def test_osqp_agrees_with_daqp_on_the_mpc_fast_qps(capfd):
+    """The osqp backend solves every QP of MPC-fast's step and chirp runs like DAQP, within 1e-4 N·m, silently.
+
+    Measured here: at most 9e-6 N·m where no bound is active (OSQP's eps_abs = eps_rel = 1e-6
+    on its scaled residuals) and 1e-13 N·m where one is (polished); 1e-4 N·m leaves a factor
+    10 and is a millionth of τ_max. OSQP must print nothing (verbose off, no polishing notes).
+    """
+    from fjmpc_lab.solvers import make_backend
+
+    mpc, qps = _posed_qps("mpc-fast", n=10**6)  # every QP, in the order the loop posed them
+    osqp = make_backend("osqp", mpc.H)
+    errors = []
+    for f, lb, ub in qps:
+        x = osqp.solve(f, lb, ub).x
+        assert x is not None
+        errors.append(float(np.max(np.abs(x - mpc.backend.solve(f, lb, ub).x))))
+    assert len(qps) > 20000 and max(errors) < 1e-4
+    assert capfd.readouterr() == ("", "")
+
+
+def test_osqp_is_selectable_and_runs_the_loop():
+    """"osqp" is listed, builds for every MPC and keeps the torque limit; unknown names fail at build time."""
+    from fjmpc_lab.solvers import available_solvers
+
+    assert available_solvers()[:2] == ("daqp", "osqp")
+    for name in MPCS:
+        gains = dataclasses.replace(PRESETS[name], solver="osqp")
+        tr = simulate(make_controller(name, JointParams(), gains), Step(amplitude=1.0), duration=0.5)
+        assert tr.metrics["qp_failures"] == 0 and np.max(np.abs(tr.tau_m_cmd)) <= 100.0 * (1 + 1e-6)
+    gains = dataclasses.replace(PRESETS["mpc-fast"], solver="qpsolvers:notinstalled")  # the form is fine
+    with pytest.raises(ParameterError, match="'solver'.*osqp"):
+        make_controller("mpc-fast", JointParams(), gains)
+
+
+def test_gains_do_not_probe_the_installed_solvers():
+    """Building Gains imports no QP library; only building a backend does."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from fjmpc_lab.params import Gains; Gains(solver='qpsolvers:quadprog'); Gains(solver='osqp'); "
+        "print(sorted(m for m in ('qpsolvers', 'osqp', 'quadprog') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
 class _Failing:
     def solve(self, f, lb, ub):
         return QPResult(None, 1e-6)
