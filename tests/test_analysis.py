@@ -211,4 +211,9 @@ def test_live_map_marks_the_point() -> None:
     assert a.shape == m.rgb.shape and not np.array_equal(a, b)
     r, c = (int(round(v)) for v in m.to_pixel[0](362.0, 2.0))
     assert np.any(a[r - 8 : r + 9, c - 8 : c + 9] != m.rgb[r - 8 : r + 9, c - 8 : c + 9])
-    assert "valid" in m.lookup(362.0, 2.0)
+    # the verdict word itself ("valid" is also in "invalid"): the paper's joint is valid on this
+    # 0.5 s map, and the same errors judged against 0.1 rad make the softest corner invalid
+    assert " → SP valid (" in m.lookup(362.0, 2.0)
+    strict = render(dataclasses.replace(vm, threshold=0.1, invalid=vm.mean_abs_error > 0.1))
+    assert vm.mean_abs_error[0, 0, 0] > 0.1 and " → SP invalid (" in strict.lookup(vm.K[0], vm.gamma_rf[0])
+    assert vm.mean_abs_error[0, -1, -1] < 0.1 and " → SP valid (" in strict.lookup(vm.K[-1], vm.gamma_rf[-1])

@@ -3,6 +3,7 @@
 import csv
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -52,10 +53,13 @@ def test_bad_input_is_refused_with_one_line_and_exit_2(argv, name, capsys):
 
 
 def test_no_traceback_from_the_installed_command():
-    """The console script itself prints one line for a bad value."""
-    p = subprocess.run([sys.executable, "-m", "fjmpc_lab.cli", "run", "--set", "K=0"], capture_output=True, text=True)
-    assert p.returncode == 2
-    assert p.stderr.count("\n") == 1 and "'K'" in p.stderr
+    """The installed console script itself (and ``python -m fjmpc_lab.cli``) prints one line for a bad value."""
+    script = Path(sys.executable).with_name("fjmpc-lab")  # installed next to the interpreter running the tests
+    assert script.exists(), "the package must be installed (pip install -e .) for its console script"
+    for argv in ([str(script)], [sys.executable, "-m", "fjmpc_lab.cli"]):
+        p = subprocess.run([*argv, "run", "--set", "K=0"], capture_output=True, text=True)
+        assert p.returncode == 2 and p.stdout == ""
+        assert p.stderr.count("\n") == 1 and p.stderr.startswith("fjmpc-lab: error: parameter 'K' ")
 
 
 def test_run_writes_the_documented_csv(tmp_path, capsys):
@@ -96,10 +100,12 @@ def test_compare_prints_table_ii(capsys, tmp_path):
     """`compare` prints all five controllers beside the paper's hardware figures."""
     assert main(["compare", "--reference", "septic", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    for name in ("motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast"):
-        assert name in out
-    assert "0.0803" in out  # the paper's MPC-fast position RMSE
-    assert len(list(tmp_path.glob("*.csv"))) == 5
+    names = ("motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast")
+    rows = {r[0]: r for r in (ln.split() for ln in out.splitlines()) if r and r[0] in names}
+    assert list(rows) == list(names)  # one row each, in this order (a name inside another row would not count)
+    assert rows["mpc-fast"][6:8] == ["0.0803", "0.7692"]  # the paper's MPC-fast RMSEs in its columns
+    assert rows["sp"][-1] == "stop" and rows["sp"][-3:-1] == ["|", "safety"]  # the paper's remark for SP
+    assert sorted(p.name for p in tmp_path.glob("*.csv")) == sorted(f"septic_{n}.csv" for n in names)
 
 
 def test_help_documents_every_command(capsys):
@@ -107,8 +113,7 @@ def test_help_documents_every_command(capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
     out = capsys.readouterr().out
-    for cmd in ("serve", "run", "compare", "reproduce", "bench"):
-        assert cmd in out
+    assert "{serve,run,compare,reproduce,bench}" in out  # the subcommands, as argparse lists them
     with pytest.raises(SystemExit):
         main(["run", "--help"])
     out = capsys.readouterr().out

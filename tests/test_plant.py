@@ -85,7 +85,8 @@ def test_pendulum_impact_hands_over_its_impulse():
     tau = d.torque(t, p.Ts, p.M)
     assert np.sum(tau) * p.Ts == pytest.approx(d.impulse(p.M), rel=1e-12)
     assert np.all(tau[(t < 0.1234 - p.Ts) | (t > 0.1234 + 0.0105)] == 0)
-    # elastic limit: a pendulum as heavy as the link gives it the pendulum's full speed
-    J_p = d.m_p * d.l_p**2
+    # elastic limit: a pendulum of the link's own inertia hands the link its full speed ω_p
     same = PendulumImpact(m_p=1.0, l_p=1.0, restitution=1.0)
-    assert same.impulse(J_p * 0 + 1.0) == pytest.approx(math.sqrt(2 * same.energy / 1.0), rel=1e-12)
+    J_p = same.m_p * same.l_p**2  # = 1 kg·m², the link's M below
+    omega_p = math.sqrt(2 * same.energy / J_p)
+    assert same.impulse(M=J_p) / J_p == pytest.approx(omega_p, rel=1e-12)
