@@ -29,8 +29,8 @@ __all__ = ["MAX_STEPS", "Block", "Runner", "simulate"]
 class Runner:
     """A running closed loop: plant, controller, reference, disturbance, safety envelope.
 
-    Parameters may be swapped between calls of ``advance`` (``set_controller``,
-    ``set_joint``); the state and the time carry on.
+    The controller, and with it the joint parameters, may be swapped between calls of
+    ``advance`` (``set_controller``); the state and the time carry on.
     """
 
     def __init__(
