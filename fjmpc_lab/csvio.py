@@ -5,8 +5,8 @@ one with ``"%.10g" % x`` takes longer than simulating the run. Here the numbers 
 formatted by numpy, all at once, into exactly the same text:
 
 1. each finite x ≠ 0 is written x = ±D·10^(e−9) with D the integer of its p = 10
-   significant digits, D = round(|x|·10^(9−e)) (one correctly rounded product or
-   quotient by an exact power of ten, then ``rint``);
+   significant digits, D = rint(|x|·10^(9−e)), the product (or the quotient by 10^(e−9))
+   taken in floats: one rounding, as 10^k is exact for |k| ≤ 22, two beyond;
 2. the digits of D come from a table of the 10⁵ five-digit strings; trailing zeros are
    dropped, and the decimal point or exponent is placed by the rules of ``%g``
    (fixed notation for −4 ≤ e < p, else d.ddde±XX);
@@ -15,7 +15,7 @@ formatted by numpy, all at once, into exactly the same text:
    in the unused ones, which are deleted at the end.
 
 A number whose rounding cannot be decided from the float product (its fraction within
-1e−5 of one half, where the product's rounding error of at most 2e−6 could flip it), a
+1e−5 of one half, where the product's rounding error, below 3e−6 for D < 10¹⁰, could flip it), a
 non-finite one, or one outside [1e−250, 1e250] is formatted by Python's ``%`` instead, so
 the text equals ``"%.10g" % x`` for every value (``tests/test_simulate.py`` checks it).
 """
@@ -36,8 +36,8 @@ _TABLE: np.ndarray | None = None  # (5, 10⁵): the ASCII digits of 00000 … 99
 _TRAILING: np.ndarray | None = None  # trailing zeros of each, 5 for 0
 # 10^k for k = 9 − e, e in [−250, 250]: multiply by the exact power for k ≥ 0, divide for k < 0
 _K = np.arange(9 + 250, 9 - 251, -1)  # k for e = −250 … 250
-_MUL = np.where(_K >= 0, 10.0 ** np.maximum(_K, 0), 1.0)
-_DIV = np.where(_K < 0, 10.0 ** np.maximum(-_K, 0), 1.0)
+_MUL = np.array([float(10**k) if k >= 0 else 1.0 for k in _K.tolist()])  # int → float: correctly rounded
+_DIV = np.array([float(10**-k) if k < 0 else 1.0 for k in _K.tolist()])
 
 
 def _tables() -> tuple[np.ndarray, np.ndarray]:
@@ -51,7 +51,7 @@ def _tables() -> tuple[np.ndarray, np.ndarray]:
 
 
 def format_rows(data: np.ndarray) -> bytes:
-    """The rows of ``data`` (n × m floats) as CSV lines: "%.10g" values, "," between, "\n" after each."""
+    """The rows of ``data`` (n × m floats) as CSV lines: "%.10g" values, commas between, a newline after each."""
     x = np.ascontiguousarray(data, dtype=float)
     if x.ndim != 2:
         raise ValueError(f"data must be a 2-d table, got shape {x.shape}")
