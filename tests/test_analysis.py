@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fjmpc_lab.analysis import eigen, validity
-from fjmpc_lab.controllers import SPLaw, make_controller
+from fjmpc_lab.controllers import CONTROLLERS, SPLaw, make_controller
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.params import PRESETS, Gains, JointParams
 from fjmpc_lab.plant import continuous_model
@@ -195,7 +195,8 @@ def test_reproduce_writes_png_and_csv(tmp_path) -> None:  # noqa: ANN001
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     lines = next(p for p in paths if p.suffix == ".csv").read_text().splitlines()
     assert lines[0].startswith("controller,t,")
-    assert {ln.split(",")[0] for ln in lines[1:]} == {"motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast"}
+    paper = {"motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast"}
+    assert {ln.split(",")[0] for ln in lines[1:]} == set(CONTROLLERS) >= paper  # every registered controller
     with pytest.raises(ParameterError):
         reproduce("fig3", tmp_path, progress=False)
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from fjmpc_lab.cli import main
+from fjmpc_lab.controllers import controller_names
 from fjmpc_lab.trajectory import CSV_COLUMNS
 
 BAD = [
@@ -100,7 +101,8 @@ def test_compare_prints_table_ii(capsys, tmp_path):
     """`compare` prints all five controllers beside the paper's hardware figures."""
     assert main(["compare", "--reference", "septic", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    names = ("motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast")
+    names = controller_names()  # the paper's five, and any controller registered beside them
+    assert names[:5] == ("motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast")
     rows = {r[0]: r for r in (ln.split() for ln in out.splitlines()) if r and r[0] in names}
     assert list(rows) == list(names)  # one row each, in this order (a name inside another row would not count)
     assert rows["mpc-fast"][6:8] == ["0.0803", "0.7692"]  # the paper's MPC-fast RMSEs in its columns

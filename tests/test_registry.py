@@ -80,7 +80,7 @@ def test_a_registered_controller_runs_from_the_command_line(soft_sp: str, tmp_pa
     mine = next(r for r in rows if r and r[0] == NAME)
     assert mine[6:] == ["nan", "nan", "-", "|", "-"]  # no paper figures, no stop, no remark
     assert (tmp_path / "cmp" / f"septic_{NAME}.csv").exists()
-    assert len(list((tmp_path / "cmp").glob("*.csv"))) == len(CONTROLLERS) == 6
+    assert len(list((tmp_path / "cmp").glob("*.csv"))) == len(CONTROLLERS)
 
 
 def test_a_registered_controller_is_offered_by_the_lab(soft_sp: str) -> None:
@@ -132,11 +132,14 @@ def test_every_list_is_derived_from_the_registry() -> None:
     """The paper's five, in order; their MPC structures, SP users, QP users and Table II rows."""
     from fjmpc_lab.analysis.feasibility import STRUCTURES
 
-    names = ("motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast")
-    assert controller_names() == names and specs.CONTROLS["controller"].choices == names
-    assert registry.mpc_structures() == STRUCTURES == ("mpc-fast", "mpc-slow", "mpc-full")
-    assert set(registry.SP_LAW_USERS) == {"sp", "mpc-slow", "mpc-fast"}
-    assert set(registry.QP_USERS) == {"mpc-full", "mpc-slow", "mpc-fast"}
+    paper = ("motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast")
+    names = controller_names()
+    assert [n for n in names if n in paper] == list(paper) and specs.CONTROLS["controller"].choices == names
+    assert registry.mpc_structures() == STRUCTURES
+    assert [n for n in STRUCTURES if n in paper] == ["mpc-fast", "mpc-slow", "mpc-full"]
+    assert {"sp", "mpc-slow", "mpc-fast"} == set(registry.SP_LAW_USERS) & set(paper)
+    assert {"mpc-full", "mpc-slow", "mpc-fast"} == set(registry.QP_USERS) & set(paper)
     assert registry.paper_table2("sp") == (0.0893, 1.4248, "safety stop")
     assert registry.paper_table2("mpc-fast") == (0.0803, 0.7692, "-")
     assert specs.USES == {n: CONTROLLERS[n].uses for n in names}
+    assert [registry.color(n) for n in paper] == ["tab:gray", "tab:red", "tab:purple", "tab:orange", "tab:blue"]
