@@ -160,22 +160,26 @@ def test_every_preset_is_stable():
 
 
 def test_osqp_agrees_with_daqp_on_the_mpc_fast_qps(capfd):
-    """The osqp backend solves every QP of MPC-fast's step and chirp runs like DAQP, within 1e-4 N·m, silently.
+    """The osqp backend solves every QP of MPC-fast's step and chirp runs like DAQP, silently.
 
-    Measured here: at most 9e-6 N·m where no bound is active (OSQP's eps_abs = eps_rel = 1e-6
-    on its scaled residuals) and 1e-13 N·m where one is (polished); 1e-4 N·m leaves a factor
-    10 and is a millionth of τ_max. OSQP must print nothing (verbose off, no polishing notes).
+    Tolerance 1e-3 N·m (1e-5 of τ_max) where no bound is active: OSQP stops at eps_abs =
+    eps_rel = 1e-6 on its residuals, which bounds |ΔU| by ‖H⁻¹‖∞(1e-6 + 1e-6‖f‖∞) ≈ 1e-2 N·m
+    here; measured: 9e-6 N·m on these QPs in the loop's order, 8e-5 N·m on the bench's
+    sample out of order (other warm starts). Where a bound is active OSQP polishes: 1e-9 N·m
+    (measured 1e-13). OSQP must print nothing (verbose off, no polishing notes).
     """
     from fjmpc_lab.solvers import make_backend
 
     mpc, qps = _posed_qps("mpc-fast", n=10**6)  # every QP, in the order the loop posed them
     osqp = make_backend("osqp", mpc.H)
-    errors = []
+    errors = {False: [0.0], True: [0.0]}
     for f, lb, ub in qps:
-        x = osqp.solve(f, lb, ub).x
+        x, exact = osqp.solve(f, lb, ub).x, mpc.backend.solve(f, lb, ub).x
         assert x is not None
-        errors.append(float(np.max(np.abs(x - mpc.backend.solve(f, lb, ub).x))))
-    assert len(qps) > 20000 and max(errors) < 1e-4
+        active = bool(np.any(np.abs(exact - lb) < 1e-9) or np.any(np.abs(exact - ub) < 1e-9))
+        errors[active].append(float(np.max(np.abs(x - exact))))
+    assert len(qps) > 20000 and len(errors[True]) > 1000
+    assert max(errors[False]) < 1e-3 and max(errors[True]) < 1e-9
     assert capfd.readouterr() == ("", "")
 
 
