@@ -264,8 +264,9 @@ def _bench_class(a: argparse.Namespace) -> None:
           f"{r['seconds']:g} s ({r['tabs_opened']} tabs opened and closed):")
     print(f"  steady tabs: RTF min {r['rtf_min']:.3f}, worst step {r['worst_step_ms']:.2f} ms, "
           f"{r['deadline_misses']} missed 1 ms deadlines")
-    print(f"  server RSS: start {r['rss_start_mb']:.0f} MB, peak {r['rss_peak_mb']:.0f} MB, "
-          f"end {r['rss_end_mb']:.0f} MB; tabs left besides the steady ones: {r['labs_left']}")
+    each = ", ".join(f"{v:.0f}" for v in r["rss_each_minute_mb"])
+    print(f"  server RSS: start {r['rss_start_mb']:.0f} MB, each minute [{each}] MB, peak {r['rss_peak_mb']:.0f} MB, "
+          f"after the class left {r['rss_end_mb']:.0f} MB; tabs left besides the steady ones: {r['labs_left']}")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -88,6 +88,9 @@ def test_two_hundred_tabs_opened_and_closed_leave_nothing_behind(server: LabServ
     time.sleep(1.0)  # any late build would register now: there must be none
     gc.collect()
     assert _idle(server) == idle
+    from fjmpc_lab.app.server import TRIM_S
+
+    time.sleep(TRIM_S + 1.0)  # the server hands freed heap back to the OS every TRIM_S
     assert not [r for r in alive if r() is not None], "closed tabs' labs are still reachable"
     assert _rss_mb() - rss0 < 50.0
 

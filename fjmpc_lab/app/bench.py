@@ -151,7 +151,7 @@ def bench_class(steady: int = 10, churn: int = 50, seconds: float = 300.0, *, sa
         rss0 = _rss_mb()
         churn_proc = subprocess.Popen([*run, "churn", str(lab.port), str(churn), str(seconds)], env=env,
                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
-        rss_peak, rtf_min, worst_step = rss0, math.inf, 0.0
+        rss_peak, rtf_min, worst_step, rss_minutes = rss0, math.inf, 0.0, []
         t_end = time.perf_counter() + seconds
         last = (time.perf_counter(), [lb.session.t for lb in labs])
         while time.perf_counter() < t_end:
@@ -160,19 +160,23 @@ def bench_class(steady: int = 10, churn: int = 50, seconds: float = 300.0, *, sa
             wall = now[0] - last[0]
             rtf_min = min(rtf_min, *((b - a) / wall for a, b in zip(last[1], now[1], strict=True)))
             last = now
-            rss_peak = max(rss_peak, _rss_mb())
+            rss = _rss_mb()
+            rss_peak = max(rss_peak, rss)
+            if now[0] - t_end + seconds >= 60.0 * (len(rss_minutes) + 1):
+                rss_minutes.append(round(rss, 1))
             for lb in labs:
                 with lb.session.lock:
                     hist = lb.session.history.last()
                 if len(hist):
                     worst_step = max(worst_step, float(np.max(hist[:, COL["qp_solve_s"]])))
         opened = int((churn_proc.communicate(timeout=120)[0] or "0").split()[-1])
-        time.sleep(2.0)
+        time.sleep(22.0)  # the server returns freed memory every 10 s: two periods
         return {
             "steady": steady, "churn": churn, "seconds": seconds, "tabs_opened": opened,
             "rtf_min": round(rtf_min, 4), "worst_step_ms": round(worst_step * 1e3, 2),
             "deadline_misses": sum(lb.session.deadline_misses for lb in labs),
-            "rss_start_mb": round(rss0, 1), "rss_end_mb": round(_rss_mb(), 1), "rss_peak_mb": round(rss_peak, 1),
+            "rss_start_mb": round(rss0, 1),
+            "rss_each_minute_mb": rss_minutes, "rss_end_mb": round(_rss_mb(), 1), "rss_peak_mb": round(rss_peak, 1),
             "labs_left": len(lab.labs) - steady,
         }  # fmt: skip
     finally:

@@ -58,6 +58,7 @@ class ClientLab:
             if cancelled():
                 raise BuildCancelled
 
+        checkpoint()
         self.client = client
         self.session = LabSession()
         self.mailbox = mailbox

@@ -49,6 +49,7 @@ class AnalysisMaps:
         self._pending: dict[tuple, Future] = {}
         self._pools: dict[str, Executor] = {}
         self._waiters: dict[tuple, dict[int, Callable[[], None]]] = {}
+        self._failures: dict[tuple, int] = {}  # a map whose computation keeps failing is not retried forever
         self._stopped = False
 
     def _executor(self, kind: str) -> Executor:
@@ -72,12 +73,13 @@ class AnalysisMaps:
         with self._lock:
             if key in self._cache:
                 return self._cache[key]
-            if self._stopped:
+            if self._stopped or self._failures.get(key, 0) >= 2:
                 return None
             if key not in self._pending:
                 try:
                     fut = self._executor(key[0]).submit(self._compute, key, joint, gains)
-                except RuntimeError:  # a broken pool (BrokenProcessPool is one): start afresh
+                except RuntimeError:  # a broken pool (BrokenProcessPool is one): start afresh, in a thread
+                    self._processes = False  # a process that died once (or could not start) would again
                     self._pools.pop(key[0], None)
                     fut = self._executor(key[0]).submit(self._compute, key, joint, gains)
                 self._pending[key] = fut
@@ -91,6 +93,8 @@ class AnalysisMaps:
         if not fut.cancelled() and fut.exception() is None:
             rendered = render(fut.result())
         with self._lock:
+            if rendered is None:
+                self._failures[key] = self._failures.get(key, 0) + 1
             self._pending.pop(key, None)
             waiters = list(self._waiters.pop(key, {}).values())
             if rendered is not None:

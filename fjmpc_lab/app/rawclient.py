@@ -70,8 +70,10 @@ class RawClient:
             self._thread.join(timeout=5)
 
 
-def _churn(port: int, n: int, seconds: float) -> int:
-    """Open ``n`` clients, close them (every fourth at once, the rest after 0.5 s), repeat; returns the count."""
+def _churn(port: int, n: int, seconds: float, page_bytes: int = 20_000) -> int:
+    """Open ``n`` clients; close every fourth at once (a tab closed while it loads) and the
+    others once their page has arrived (``page_bytes`` received, or after 10 s); repeat.
+    Returns the number of clients opened."""
     import time
 
     opened, end = 0, time.monotonic() + seconds
@@ -80,8 +82,10 @@ def _churn(port: int, n: int, seconds: float) -> int:
         opened += n
         for c in clients[::4]:
             c.close()
-        time.sleep(0.5)
         for c in clients:
+            t0 = time.monotonic()
+            while c.received_bytes < page_bytes and time.monotonic() - t0 < 10.0 and not c._closed:
+                time.sleep(0.02)
             c.close()
     return opened
 

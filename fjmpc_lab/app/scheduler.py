@@ -9,9 +9,11 @@ update is due. A session that raises is paused and its client told; the others g
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 import time
+from collections.abc import Callable
 from typing import Protocol
 
 from fjmpc_lab.app.session import LabSession
@@ -44,7 +46,9 @@ class Scheduler:
         Wall time spent working (not sleeping) [s].
     """
 
-    def __init__(self) -> None:
+    def __init__(self, *, every: tuple[float, Callable[[], None]] | None = None) -> None:
+        """``every = (period_s, fn)``: call ``fn`` (which must only hand work off) about every period."""
+        self._every = every
         self._labs: dict[int, Tickable] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -96,15 +100,24 @@ class Scheduler:
         labs = self.labs()
         flat_out = []
         c0 = time.thread_time()
-        for lab in labs:
-            if lab.failed:
-                continue
-            try:
-                lab.session.run_due(now)
-                if lab.session.max_speed:
-                    flat_out.append(lab)
-            except Exception as exc:
-                self._fail(lab, exc)
+        # no garbage collection inside the steps: one started by an allocation there (by any
+        # thread) stretched single steps to 10-60 ms with tens of tabs' objects alive; it
+        # runs after this phase instead (the phase lasts a few ms, the pacing catches up)
+        collect = gc.isenabled()
+        gc.disable()
+        try:
+            for lab in labs:
+                if lab.failed:
+                    continue
+                try:
+                    lab.session.run_due(now)
+                    if lab.session.max_speed:
+                        flat_out.append(lab)
+                except Exception as exc:
+                    self._fail(lab, exc)
+        finally:
+            if collect:
+                gc.enable()
         c1 = time.thread_time()
         for lab in labs:
             if lab.failed:
@@ -131,11 +144,20 @@ class Scheduler:
 
     def _run(self) -> None:
         next_t = time.perf_counter()
+        self._loop(next_t, next_t + (self._every[0] if self._every else 0.0))
+
+    def _loop(self, next_t: float, next_every: float) -> None:
         while not self._stop.is_set():
             start = time.perf_counter()
             self.run_once(start)
             end = time.perf_counter()
             self.ticks += 1
+            if self._every is not None and end > next_every:
+                next_every = end + self._every[0]
+                try:
+                    self._every[1]()
+                except Exception:
+                    log.exception("scheduler hook failed")
             self.busy_s += end - start
             next_t += TICK_S
             if end > next_t:

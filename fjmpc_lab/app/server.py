@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import itertools
 import logging
@@ -47,6 +48,17 @@ log = logging.getLogger("fjmpc_lab.app")
 warnings.filterwarnings("ignore", message="Queued a .* on a closed connection")
 
 WORKERS = 3  #: threads running the tabs' queued changes (one tab's burst holds at most one)
+BUILD_DUTY = 0.5  #: most of the wall time lab builds may take while others are queued (the loop keeps the rest)
+TRIM_S = 10.0  #: at most one return of freed memory to the OS per this many seconds [s]
+
+
+def _release_memory() -> None:
+    """Hand freed heap back to the OS (glibc keeps it per thread arena: RSS grew by
+    hundreds of MB over thousands of closed tabs although nothing was reachable)."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: nothing to do
+        pass
 
 __all__ = ["LabServer", "ShareRefused", "serve"]
 
@@ -68,6 +80,7 @@ class LabServer:
         server: the viser server.
         scheduler: the loop thread stepping every session.
         workers: the threads running every tab's queued changes.
+        builder: the thread building new tabs' labs, one at a time.
         maps: the analysis maps' cache and worker processes.
         gate: the check of every client message.
         labs: client id -> ``ClientLab`` of each connected tab.
@@ -92,8 +105,10 @@ class LabServer:
         self._lock = threading.Lock()
         self._phase = itertools.count()
         self.workers = Workers(WORKERS)
+        self.builder = Workers(1, name="fjmpc-build")  # builds apart: a burst of new tabs never delays a change
         self.maps = maps or AnalysisMaps()
-        self.scheduler = Scheduler()
+        self._closed_since_trim = False
+        self.scheduler = Scheduler(every=(TRIM_S, self._maybe_release_memory))
         disable_share_tunnel(self.server)
         self.gate = MessageGate(self.server, on_refused=self._on_refused, on_share=self._on_share_request,
                                 max_upload=MAX_UPLOAD)  # fmt: skip
@@ -125,7 +140,15 @@ class LabServer:
         cancel = threading.Event()
         with self._lock:
             self._building[client.client_id] = cancel
-        self.workers.submit(lambda: self._build(client, cancel))
+        self.builder.submit(lambda: self._paced_build(client, cancel))
+
+    def _paced_build(self, client: viser.ClientHandle, cancel: threading.Event) -> None:
+        if cancel.is_set():  # closed while queued (a burst of reloads): nothing to build or undo
+            return
+        t0 = time.perf_counter()
+        self._build(client, cancel)
+        # a class reloading at once: builds take at most BUILD_DUTY of the time, the open tabs' loop the rest
+        time.sleep((time.perf_counter() - t0) * (1.0 - BUILD_DUTY) / BUILD_DUTY)
 
     def _build(self, client: viser.ClientHandle, cancel: threading.Event) -> None:
         cid = client.client_id
@@ -161,6 +184,12 @@ class LabServer:
             self.gate.unbind(cid)
         if lab is not None:
             lab.close()
+        self._closed_since_trim = True
+
+    def _maybe_release_memory(self) -> None:
+        if self._closed_since_trim:  # tabs were freed since the last time
+            self._closed_since_trim = False
+            self.workers.submit(_release_memory)
 
     def _on_refused(self, client_id: int, uuid: str, text: str) -> None:
         lab = self.labs.get(client_id)
@@ -200,6 +229,7 @@ class LabServer:
                 cancel.set()
         for lab in labs:
             lab.close()
+        self.builder.stop()
         self.workers.stop()
         self.maps.stop()
         self.server.stop()
