@@ -7,7 +7,6 @@ and what is allowed, and exit status 2.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import tempfile
 from pathlib import Path
@@ -17,26 +16,21 @@ from fjmpc_lab.controllers import CONTROLLERS, PRESETS, Controller, MPCFast, mak
 from fjmpc_lab.controllers.registry import controller_class
 from fjmpc_lab.disturbances import PendulumImpact
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
-from fjmpc_lab.params import SPECS, JointParams, apply_overrides, parse_value
+from fjmpc_lab.params import GAIN_FIELDS, JOINT_FIELDS, JointParams, apply_overrides
 from fjmpc_lab.references import REFERENCES, Reference, make_reference
 from fjmpc_lab.safety import SAFETY_SPECS, SafetyEnvelope
+from fjmpc_lab.specs import SPECS, check, parse_value
 
-#: --set names beyond the joint and gain parameters: (spec-like description, where it goes)
-EXTRA_SETS = {
-    "amplitude": "reference amplitude [rad] (step/septic/chirp/sine/hold)",
-    "dq_max": "safety envelope: link speed limit [rad/s] (default 8)",
-    "deflection_max": "safety envelope: deflection limit |θ − q| [rad] (default 0.5)",
-    "safety": "safety stop on/off (default on)",
-    "t_impact": "time of the pendulum impact [s] (default 0.5)",
-    "release_angle": "pendulum release angle [rad] (default 0.6)",
-}
+#: what ``--set NAME=VALUE`` takes: the joint and the gains, the reference's amplitude,
+#: the safety envelope and the pendulum impact; each checked by its registry spec
+SETTABLE = (*JOINT_FIELDS, *GAIN_FIELDS, "amplitude", "dq_max", "deflection_max", "safety", "t_impact",
+            "release_angle", "m_p")  # fmt: skip
+_DISTURBANCE_SETS = ("t_impact", "release_angle", "m_p")
 
-SET_HELP = (
-    "NAME=VALUE with NAME one of the paper's symbols "
-    + " ".join(SPECS)
-    + " (Q_y, Q_u as comma lists, e.g. Q_y=1,5e-3), or "
-    + "; ".join(f"{k}: {v}" for k, v in EXTRA_SETS.items())
-)
+SET_HELP = "NAME=VALUE, NAME one of: " + "; ".join(
+    f"{n} ({SPECS[n].label}{', ' + SPECS[n].unit if SPECS[n].unit and SPECS[n].unit != 'steps' else ''})"
+    for n in SETTABLE
+) + " (Q_y, Q_u as comma lists, e.g. Q_y=1,5e-3; true/false as on/off)"
 
 
 EXAMPLES = """examples:
@@ -64,29 +58,17 @@ def _parse_sets(items: list[str]) -> dict[str, Any]:
         name = name.strip()
         if not sep or not name:
             raise ParameterError("--set", "NAME=VALUE", item)
-        if name in ("amplitude", "t_impact", "release_angle", *SAFETY_SPECS):
-            try:
-                value = float(text)
-            except ValueError:
-                raise ParameterError(name, "a number", text) from None
-            if not math.isfinite(value):
-                raise ParameterError(name, "a finite number", text)
-            values[name] = value
-        elif name == "safety":
-            low = text.strip().lower()
-            if low not in ("on", "off", "true", "false", "1", "0", "yes", "no"):
-                raise ParameterError("safety", "on or off", text)
-            values[name] = low in ("on", "true", "1", "yes")
-        elif name in SPECS:
-            values[name] = parse_value(name, text)
-        else:
-            raise ParameterError("--set", "NAME=VALUE with NAME one of " + ", ".join([*SPECS, *EXTRA_SETS]), name)
+        if name not in SETTABLE:
+            raise ParameterError("--set", "NAME=VALUE with NAME one of " + ", ".join(SETTABLE), name)
+        value = parse_value(name, text)
+        # a choice's options are known where it is used (solvers where the QP is built)
+        values[name] = value if SPECS[name].kind == "choice" else check(name, value)
     return values
 
 
 def _build(controller: str, sets: dict[str, Any]) -> Controller:
     controller_class(controller)  # refuses an unknown name, listing the registered ones
-    plant_and_gains = {k: v for k, v in sets.items() if k in SPECS}
+    plant_and_gains = {k: v for k, v in sets.items() if k in JOINT_FIELDS or k in GAIN_FIELDS}
     joint, gains = apply_overrides(JointParams(), PRESETS[controller], plant_and_gains)
     return make_controller(controller, joint, gains)
 
@@ -106,7 +88,7 @@ def _disturbance(name: str | None, sets: dict[str, Any]) -> PendulumImpact | Non
         return None
     if name != "impact":
         raise ParameterError("disturbance", "impact", name)
-    kw = {k: sets[k] for k in ("t_impact", "release_angle") if k in sets}
+    kw = {k: sets[k] for k in _DISTURBANCE_SETS if k in sets}
     return PendulumImpact(**kw)
 
 

@@ -17,18 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fjmpc_lab.params import Spec, check_number
+from fjmpc_lab.specs import SPECS, check_number
 
 G = 9.81  # [m/s²]
 
-_SPECS = {
-    "m_p": Spec("float", 0.0, 100.0, "kg", "Pendulum mass", lo_open=True),
-    "l_p": Spec("float", 0.0, 10.0, "m", "Pendulum arm", lo_open=True),
-    "release_angle": Spec("float", 0.0, math.pi, "rad", "Release angle"),
-    "restitution": Spec("float", 0.0, 1.0, "", "Restitution"),
-    "t_impact": Spec("float", 0.0, 3600.0, "s", "Impact time"),
-    "contact": Spec("float", 1e-4, 1.0, "s", "Contact duration"),
-}
+_FIELDS = ("m_p", "l_p", "release_angle", "restitution", "t_impact", "contact")  # checked by their SPECS
 
 
 @dataclass(frozen=True)
@@ -43,8 +36,8 @@ class PendulumImpact:
     contact: float = 0.01
 
     def __post_init__(self) -> None:
-        for name, spec in _SPECS.items():
-            object.__setattr__(self, name, check_number(name, getattr(self, name), spec))
+        for name in _FIELDS:
+            object.__setattr__(self, name, check_number(name, getattr(self, name), SPECS[name]))
 
     @property
     def energy(self) -> float:

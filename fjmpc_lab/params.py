@@ -1,9 +1,7 @@
-"""Parameters of the joint and of the controllers, with their valid ranges.
+"""Parameters of the joint and of the controllers as frozen dataclasses.
 
-Every parameter has one `Spec` here: its kind, range, unit and label. The same table
-validates Python calls, ``--set NAME=VALUE`` on the command line and values sent by a
-browser, and gives the lab its slider ranges. Values are SI throughout.
-
+Their fields are validated against the parameter registry (``fjmpc_lab.specs``), which
+also serves ``--set NAME=VALUE``, JSON files and the lab. Values are SI throughout.
 The defaults are the paper's joint (Sec. IV) and ``PRESETS`` its Table I.
 """
 
@@ -12,82 +10,10 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal, NamedTuple
+from typing import Any
 
 from fjmpc_lab.errors import ParameterError
-
-Kind = Literal["float", "int", "weights", "choice", "bool"]
-
-
-class Spec(NamedTuple):
-    """Kind, closed range [lo, hi] (lo excluded if ``lo_open``), unit and label of one parameter."""
-
-    kind: Kind
-    lo: float = 0.0
-    hi: float = 0.0
-    unit: str = ""
-    label: str = ""
-    lo_open: bool = False
-    choices: tuple[str, ...] = ()
-
-
-SPECS: dict[str, Spec] = {
-    # joint (eqs. 1-2)
-    "M": Spec("float", 0.0, 1e3, "kg·m²", "Link inertia M", lo_open=True),
-    "B": Spec("float", 0.0, 1e3, "kg·m²", "Motor inertia B", lo_open=True),
-    "K": Spec("float", 0.0, 1e6, "N·m/rad", "Joint stiffness K", lo_open=True),
-    "tau_max": Spec("float", 0.0, 1e4, "N·m", "Torque limit τ_max", lo_open=True),
-    "Ts": Spec("float", 1e-5, 0.1, "s", "Control period Ts"),
-    "d_q": Spec("float", 0.0, 1e3, "N·m·s/rad", "Link viscous friction d_q"),
-    "d_theta": Spec("float", 0.0, 1e3, "N·m·s/rad", "Motor viscous friction d_θ"),
-    "mgl": Spec("float", 0.0, 1e4, "N·m", "Link gravity torque m·g·l"),
-    # controllers (Table I)
-    "omega_n": Spec("float", 0.0, 1e3, "rad/s", "Outer-loop frequency ω_n", lo_open=True),
-    "zeta": Spec("float", 0.0, 10.0, "", "Outer-loop damping ζ", lo_open=True),
-    "gamma_rf": Spec("float", 0.1, 100.0, "", "Inertia shaping γ_rf = B·B_d⁻¹"),
-    "zeta_f": Spec("float", 0.0, 10.0, "", "Torque-loop damping ζ_f"),
-    "N_P": Spec("int", 1, 500, "steps", "Prediction horizon N_P"),
-    "N_C": Spec("int", 1, 500, "steps", "Control horizon N_C"),
-    "Q_y": Spec("weights", 0.0, 1e12, "", "Output weights Q_y"),
-    "Q_u": Spec("weights", 1e-12, 1e12, "", "Input weight Q_u"),
-    "solver": Spec("choice", label="QP solver"),
-    "terminal_cost": Spec("bool", label="Riccati terminal cost"),
-    "slow_inertia": Spec("choice", label="MPC-slow model inertia", choices=("natural", "shaped")),
-}
-
-
-def _describe(name: str, spec: Spec) -> str:
-    if spec.kind == "bool":
-        return "true or false"
-    if spec.kind == "choice":
-        return "one of " + ", ".join(spec.choices)
-    left = "(" if spec.lo_open else "["
-    unit = f" {spec.unit}" if spec.unit and spec.unit != "steps" else ""
-    what = {"int": "an integer in ", "float": "a number in ", "weights": "a list of numbers, each in "}
-    return f"{what[spec.kind]}{left}{spec.lo:g}, {spec.hi:g}]{unit}"
-
-
-def check_number(name: str, value: Any, spec: Spec | None = None) -> float:
-    """Return ``value`` as a float in the range of ``SPECS[name]``, else raise ParameterError."""
-    spec = spec or SPECS[name]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(name, _describe(name, spec), value)
-    v = float(value)
-    too_low = v <= spec.lo if spec.lo_open else v < spec.lo
-    if not math.isfinite(v) or too_low or v > spec.hi:
-        raise ParameterError(name, _describe(name, spec), value)
-    if spec.kind == "int" and v != int(v):
-        raise ParameterError(name, _describe(name, spec), value)
-    return v
-
-
-def _check_weights(name: str, value: Any) -> tuple[float, ...]:
-    spec = SPECS[name]
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        value = (value,)
-    if not isinstance(value, (tuple, list)) or not 1 <= len(value) <= 8:
-        raise ParameterError(name, _describe(name, spec) + " (1 to 8 entries)", value)
-    return tuple(check_number(name, w, spec) for w in value)
+from fjmpc_lab.specs import SPECS, Spec, check, check_number, parse_value
 
 
 @dataclass(frozen=True)
@@ -116,7 +42,7 @@ class JointParams:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            object.__setattr__(self, f.name, check_number(f.name, getattr(self, f.name)))
+            object.__setattr__(self, f.name, check(f.name, getattr(self, f.name)))
 
     @property
     def omega_fast(self) -> float:
@@ -160,18 +86,11 @@ class Gains:
     slow_inertia: str = "natural"
 
     def __post_init__(self) -> None:
-        for name in ("omega_n", "zeta", "gamma_rf", "zeta_f"):
-            object.__setattr__(self, name, check_number(name, getattr(self, name)))
-        for name in ("N_P", "N_C"):
-            object.__setattr__(self, name, int(check_number(name, getattr(self, name))))
+        for f in dataclasses.fields(self):
+            if f.name != "solver":  # its name's form below; what is installed where it is built
+                object.__setattr__(self, f.name, check(f.name, getattr(self, f.name)))
         if self.N_C > self.N_P:
             raise ParameterError("N_C", f"an integer in [1, N_P={self.N_P}]", self.N_C)
-        object.__setattr__(self, "Q_y", _check_weights("Q_y", self.Q_y))
-        object.__setattr__(self, "Q_u", _check_weights("Q_u", self.Q_u))
-        if not isinstance(self.terminal_cost, bool):
-            raise ParameterError("terminal_cost", "true or false", self.terminal_cost)
-        if self.slow_inertia not in SPECS["slow_inertia"].choices:
-            raise ParameterError("slow_inertia", _describe("slow_inertia", SPECS["slow_inertia"]), self.slow_inertia)
         from fjmpc_lab.solvers import check_solver_name  # the form only: make_backend checks what is installed
 
         check_solver_name(self.solver)
@@ -194,35 +113,6 @@ def __getattr__(name: str) -> Any:
 
         return PRESETS
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def parse_value(name: str, text: str) -> Any:
-    """Turn the text of ``--set NAME=TEXT`` into a value of that parameter's kind."""
-    spec = SPECS.get(name)
-    if spec is None:
-        raise ParameterError("--set", "NAME=VALUE with NAME one of " + ", ".join(SPECS), name)
-    text = text.strip()
-    if spec.kind == "bool":
-        low = text.lower()
-        if low in ("1", "true", "yes", "on"):
-            return True
-        if low in ("0", "false", "no", "off"):
-            return False
-        raise ParameterError(name, "true or false", text)
-    if spec.kind == "choice":
-        return text
-    parts = text.split(",") if spec.kind == "weights" else [text]
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        raise ParameterError(name, _describe(name, spec), text) from None
-    if spec.kind == "weights":
-        return tuple(values)
-    if spec.kind == "int":
-        if not values[0].is_integer():
-            raise ParameterError(name, _describe(name, spec), text)
-        return int(values[0])
-    return values[0]
 
 
 JOINT_FIELDS = frozenset(f.name for f in dataclasses.fields(JointParams))

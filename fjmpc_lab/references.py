@@ -15,11 +15,9 @@ from typing import Any
 import numpy as np
 
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.params import Spec, check_number
+from fjmpc_lab.specs import SPECS, check_number
 
-_AMPLITUDE = Spec("float", -10.0, 10.0, "rad", "Amplitude")
-_TIME = Spec("float", 0.0, 3600.0, "s", "Time")
-_FREQ = Spec("float", 0.0, 100.0, "Hz", "Frequency")
+_AMPLITUDE, _TIME, _FREQ = SPECS["amplitude"], SPECS["time"], SPECS["frequency"]
 
 
 def _stack(qd: np.ndarray, dqd: np.ndarray, ddqd: np.ndarray) -> np.ndarray:
@@ -151,6 +149,6 @@ def make_reference(name: str, **kwargs: Any) -> Reference:
             raise ParameterError(f"{name}.{key}", "one of " + ", ".join(fields), key)
         spec = _FIELD_SPECS.get(key, _TIME)
         if key == "T":
-            spec = Spec("float", 0.0, 3600.0, "s", "Duration", lo_open=True)
+            spec = SPECS["duration"]
         checked[key] = check_number(key, value, spec)
     return cls(**checked)

@@ -4,12 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from fjmpc_lab.params import Spec, check_number
+from fjmpc_lab.specs import SPECS, check_number
 
-SAFETY_SPECS = {
-    "dq_max": Spec("float", 0.0, 1e3, "rad/s", "Safety: link speed |q̇| limit", lo_open=True),
-    "deflection_max": Spec("float", 0.0, 10.0, "rad", "Safety: deflection |θ − q| limit", lo_open=True),
-}
+SAFETY_SPECS = {name: SPECS[name] for name in ("dq_max", "deflection_max")}
 
 #: beyond this any state is a numerical divergence, stopped even with the envelope off
 DIVERGED = 1e6

@@ -328,3 +328,31 @@ def test_the_viser_internals_the_lab_relies_on_are_there(server: LabServer) -> N
 
     with pytest.raises(viser_adapter.ViserIncompatible, match="_websock_server"):
         viser_adapter.check_compatible(Bare())  # type: ignore[arg-type]
+
+
+def test_a_registered_controller_appears_in_the_lab_with_its_own_controls(server: LabServer) -> None:
+    """A controller registered at run time is offered by a new tab's dropdown; its gains are enabled."""
+    from fjmpc_lab.controllers import register, unregister
+    from fjmpc_lab.controllers.motor_pd import MotorPD
+
+    class _Stiff(MotorPD):
+        """Test-only: the motor-side PD with a stiffer preset."""
+
+        name = "test-stiff-pd"
+        preset = {"omega_n": 20.0, "zeta": 0.7}
+
+    register(_Stiff)
+    rc = RawClient(server.port)
+    try:
+        lab = _new_lab(server, set())
+        dropdown = lab.panel.inputs["controller"]
+        assert "test-stiff-pd" in dropdown._impl.props.options
+        rc.send_gui_value(dropdown._impl.uuid, "test-stiff-pd")
+        _wait(lambda: lab.session.controller_name == "test-stiff-pd")
+        assert lab.mailbox.wait_idle()
+        assert lab.session.gains.omega_n == 20.0 and lab.panel.inputs["omega_n"].value == 20.0
+        enabled = {n for n, h in lab.panel.inputs.items() if not h.disabled}
+        assert {"omega_n", "zeta"} <= enabled and not {"N_P", "gamma_rf", "Q_y"} & enabled
+    finally:
+        rc.close()
+        unregister("test-stiff-pd")

@@ -20,9 +20,10 @@ from typing import Any
 import viser
 
 from fjmpc_lab.app.session import LabSession
-from fjmpc_lab.app.specs import CONTROLS, USES, check_value, format_weights
+from fjmpc_lab.app.specs import CONTROLS, USES, check_value, format_weights, options
 from fjmpc_lab.app.workers import Mailbox
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
+from fjmpc_lab.params import GAIN_FIELDS
 
 _PRESETS = {"Table I gains of this controller": "table-i", "Paper defaults (joint + every Table I)": "paper"}
 MAX_UPLOAD = 100_000  # largest parameter file accepted [B]
@@ -116,7 +117,7 @@ class ControlPanel:
             h = gui.add_checkbox(c.label, initial_value=bool(value), hint=c.hint)
             wire = bool
         elif c.kind == "choice":
-            h = gui.add_dropdown(c.label, choices or c.choices, initial_value=value, hint=c.hint)
+            h = gui.add_dropdown(c.label, choices or options(name), initial_value=value, hint=c.hint)
             wire = str
         else:  # weights: the text box keeps the text the student typed
             h = gui.add_text(c.label, initial_value=format_weights(value), hint=c.hint)
@@ -235,8 +236,7 @@ class ControlPanel:
                     v = format_weights(v)
                 if h.value != v:
                     h.value = v
-            gain = name in USES["mpc-slow"] or name in USES["sp"]
-            disabled = gain and name not in uses
+            disabled = name in GAIN_FIELDS and name not in uses  # a gain this controller does not read
             if h.disabled != disabled:
                 h.disabled = disabled
         label = "Resume" if s.paused else "Pause"
