@@ -12,7 +12,8 @@ formatted by numpy, all at once, into exactly the same text:
    (fixed notation for −4 ≤ e < p, else d.ddde±XX);
 3. the characters of every number go into fixed slots of one byte matrix (one row per
    slot, so that every write is contiguous; the point has a slot after each digit), NUL
-   in the unused ones, which are deleted at the end.
+   in the unused ones, which are deleted at the end; 2¹⁶ numbers at a time, so that the
+   matrix stays in the cache.
 
 A number whose rounding cannot be decided from the float product (its fraction within
 1e−5 of one half, where the product's rounding error, below 3e−6 for D < 10¹⁰, could flip it), a
@@ -22,16 +23,12 @@ the text equals ``"%.10g" % x`` for every value (``tests/test_simulate.py`` chec
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 P = 10  #: significant digits, as in "%.10g"
-# byte slots per number: sign; "0." and up to 3 zeros (−4 ≤ e < 0); the 10 digits with a
-# slot for the point after each of the first 9; exponent "e±XXX"; separator
-_SIGN, _SMALL, _DIGITS, _EXP, _SEP = 0, 1, 6, 25, 30
-_W = 31
-_J = np.arange(P, dtype=np.int8)[:, None]
 _TABLE: np.ndarray | None = None  # (5, 10⁵): the ASCII digits of 00000 … 99999, one column each
 _TRAILING: np.ndarray | None = None  # trailing zeros of each, 5 for 0
 # 10^k for k = 9 − e, e in [−250, 250]: multiply by the exact power for k ≥ 0, divide for k < 0
@@ -50,14 +47,30 @@ def _tables() -> tuple[np.ndarray, np.ndarray]:
     return _TABLE, _TRAILING
 
 
+_CHUNK = 1 << 16  # numbers formatted at once: the byte matrix (2 MB) stays in the cache
+
+
 def format_rows(data: np.ndarray) -> bytes:
     """The rows of ``data`` (n × m floats) as CSV lines: "%.10g" values, commas between, a newline after each."""
+    return b"".join(iter_lines(data))
+
+
+def iter_lines(data: np.ndarray) -> Iterator[bytes]:
+    """``format_rows`` of ``data`` in pieces of whole lines (about 2¹⁶ numbers each)."""
     x = np.ascontiguousarray(data, dtype=float)
     if x.ndim != 2:
         raise ValueError(f"data must be a 2-d table, got shape {x.shape}")
     n, m = x.shape
     if x.size == 0:
-        return b"\n" * n
+        yield b"\n" * n
+        return
+    rows = max(1, _CHUNK // m)
+    for i in range(0, n, rows):
+        yield _format_block(x[i : i + rows])
+
+
+def _format_block(x: np.ndarray) -> bytes:
+    n, m = x.shape
     table, trailing = _tables()
     v = x.ravel()
     a = np.abs(v)
@@ -65,12 +78,12 @@ def format_rows(data: np.ndarray) -> bytes:
     zero = a == 0.0
     a[~ok] = 1.0
     with np.errstate(divide="ignore"):
-        e = np.floor(np.log10(a)).astype(np.int64)
-    p = a * _MUL[e + 250] / _DIV[e + 250]
+        e = np.floor(np.log10(a)).astype(np.int32)
+    p = _scaled(a, e)
     off = np.flatnonzero((p < 1e9) | (p >= 1e10))  # log10 one off next to a power of ten
     if len(off):
-        e[off] += np.where(p[off] < 1e9, -1, 1)
-        p[off] = a[off] * _MUL[e[off] + 250] / _DIV[e[off] + 250]
+        e[off] += np.where(p[off] < 1e9, -1, 1).astype(np.int32)
+        p[off] = _scaled(a[off], e[off])
     d = np.rint(p)
     unsure = ok & (np.abs(np.abs(p - d) - 0.5) < 1e-5)
     up = np.flatnonzero(d >= 1e10)  # rounded up to the next power of ten
@@ -79,10 +92,8 @@ def format_rows(data: np.ndarray) -> bytes:
     d[zero] = 0.0
     e[zero] = 0
     hi = np.floor(d / 1e5)
-    lo = (d - hi * 1e5).astype(np.int64)
-    hi_i = hi.astype(np.int64)
-    # one row of bytes per slot and one column per number, written row by row (contiguous)
-    out = np.zeros((_W, v.size), np.uint8)
+    lo = (d - hi * 1e5).astype(np.int32)
+    hi_i = hi.astype(np.int32)
     tz = trailing[lo]
     whole = np.flatnonzero(tz == 5)  # the last five digits are zeros
     tz[whole] += trailing[hi_i[whole]]
@@ -91,34 +102,69 @@ def format_rows(data: np.ndarray) -> bytes:
     fixed = (e >= -4) & (e < P)
     small = fixed & (e < 0)
     n_int = np.where(fixed, np.clip(e + 1, 0, P), 1).astype(np.int8)  # digits before the point
-    out[_SIGN] = np.where(np.signbit(v), 45, 0)  # "-"
-    digit_rows = out[_DIGITS : _DIGITS + 2 * P - 1 : 2]
-    np.take(table, hi_i, axis=1, out=digit_rows[:5])
-    np.take(table, lo, axis=1, out=digit_rows[5:])
-    digit_rows *= _J < np.maximum(keep, n_int)  # NUL for the trailing zeros of the fraction
-    point = np.flatnonzero((keep > n_int) & (n_int > 0))
-    out[_DIGITS + 2 * n_int[point] - 1, point] = 46  # "." after the integer digits
-    out[_SMALL, small] = 48  # "0."
-    out[_SMALL + 1, small] = 46
-    lead = -e - 1  # zeros after "0." for −4 ≤ e ≤ −2
-    for s in range(3):
-        out[_SMALL + 2 + s] = np.where(small & (lead > s), 48, 0)
+    shown = np.maximum(keep, n_int)  # digits written
+    point_after = np.where((keep > n_int) & (n_int > 0), n_int, 0)  # the point follows digit n_int − 1
+    neg = np.signbit(v)
     ex = np.flatnonzero(~fixed)
+    lead = np.where(small, -e - 1, 0)  # zeros after "0." for −4 ≤ e ≤ −2
+    fallback = np.flatnonzero(~(ok | zero) | unsure).tolist()
+    # one row of bytes per slot that some number of the block uses, one column per number,
+    # written row by row (contiguous); rows in the order their characters are printed
+    slots: list[tuple[str, int]] = [("sign", 0)] if neg.any() else []
+    if small.any():
+        slots += [("0", 0), (".", 0)] + [("lead", s) for s in range(int(lead.max()))]
+    has_point = np.bincount(point_after, minlength=P + 1) > 0
+    for j in range(int(shown.max())):
+        slots.append(("digit", j))
+        if j < P - 1 and has_point[j + 1]:
+            slots.append(("point", j + 1))
     if len(ex):
         ae = np.abs(e[ex])
-        out[_EXP, ex] = 101  # "e"
-        out[_EXP + 1, ex] = np.where(e[ex] < 0, 45, 43)  # "-", "+"
-        out[_EXP + 2, ex] = np.where(ae >= 100, 48 + ae // 100, 0)
-        out[_EXP + 3, ex] = 48 + (ae // 10) % 10
-        out[_EXP + 4, ex] = 48 + ae % 10
-    for i in np.flatnonzero(~(ok | zero) | unsure).tolist():
+        slots += [("e", 0), ("esign", 0)] + ([("e100", 0)] if ae.max() >= 100 else []) + [("e10", 0), ("e1", 0)]
+    slots += [("pad", 0)] * max(0, 24 - len(slots) if fallback else 0) + [("sep", 0)]
+    out = np.zeros((len(slots), v.size), np.uint8)
+    for row, (kind, j) in zip(out, slots, strict=True):
+        if kind == "digit":
+            np.take(table[j % 5], hi_i if j < 5 else lo, out=row)
+            if j >= 1:
+                row *= shown > j  # NUL for the trailing zeros of the fraction
+        elif kind == "point":
+            np.copyto(row, 46, where=point_after == j)  # "."
+        elif kind == "sign":
+            np.copyto(row, 45, where=neg)  # "-"
+        elif kind in ("0", "."):
+            np.copyto(row, ord(kind), where=small)
+        elif kind == "lead":
+            np.copyto(row, 48, where=lead > j)
+        elif kind == "e":
+            row[ex] = 101
+        elif kind == "esign":
+            row[ex] = np.where(e[ex] < 0, 45, 43)  # "-", "+"
+        elif kind == "e100":
+            row[ex] = np.where(ae >= 100, 48 + ae // 100, 0)
+        elif kind == "e10":
+            row[ex] = 48 + (ae // 10) % 10
+        elif kind == "e1":
+            row[ex] = 48 + ae % 10
+        elif kind == "sep":
+            sep = row.reshape(n, m)
+            sep[:, :-1] = 44  # ","
+            sep[:, -1] = 10  # "\n" after the last column
+    for i in fallback:
         text = format(float(v[i]), ".10g").encode()  # the same text as "%.10g" % x
-        out[:_SEP, i] = 0
+        out[:-1, i] = 0
         out[: len(text), i] = np.frombuffer(text, np.uint8)
-    sep = out[_SEP].reshape(n, m)
-    sep[:, :-1] = 44  # ","
-    sep[:, -1] = 10  # "\n" after the last column
     return np.ascontiguousarray(out.T).tobytes().translate(None, b"\0")
+
+
+def _scaled(a: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """|x|·10^(9−e), by the exact power: a product for e ≤ 9, a quotient above."""
+    i = e + 250
+    p = a * _MUL[i]
+    above = np.flatnonzero(e > 9)
+    if len(above):
+        p[above] = a[above] / _DIV[i[above]]
+    return p
 
 
 def write_csv(path: str | Path, columns: tuple[str, ...], data: np.ndarray) -> Path:
@@ -127,8 +173,9 @@ def write_csv(path: str | Path, columns: tuple[str, ...], data: np.ndarray) -> P
     path = Path(path)
     with path.open("wb") as fh:
         fh.write(",".join(columns).encode() + b"\n")
-        fh.write(format_rows(data))
+        for lines in iter_lines(data):
+            fh.write(lines)
     return path
 
 
-__all__ = ["P", "format_rows", "write_csv"]
+__all__ = ["P", "format_rows", "iter_lines", "write_csv"]

@@ -8,9 +8,12 @@ state x_k, the command computed from it and the torque the drive then holds over
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 
 from fjmpc_lab.controllers import Controller, MPCFast, make_controller
+from fjmpc_lab.controllers.base import RefRows
 from fjmpc_lab.disturbances import PendulumImpact
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.params import Gains, JointParams, Spec, check_number
@@ -80,24 +83,30 @@ class Runner:
         append = rows.append
         x, compute, step, violation = self.x, ctrl.compute, plant.step, safety.violation
         ext = tau_ext.tolist()
-        # controllers that look at most one row ahead get list rows: cheaper to index
-        Rw = R.tolist() if P <= 1 else R
+        # each step's reference rows k … k + P; controllers that look at most one row ahead
+        # get them as tuples of list rows (cheaper to index than numpy rows)
+        if P <= 1:
+            Rl = R.tolist()
+            windows: Iterable[RefRows] = zip(*(Rl[j : j + n] for j in range(P + 1)), strict=True)
+        else:
+            windows = (R[j : j + P + 1] for j in range(n))
         stop = self.stop
         i = 0
-        while i < n and stop is None:
-            out = compute(x, Rw[i : i + P + 1])
+        for r, e in zip(windows, ext, strict=True) if stop is None else ():
+            out = compute(x, r)
             cmd = out[0]
             tm = cmd if -tau_max <= cmd <= tau_max else (tau_max if cmd > 0 else -tau_max)
             if cmd != cmd:  # NaN command: the drive outputs nothing
                 tm = 0.0
             append((*x, *out, tm))  # the columns of schema.LOG
-            x = step(x, tm, ext[i])
+            x = step(x, tm, e)
             i += 1
             q, dq, th, _ = x
             if not (-dq_ok < dq < dq_ok and -defl_ok < th - q < defl_ok):
                 why = violation(q, dq, th)
                 if why is not None:
                     stop = SafetyStop((self.k + i) * Ts, why)
+                    break
         self.stop = stop
         self.x = x
         self.k += i
