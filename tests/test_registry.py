@@ -88,8 +88,8 @@ def test_a_registered_controller_is_offered_by_the_lab(soft_sp: str) -> None:
     from fjmpc_lab.app.eigen_view import SP_USERS
     from fjmpc_lab.params import PRESETS
 
-    assert NAME in controller_names()
-    assert specs.check_value("controller", NAME, controller_names()) == NAME
+    assert NAME in controller_names() and NAME in specs.options("controller")  # what the dropdown offers
+    assert specs.check_value("controller", NAME) == NAME  # what a tab accepts
     assert PRESETS[NAME] == Gains(omega_n=8.0, zeta=1.0, gamma_rf=2.0)
     assert registry.USES[NAME] == _SoftSP.uses
     assert NAME in SP_USERS and "mpc-full" not in SP_USERS
