@@ -28,9 +28,7 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
     With ``browser=True`` the first session is a page in headless Chromium (rendering the
     scene and plots, in software WebGL) and the others are raw clients.
 
-    Returns
-    -------
-    dict
+    Returns:
         ``rtf`` (list, per session), ``rtf_min``, ``rtf_mean``, ``plot_hz_min`` and
         ``scene_hz_min`` (UI updates per wall second of the slowest session),
         ``dropped_s_max`` (most wall time a session could not catch up on, in the window),

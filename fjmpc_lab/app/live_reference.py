@@ -22,16 +22,11 @@ DEFAULT_AMPLITUDE = {"step": 0.26, "septic": 0.26, "chirp": 0.15, "sine": 0.2, "
 class LiveReference:
     """``base`` started at ``t_start`` [s] and repeated; ``evaluate(t)`` -> (len(t), 3).
 
-    Parameters
-    ----------
-    Ts : float
-        Control period of the loop's time grid [s] (for the table of values).
-    name : str
-        One of step, septic, chirp, sine, hold.
-    amplitude : float
-        Amplitude [rad] (validated by ``make_reference``).
-    t_start : float
-        Simulated time at which the reference starts [s].
+    Args:
+        Ts: Control period of the loop's time grid [s] (for the table of values).
+        name: One of step, septic, chirp, sine, hold.
+        amplitude: Amplitude [rad] (validated by ``make_reference``).
+        t_start: Simulated time at which the reference starts [s].
     """
 
     def __init__(self, name: str, amplitude: float, t_start: float = 0.0, Ts: float = 1e-3) -> None:

@@ -39,12 +39,9 @@ def _button_click(raw: Any) -> bool:
 class ControlPanel:
     """Inputs for ``session`` in the current GUI container of ``client``.
 
-    Attributes
-    ----------
-    inputs : dict
-        Control name -> viser handle (``specs.CONTROLS`` names).
-    refused : deque
-        The last refusal messages sent to this client (newest last).
+    Attributes:
+        inputs: Control name -> viser handle (``specs.CONTROLS`` names).
+        refused: The last refusal messages sent to this client (newest last).
     """
 
     def __init__(self, client: viser.ClientHandle, session: LabSession, mailbox: Mailbox,

@@ -8,12 +8,9 @@ import numpy as np
 class RingBuffer:
     """The last ``capacity`` rows of a ``ncols``-column float log, oldest overwritten first.
 
-    Parameters
-    ----------
-    capacity : int
-        Rows kept [steps]; at 1 kHz, 30 000 rows are the last 30 s.
-    ncols : int
-        Columns per row.
+    Args:
+        capacity: Rows kept [steps]; at 1 kHz, 30 000 rows are the last 30 s.
+        ncols: Columns per row.
     """
 
     def __init__(self, capacity: int, ncols: int) -> None:

@@ -36,14 +36,10 @@ class Tickable(Protocol):
 class Scheduler:
     """Steps every registered lab in one daemon thread.
 
-    Attributes
-    ----------
-    ticks : int
-        Loop iterations so far.
-    overruns : int
-        Ticks whose work took longer than ``TICK_S`` (the machine is saturated).
-    busy_s : float
-        Wall time spent working (not sleeping) [s].
+    Attributes:
+        ticks: Loop iterations so far.
+        overruns: Ticks whose work took longer than ``TICK_S`` (the machine is saturated).
+        busy_s: Wall time spent working (not sleeping) [s].
     """
 
     def __init__(self, *, every: tuple[float, Callable[[], None]] | None = None) -> None:

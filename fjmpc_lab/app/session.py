@@ -46,14 +46,10 @@ JSON_FORMAT = "fjmpc-lab/session-parameters/1"
 class LabSession:
     """The state of one browser tab's lab.
 
-    Parameters
-    ----------
-    controller : str
-        Initial controller (one of ``fjmpc_lab.controllers.CONTROLLERS``).
-    reference : str
-        Initial reference (step, septic, chirp, sine, hold).
-    history_s : float
-        Length of the kept history (ring buffer, CSV export) [s of simulated time].
+    Args:
+        controller: Initial controller (one of ``fjmpc_lab.controllers.CONTROLLERS``).
+        reference: Initial reference (step, septic, chirp, sine, hold).
+        history_s: Length of the kept history (ring buffer, CSV export) [s of simulated time].
     """
 
     def __init__(self, controller: str = "mpc-fast", reference: str = "septic", *, history_s: float = 30.0) -> None:
@@ -109,11 +105,10 @@ class LabSession:
     def set_value(self, name: str, value: Any) -> None:
         """Validate ``value`` for the control ``name`` and apply it from the next step on.
 
-        Raises
-        ------
-        ParameterError
-            The value is of the wrong type, non-finite or out of range, or the resulting
-            controller cannot be built (e.g. N_C > N_P); nothing changes then.
+        Raises:
+            ParameterError: The value is of the wrong type, non-finite or out of range, or
+                the resulting controller cannot be built (e.g. N_C > N_P); nothing changes
+                then.
         """
         v = check_value(name, value, self.solvers if name == "solver" else None)
         if name == "N_P" and v < self.gains.N_C:  # name the parameter that was changed, not N_C
