@@ -41,8 +41,8 @@ def test_analysis_tab_marks_and_follows_the_session() -> None:
     """The tab shows both maps, re-marks on update and queues a new map when ω_n changes."""
     from fjmpc_lab.app.analysis_tab import AnalysisTab
     from fjmpc_lab.app.maps import AnalysisMaps
-    from fjmpc_lab.app.rawclient import RawClient
     from fjmpc_lab.app.workers import Workers
+    from fjmpc_lab.devtools.rawclient import RawClient
 
     maps = AnalysisMaps(_fast_maps, processes=False)
     workers = Workers(1)

@@ -14,8 +14,8 @@ import time
 
 import pytest
 
-from fjmpc_lab.app.rawclient import RawClient
 from fjmpc_lab.app.server import LabServer
+from fjmpc_lab.devtools.rawclient import RawClient
 
 pytestmark = [
     pytest.mark.browser,

@@ -18,8 +18,8 @@ import weakref
 import pytest
 
 from fjmpc_lab.app.lab import ClientLab
-from fjmpc_lab.app.rawclient import RawClient
 from fjmpc_lab.app.server import LabServer
+from fjmpc_lab.devtools.rawclient import RawClient
 
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
 

@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from fjmpc_lab.app.rawclient import RawClient
 from fjmpc_lab.app.server import LabServer, ShareRefused
+from fjmpc_lab.devtools.rawclient import RawClient
 
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
 

@@ -1,9 +1,12 @@
 """The browser lab: ``fjmpc-lab serve`` starts a viser server with one live lab per tab.
 
-Modules: ``server`` (``serve``, share-tunnel refusal, one session per client),
-``scheduler`` (one loop thread stepping every session in real time), ``session`` (one
-student's parameters, loop and history, no GUI), ``specs`` (what can be changed, ranges,
-labels), ``panels`` / ``plots`` / ``eigen_view`` / ``scene`` (the page), ``lab`` (one tab's
-glue), ``bench`` (real-time factor with n sessions), ``rawclient`` (a browserless client
-for tests and the benchmark), ``screenshot`` (the README picture).
+Modules: ``server`` (``serve``: one session per client, built and freed with it, every
+thread and process owned), ``viser_adapter`` (every use of viser's private API: fast
+pushes, share refusal, the gate on client messages), ``workers`` (per-tab coalescing work
+queues on shared threads), ``scheduler`` (one loop thread stepping every session in real
+time), ``session`` (one student's parameters, loop and history, no GUI), ``specs`` (the
+lab's controls, from the parameter registry), ``panels`` / ``plots`` / ``eigen_view`` /
+``scene`` / ``analysis_tab`` (the page), ``maps`` (the analysis maps: worker processes,
+cache, rendering), ``lab`` (one tab's glue), ``bench`` (real-time factor with n sessions,
+a class's churn). Development tools live in ``fjmpc_lab.devtools``.
 """

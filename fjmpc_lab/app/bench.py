@@ -2,7 +2,7 @@
 
 Each session is a full lab (GUI, scene, plots, eigen view, Analysis tab) created by a raw
 websocket client in a separate process that receives, but does not render, everything a
-browser would (``fjmpc_lab.app.rawclient``). All sessions run MPC-fast with N_P = 50,
+browser would (``fjmpc_lab.devtools.rawclient``). All sessions run MPC-fast with N_P = 50,
 N_C = 5 at 1 kHz, pacing at 1×; plots stream at 24 Hz and the scene at 36 Hz as in the lab.
 
 Real-time factor of a session = simulated time advanced / wall time, over the measured
@@ -49,7 +49,7 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     n_raw = n_sessions - (1 if browser else 0)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fjmpc_lab.app.rawclient", str(lab.port), str(n_raw), str(seconds + warmup + 60)],
+        [sys.executable, "-m", "fjmpc_lab.devtools.rawclient", str(lab.port), str(n_raw), str(seconds + warmup + 60)],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
     )  # fmt: skip
     pw = chrome = None
@@ -57,7 +57,7 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
         if browser:
             from playwright.sync_api import sync_playwright
 
-            from fjmpc_lab.app.screenshot import CHROMIUM_ARGS
+            from fjmpc_lab.devtools.screenshot import CHROMIUM_ARGS
 
             pw = sync_playwright().start()
             chrome = pw.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
@@ -139,7 +139,7 @@ def bench_class(steady: int = 10, churn: int = 50, seconds: float = 300.0, *, sa
 
     lab = LabServer("127.0.0.1", 0)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    run = [sys.executable, "-m", "fjmpc_lab.app.rawclient"]
+    run = [sys.executable, "-m", "fjmpc_lab.devtools.rawclient"]
     steady_proc = subprocess.Popen([*run, str(lab.port), str(steady), str(seconds + 120)], env=env,
                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     churn_proc = None

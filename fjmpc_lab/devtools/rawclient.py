@@ -91,7 +91,7 @@ def _churn(port: int, n: int, seconds: float, page_bytes: int = 20_000) -> int:
 
 
 def _main(argv: list[str] | None = None) -> None:
-    """``python -m fjmpc_lab.app.rawclient PORT N SECONDS``: N idle clients for the benchmark;
+    """``python -m fjmpc_lab.devtools.rawclient PORT N SECONDS``: N idle clients for the benchmark;
     ``... churn PORT N SECONDS``: N clients opened and closed in a loop (prints the count)."""
     import sys
     import time

@@ -1,6 +1,6 @@
 """A PNG of the running lab, from headless Chromium (for the README).
 
-``python -m fjmpc_lab.app.screenshot assets/lab.png`` starts a server on a free port,
+``python -m fjmpc_lab.devtools.screenshot assets/lab.png`` starts a server on a free port,
 opens the page, lets the septic reference run for a few seconds, releases the pendulum
 and captures the page as it strikes the link. Needs playwright and Debian's chromium.
 """
