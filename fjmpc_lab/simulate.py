@@ -16,15 +16,15 @@ from fjmpc_lab.controllers import Controller, MPCFast, make_controller
 from fjmpc_lab.controllers.base import RefRows
 from fjmpc_lab.disturbances import PendulumImpact
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.params import Gains, JointParams, Spec, check_number
+from fjmpc_lab.params import Gains, JointParams
 from fjmpc_lab.plant import Plant
 from fjmpc_lab.references import Reference, make_reference
 from fjmpc_lab.safety import SafetyEnvelope, SafetyStop
 from fjmpc_lab.schema import LOG_COLUMNS, Block
+from fjmpc_lab.specs import check_number
 from fjmpc_lab.trajectory import Trajectory
 
 MAX_STEPS = 10_000_000  # one run: 10⁷ steps (about 2.8 h at 1 kHz)
-_DURATION = Spec("float", 0.0, 3600.0, "s", "Duration", lo_open=True)
 
 __all__ = ["MAX_STEPS", "Block", "Runner", "simulate"]
 
@@ -115,7 +115,7 @@ class Runner:
 
 
 def _as_int_steps(duration: float, Ts: float) -> int:
-    duration = check_number("duration", duration, _DURATION)
+    duration = check_number("duration", duration)
     n = round(duration / Ts)
     if not 1 <= n <= MAX_STEPS:
         raise ParameterError("duration", f"between Ts and {MAX_STEPS:g}·Ts (= {MAX_STEPS * Ts:g} s)", duration)
