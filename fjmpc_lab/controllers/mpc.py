@@ -24,6 +24,7 @@ rows are precomputed as plain floats for any state size.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from operator import le
 from time import perf_counter
@@ -110,10 +111,16 @@ class CondensedMPC:
         self.P = None
         if terminal:
             try:
-                self.P = solve_discrete_are(Ad, Bd, Wy, np.array([[float(Q_u[-1])]]))
+                with warnings.catch_warnings(), np.errstate(all="ignore"):  # the one-line error says it
+                    warnings.simplefilter("ignore")
+                    self.P = solve_discrete_are(Ad, Bd, Wy, np.array([[float(Q_u[-1])]]))
+                if not np.all(np.isfinite(self.P)):
+                    raise ValueError("non-finite Riccati solution")
             except (ValueError, np.linalg.LinAlgError):
+                # no stabilising solution: the model (a joint this soft: K, B, M) or the weights
                 raise ParameterError(
-                    "Q_y", "weights for which the Riccati terminal cost exists (or terminal_cost=false)", Q_y
+                    "terminal_cost", "false for this joint and these weights: the discrete Riccati equation "
+                    "has no stabilising solution (look at K, B, M and Q_y, Q_u)", True,
                 ) from None
         Phi, Gamma = prediction_matrices(Ad, Bd, N_P, N_C)
         W = np.kron(np.eye(N_P), Wy)
