@@ -59,8 +59,12 @@ def test_usage_errors_name_the_command_once(capsys) -> None:  # noqa: ANN001
     assert "(see fjmpc-lab --help)" in err and "fjmpc-lab fjmpc-lab" not in err
 
 
-def test_a_joint_too_soft_for_the_terminal_cost_is_one_line(capsys) -> None:  # noqa: ANN001
+def test_a_joint_too_soft_for_the_terminal_cost_is_one_line() -> None:
     """K = 1e-300 is a positive stiffness, but no Riccati solution exists: one line naming the switch."""
-    assert main(["run", "--duration", "0.01", "--set", "K=1e-300"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "parameter 'terminal_cost' must be false" in err and "Warning" not in err
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", "fjmpc_lab.cli", "run", "--duration", "0.01", "--set", "K=1e-300"],
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 2
+    assert p.stderr.count("\n") == 1 and "parameter 'terminal_cost' must be false" in p.stderr  # no numpy warnings
