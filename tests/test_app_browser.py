@@ -213,3 +213,24 @@ def test_csv_export_and_json_parameters_round_trip(browser, lab_server: LabServe
         assert not lab.panel.refused
     finally:
         page.close()
+
+
+def test_reloads_and_closed_pages_free_their_sessions(browser, lab_server: LabServer) -> None:
+    """Ten reloads of a real page, some before the page finished loading, leave one session."""
+    import threading
+
+    page, lab = _open(browser, lab_server)
+    others = set(lab_server.labs) - {lab.client.client_id}
+    threads = threading.active_count()
+    try:
+        for i in range(10):
+            page.reload(wait_until="commit" if i % 3 == 0 else "load")  # every third: before it was built
+        page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=30_000)
+        _wait(lambda: len(set(lab_server.labs) - others) == 1 and not lab_server.building(), timeout=30)
+        (cid,) = set(lab_server.labs) - others
+        assert cid != lab.client.client_id and lab.closed  # the first tab's lab was let go
+        assert len(lab_server.scheduler.labs()) == len(lab_server.labs)
+        assert threading.active_count() <= threads
+    finally:
+        page.close()
+    _wait(lambda: set(lab_server.labs) == others and not lab_server.building(), timeout=30)
