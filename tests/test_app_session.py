@@ -220,3 +220,23 @@ def test_a_slow_session_is_held_to_its_time_budget() -> None:
     steps = s.run_due(budget_steps=100_000, budget_s=0.01)
     assert time.perf_counter() - t0 < 0.1
     assert 0 < steps < 100_000
+
+
+def test_the_repeating_chirp_turns_back_without_a_jump() -> None:
+    """At t = T and 2T the lab's chirp keeps q_d and q̇_d continuous (a restart dropped q̇_d by 3.77 rad/s)."""
+    from fjmpc_lab.app.live_reference import LiveReference
+    from fjmpc_lab.controllers import make_controller
+    from fjmpc_lab.simulate import Runner
+
+    ref = LiveReference("chirp", 0.15, 0.0)
+    t = np.arange(0.0, 45.0, 1e-3)
+    r = ref.evaluate(t)
+    step = np.abs(np.diff(r[:, :2], axis=0)).max(axis=0)
+    inside = np.abs(np.diff(r[:20_001, :2], axis=0)).max(axis=0)  # the first sweep, 0 to T, alone
+    assert np.all(step <= inside * (1 + 1e-9))  # the turns change q_d, q̇_d no faster than the sweep itself
+    runner = Runner(make_controller("mpc-fast"), ref)
+    log = runner.advance(45_000)
+    e = np.abs(log.r[:, 0] - log.log[:, 0])
+    near_turn = e[(log.t > 19.9) & (log.t < 21.0)].max()
+    # no spike at the turn: the error stays that of the sweep's top frequency (a restart made it 2.8×)
+    assert near_turn <= 1.25 * e[(log.t > 19.0) & (log.t < 19.9)].max()

@@ -3,8 +3,10 @@
 The engine's references are functions of absolute time from 0 (a septic from 0.5 s, a
 chirp over the first 20 s). A live lab picks one at any simulated time, so here a
 reference is shifted to start when it is chosen and, where that makes sense, repeats:
-step and septic go out to the amplitude and back (period 2 × duration), the chirp starts
-over after its T, sine and hold run on unchanged.
+step and septic go out to the amplitude and back (period 2 × duration), the chirp sweeps
+up over its T and back down over the next T (q_d(T + s) = −q_d(T − s): position and
+velocity continuous at both turns, where a restart would drop q̇_d by 2π·f1·A, 3.77 rad/s
+at the paper's 4 Hz), sine and hold run on unchanged.
 """
 
 from __future__ import annotations
@@ -74,7 +76,12 @@ class LiveReference:
             else:
                 r = self.base.evaluate(v)
         elif self.name == "chirp":
-            r = self.base.evaluate(np.mod(u, self.duration))
+            T = self.duration
+            v = np.mod(u, 2.0 * T)
+            down = v > T
+            r = self.base.evaluate(np.where(down, 2.0 * T - v, v))
+            r[down, 0] *= -1.0  # odd reflection about t = T: q_d and q̈_d change sign, q̇_d does not
+            r[down, 2] *= -1.0
         else:
             r = self.base.evaluate(u)
         if early:  # at rest at the start value before t_start
