@@ -81,7 +81,7 @@ SPECS: dict[str, Spec] = {
     "controller": Spec("choice", label="Controller", default="mpc-fast",
                        hint="motor-PD, singular perturbation (SP), or MPC on the full, slow or fast model"),
     "reference": Spec("choice", label="Reference q_d", default="septic",
-                      hint="desired link trajectory; step and septic go out and back, the chirp sweeps up and back down"),
+                      hint="desired link trajectory; step, septic go out and back, the chirp sweeps up and down"),
     "amplitude": _f(-10.0, 10.0, "rad", "A", "Amplitude A", None, "amplitude of the reference", (-1.5, 1.5, 0.01)),
     "duration": _f(0.0, 3600.0, "s", "", "Duration", None, "simulated time", lo_open=True),
     "time": _f(0.0, 3600.0, "s", "t", "Time", None, "an instant or interval of a reference"),
