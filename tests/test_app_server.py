@@ -107,11 +107,15 @@ def test_safety_stop_is_notified_and_the_server_carries_on(lab_server: LabServer
         lab = _new_lab(lab_server, rc)
         with lab.session.lock:
             lab.session.runner.x = (0.0, 40.0, 0.0, 0.0)  # |q̇| = 40 rad/s: outside the envelope
-        _wait(lambda: lab._stop_notified)
+        _wait(lambda: lab._stop_notice is not None)
         _wait(lambda: "safety stop" in lab.status.content)
         assert not lab.failed
         rc.send_gui_value(lab.panel.reset._impl.uuid, True)  # the Reset button, as clicked
         _wait(lambda: lab.session.stop_event is None and lab.session.t > 0.1)
+        _wait(lambda: lab._stop_notice is None and "safety stop" not in lab.status.content)  # the notice goes too
+        _wait(lambda: "of 0 steps" not in lab.status.content and "since reset" in lab.status.content)
+        assert lab.session.steps_total <= round(lab.session.t / lab.session.joint.Ts) + 1  # counted from the reset
+        assert "-" not in lab.status.content.split("simulating at")[1].split("×")[0]  # never a negative rate
     finally:
         rc.close()
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from typing import Any
 
 import viser
 
@@ -65,13 +66,13 @@ class ClientLab:
         self.phase = phase
         self.failed: str | None = None
         self.closed = False  # set on disconnect: no more frames for this tab
-        self._stop_notified = False
+        self._stop_notice: Any = None  # the open safety-stop notification, removed on Reset
         self._analysis_version = -1
         self._next: dict[str, float] = {}
         self._frame = 0
         self._shown_misses = 0
-        self._rtf_mark = (time.perf_counter(), self.session.t)
-        self.rtf = 0.0
+        self._rtf_mark = (time.perf_counter(), self.session.t, self.session.runner)
+        self.rtf: float | None = None  # simulated s per wall s over the last second; None right after a reset
         self.scene_pushes = 0
         gui = client.gui
         gui.configure_theme(show_share_button=False, control_width="large", dark_mode=False)
@@ -132,15 +133,15 @@ class ClientLab:
         s = self.session
         if self.closed:
             return
-        if s.stop_event is not None and not self._stop_notified:
-            self._stop_notified = True
+        if s.stop_event is not None and self._stop_notice is None:
             stop = s.stop_event
-            self.client.add_notification(
+            self._stop_notice = self.client.add_notification(
                 "Safety stop", f"at t = {stop.t:.3f} s: {stop.reason}. Change parameters and press Reset.",
                 color="orange", auto_close_seconds=None,
             )  # fmt: skip
-        elif s.stop_event is None:
-            self._stop_notified = False
+        elif s.stop_event is None and self._stop_notice is not None:  # Reset: the notice goes with the stop
+            self._stop_notice.remove()
+            self._stop_notice = None
         if self._due("frame", FRAME_HZ, now):
             f = self._frame = self._frame + 1
             plot = f % PLOT_SKIP != PLOT_SKIP - 1  # 2 of 3 frames: 24 Hz
@@ -168,11 +169,12 @@ class ClientLab:
 
     def _update_status(self, now: float) -> None:
         s = self.session
-        t0, sim0 = self._rtf_mark
-        if now - t0 >= 1.0:
-            rate = (s.t - sim0) / (now - t0)
-            self.rtf = rate / s.speed if s.running and not s.max_speed else rate
-            self._rtf_mark = (now, s.t)
+        t0, sim0, runner = self._rtf_mark
+        if runner is not s.runner or s.t < sim0 or not s.running:  # reset, or nothing to measure
+            self._rtf_mark, self.rtf = (now, s.t, s.runner), None
+        elif now - t0 >= 1.0:
+            self.rtf = (s.t - sim0) / (now - t0)
+            self._rtf_mark = (now, s.t, s.runner)
         if self.failed:
             state = f"<span style='color:#c00'>**error:** {self.failed}</span>"
         elif s.stop_event is not None:
@@ -185,10 +187,10 @@ class ClientLab:
             self._shown_misses = s.deadline_misses
             # (a text below the plot: changing a uPlot's title freezes its data in the browser)
             self.plots.misses.content = f"missed 1 ms deadlines: **{s.deadline_misses}** since reset"
-        shown = "× real time" if s.max_speed else "of the set speed"
+        rate = "–" if self.rtf is None else f"{self.rtf:.2f}× real time"
         self.status.content = (
             f"**t = {s.t:8.3f} s** · {s.controller_name} · {state}  \n"
-            f"rate {self.rtf:.2f} {shown} · QP deadline misses: **{s.deadline_misses}** of {s.steps_total} steps"
+            f"simulating at {rate} · QP deadline misses: **{s.deadline_misses}** of {s.steps_total} steps since reset"
         )
 
     def _refresh_analysis(self) -> None:

@@ -250,6 +250,7 @@ class LabSession:
                 self.runner = self._new_runner(controller)
                 self.history.clear()
                 self.deadline_misses = 0
+                self.steps_total = 0
                 self.stop_event = None
                 self.pendulum_release_t = None
                 self._rebase()
