@@ -171,7 +171,7 @@ def test_out_of_range_value_from_a_client_is_refused(browser, lab_server: LabSer
         _wait(lambda: len(raw_lab.panel.refused) >= 1)
         rc.send_gui_value(uuid, float("nan"))
         _wait(lambda: len(raw_lab.panel.refused) >= 2)
-        assert "K" in raw_lab.panel.refused[0] and "[10, 3000]" in raw_lab.panel.refused[0]
+        assert "'K'" in raw_lab.panel.refused[0] and "[10, 3000]" in raw_lab.panel.refused[0]
         assert raw_lab.session.joint.K == 362.0
         t = raw_lab.session.t
         _wait(lambda: raw_lab.session.t > t + 0.3)  # keeps running

@@ -28,10 +28,17 @@ def _new_lab(server: LabServer, client: RawClient):
     return server.labs[cid]
 
 
-def test_serve_binds_localhost_and_prints_url(lab_server: LabServer, capsys) -> None:
-    """The default host is 127.0.0.1 (not viser's 0.0.0.0)."""
-    assert lab_server.host == "127.0.0.1"
-    assert lab_server.url == f"http://127.0.0.1:{lab_server.port}"
+def test_serve_binds_localhost_and_prints_url(capsys) -> None:  # noqa: ANN001
+    """The default host is 127.0.0.1 (not viser's 0.0.0.0), and serve prints the page's address."""
+    from fjmpc_lab.app.server import serve
+
+    server = serve(port=0, block=False)
+    try:
+        assert server.host == "127.0.0.1"
+        assert server.url == f"http://127.0.0.1:{server.port}"
+        assert f"fjmpc-lab: open http://127.0.0.1:{server.port} in a browser" in capsys.readouterr().out
+    finally:
+        server.stop()
 
 
 def test_out_of_range_values_over_the_wire_are_refused(lab_server: LabServer) -> None:

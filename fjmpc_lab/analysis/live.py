@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from fjmpc_lab.analysis.feasibility import STRUCTURES, FeasibilityMap, feasibility_map
+from fjmpc_lab.analysis.feasibility import FeasibilityMap, feasibility_map
 from fjmpc_lab.analysis.validity import ValidityMap, validity_map
 from fjmpc_lab.params import Gains, JointParams
 
@@ -42,7 +42,7 @@ def compute_data(key: tuple, joint: JointParams, gains: Gains) -> ValidityMap | 
         return validity_map(LIVE_K, LIVE_GAMMA, (gains.omega_n,), joint=j, zeta=gains.zeta, zeta_f=gains.zeta_f)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return feasibility_map(STRUCTURES, LIVE_N_P, LIVE_N_C, (gains.solver,), joint=j,
+        return feasibility_map(None, LIVE_N_P, LIVE_N_C, (gains.solver,), joint=j,
                                record_steps=60, budget_s=0.01, min_samples=10)  # fmt: skip
 
 

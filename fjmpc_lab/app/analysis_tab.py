@@ -25,6 +25,7 @@ import viser
 from fjmpc_lab.analysis import live
 from fjmpc_lab.analysis.eigen import sp_separation
 from fjmpc_lab.app.maps import AnalysisMaps
+from fjmpc_lab.controllers import SingularPerturbation
 from fjmpc_lab.params import PRESETS, Gains, JointParams
 
 
@@ -51,7 +52,7 @@ class AnalysisTab:
         self._lock = threading.Lock()
         self._closed = False
         self._joint = JointParams()
-        self._gains = PRESETS["sp"]
+        self._gains = PRESETS[SingularPerturbation.name]
         self._shown: dict[str, object] = {}  # what each image shows now (skip identical re-sends)
         with gui.add_folder("SP validity (paper Fig. 5)"):
             self._val_md = gui.add_markdown("Computing the validity map …")

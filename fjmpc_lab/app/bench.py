@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from fjmpc_lab.controllers import MPCFast
+
 
 def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, browser: bool = False) -> dict[str, Any]:
     """Run ``n_sessions`` live sessions for ``seconds`` [s] and measure them.
@@ -65,7 +67,7 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
         labs = lab.wait_for_labs(n_sessions, timeout=30.0 + 2.0 * n_sessions)
         for lb in labs:
             s = lb.session
-            s.set_value("controller", "mpc-fast")
+            s.set_value("controller", MPCFast.name)
             s.set_value("N_P", 50)
             s.set_value("N_C", 5)
             s.reset()
@@ -149,7 +151,8 @@ def bench_class(steady: int = 10, churn: int = 50, seconds: float = 300.0, *, sa
         rss0 = _rss_mb()
         churn_proc = subprocess.Popen([*run, "churn", str(lab.port), str(churn), str(seconds)], env=env,
                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
-        rss_peak, rtf_min, worst_step, rss_minutes = rss0, math.inf, 0.0, []
+        rss_peak, rtf_min, worst_step = rss0, math.inf, 0.0
+        rss_minutes: list[float] = []
         t_end = time.perf_counter() + seconds
         last = (time.perf_counter(), [lb.session.t for lb in labs])
         while time.perf_counter() < t_end:
@@ -192,7 +195,7 @@ def _calibrate(steps: int = 3000) -> float:
     from fjmpc_lab.references import make_reference
     from fjmpc_lab.simulate import Runner
 
-    runner = Runner(make_controller("mpc-fast", JointParams(), PRESETS["mpc-fast"]), make_reference("septic"))
+    runner = Runner(make_controller(MPCFast.name, JointParams(), PRESETS[MPCFast.name]), make_reference("septic"))
     t0 = time.perf_counter()
     for _ in range(steps // 20):
         runner.advance(20)

@@ -28,6 +28,7 @@ from fjmpc_lab.app.plots import LivePlots
 from fjmpc_lab.app.scene import JointScene, pendulum_angle
 from fjmpc_lab.app.session import COL, LabSession
 from fjmpc_lab.app.workers import Mailbox
+from fjmpc_lab.controllers import SingularPerturbation
 
 FRAME_HZ = 36.0  # UI frames per second: scene poses every frame (margin above 30 Hz)
 PLOT_SKIP = 3  # plots skip every 3rd frame: 24 Hz
@@ -197,7 +198,7 @@ class ClientLab:
         s = self.session
         with s.lock:
             version = s.version
-            args = (s.controller_name, s.joint, s.gains, s.gains_by_controller["sp"])
+            args = (s.controller_name, s.joint, s.gains, s.gains_by_controller[SingularPerturbation.name])
 
         def job() -> None:
             if self.closed:

@@ -14,7 +14,6 @@ viser's thread pool. Two locks keep them apart:
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import threading
 import time
@@ -26,16 +25,18 @@ from fjmpc_lab.app.live_reference import DEFAULT_AMPLITUDE, LiveReference
 from fjmpc_lab.app.ring import RingBuffer
 from fjmpc_lab.app.specs import CONTROLS, check_value
 from fjmpc_lab.controllers import Controller, make_controller
+from fjmpc_lab.csvio import format_rows
 from fjmpc_lab.disturbances import PendulumImpact
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.params import GAIN_FIELDS, JOINT_FIELDS, PRESETS, Gains, JointParams, as_dict
 from fjmpc_lab.references import Reference
 from fjmpc_lab.safety import SafetyEnvelope, SafetyStop
+from fjmpc_lab.schema import CSV_COLUMNS, CSV_INDEX, csv_rows
 from fjmpc_lab.simulate import Block, Runner
 from fjmpc_lab.solvers import available_solvers
-from fjmpc_lab.trajectory import CSV_COLUMNS
+from fjmpc_lab.specs import SPECS
 
-COL = {name: i for i, name in enumerate(CSV_COLUMNS)}
+COL = CSV_INDEX  # column name -> index in the history rows
 MAX_CHUNK = 200  # most steps advanced per call (a tick at 1× is ≈17) [steps]
 SUB_CHUNK = 50  # steps per Runner.advance call within run_due [steps]
 MAX_LAG = 1.0  # behind real time by more than this [s of wall time]: drop the backlog, do not catch up
@@ -52,7 +53,8 @@ class LabSession:
         history_s: Length of the kept history (ring buffer, CSV export) [s of simulated time].
     """
 
-    def __init__(self, controller: str = "mpc-fast", reference: str = "septic", *, history_s: float = 30.0) -> None:
+    def __init__(self, controller: str = SPECS["controller"].default, reference: str = SPECS["reference"].default,
+                 *, history_s: float = 30.0) -> None:  # fmt: skip
         self.lock = threading.RLock()
         self._config_lock = threading.Lock()
         self.joint = JointParams()
@@ -322,22 +324,8 @@ class LabSession:
     def _record(self, block: Block) -> None:
         n = len(block.t)
         if n:
-            rows = np.empty((n, len(CSV_COLUMNS)))
-            log = block.log
-            rows[:, COL["t"]] = block.t
-            rows[:, COL["q_d"]] = block.r[:, 0]
-            rows[:, COL["dq_d"]] = block.r[:, 1]
-            rows[:, COL["q"] : COL["dtheta"] + 1] = log[:, 0:4]
-            rows[:, COL["tau"]] = self.runner.plant.params.K * (log[:, 2] - log[:, 0])
-            rows[:, COL["tau_m_cmd"]] = log[:, 4]
-            rows[:, COL["tau_m"]] = log[:, 9]
-            rows[:, COL["tau_m_slow"]] = log[:, 5]
-            rows[:, COL["tau_m_fast"]] = log[:, 6]
-            rows[:, COL["qp_solve_s"]] = log[:, 7]
-            rows[:, COL["qp_status"]] = log[:, 8]
-            rows[:, COL["tau_ext"]] = block.tau_ext
-            self.history.extend(rows)
-            self.deadline_misses += int(np.count_nonzero(log[:, 7] > self.joint.Ts))
+            self.history.extend(csv_rows(block, self.runner.plant.params.K))
+            self.deadline_misses += int(np.count_nonzero(block.column("qp_solve_s") > self.joint.Ts))
             self.steps_total += n
         if block.stop is not None:
             self.stop_event = block.stop
@@ -351,6 +339,4 @@ class LabSession:
         """The kept history as CSV, the columns of ``fjmpc-lab run`` (``CSV_COLUMNS``)."""
         with self.lock:
             data = self.history.last()
-        buf = io.StringIO()
-        np.savetxt(buf, data, delimiter=",", header=",".join(CSV_COLUMNS), comments="", fmt="%.10g")
-        return buf.getvalue().encode()
+        return ",".join(CSV_COLUMNS).encode() + b"\n" + format_rows(data)

@@ -214,7 +214,7 @@ class MessageGate:
             checked = self._check(client_id, message)
             if checked is not None:
                 self.passed += 1
-                await inner(client_id, checked)
+                await inner(client_id, checked)  # type: ignore[arg-type]
 
         conn._handle_incoming_message = gated  # type: ignore[method-assign]
 
@@ -233,18 +233,23 @@ class MessageGate:
         if isinstance(m, _messages.GuiUpdateMessage):
             return self._check_gui(client_id, m)
         if isinstance(m, _messages.ViewerCameraMessage):
-            return m if _camera_ok(m) else self._drop(m, "malformed camera")
+            if _camera_ok(m):
+                return m
+            self._drop(m, "malformed camera")
+            return None
         if isinstance(m, _messages.FileTransferStartUpload):
             return self._check_upload_start(client_id, m)
         if isinstance(m, _messages.FileTransferPart):
             return self._check_upload_part(client_id, m)
-        return self._drop(m)  # the share request is answered at the server level
+        self._drop(m)  # the share request is answered at the server level
+        return None
 
     def _check_gui(self, client_id: int, m: Any) -> Any | None:
         validators = self._inputs.get(client_id, {})
         check = validators.get(m.uuid) if isinstance(m.uuid, str) else None
         if check is None or not isinstance(m.updates, dict) or set(m.updates) != {"value"}:
-            return self._drop(m)
+            self._drop(m)
+            return None
         try:
             m.updates = {"value": check(m.updates["value"])}
         except Exception as exc:  # ParameterError (one line) or anything a validator raises
@@ -256,7 +261,8 @@ class MessageGate:
     def _check_upload_start(self, client_id: int, m: Any) -> Any | None:
         ok_ints = all(isinstance(v, int) and not isinstance(v, bool) for v in (m.size_bytes, m.part_count))
         if m.source_component_uuid not in self._uploads.get(client_id, frozenset()) or not ok_ints:
-            return self._drop(m, "upload to an unknown input")
+            self._drop(m, "upload to an unknown input")
+            return None
         if any(tr.client_id == client_id for tr in self._transfers.values()):
             self._drop(m, "second upload while one is in progress")
             self.on_refused(client_id, m.source_component_uuid, "one upload at a time")
@@ -272,7 +278,8 @@ class MessageGate:
     def _check_upload_part(self, client_id: int, m: Any) -> Any | None:
         tr = self._transfers.get(m.transfer_uuid) if isinstance(m.transfer_uuid, str) else None
         if tr is None or tr.client_id != client_id or not isinstance(m.content, bytes):
-            return self._drop(m)
+            self._drop(m)
+            return None
         tr.received += len(m.content)
         tr.seen += 1
         if tr.received > tr.size or tr.seen > tr.parts:
@@ -287,7 +294,7 @@ class MessageGate:
     def _discard_transfer(self, client_id: int, transfer_uuid: str) -> None:
         client = self.server._connected_clients.get(client_id)
         if client is not None:
-            client.gui._current_file_upload_states.pop(transfer_uuid, None)
+            client.gui._current_file_upload_states.pop(transfer_uuid, None)  # type: ignore[call-overload]
 
 
 def _finite(v: Any, n: int) -> bool:
