@@ -211,7 +211,7 @@ def cmd_bench(a: argparse.Namespace) -> int:
         f"{f5['wall_s']:.2f} s ({f5['steps_per_s'] / 1e6:.1f} M joint-steps/s)"
     )
     if a.sessions:
-        from fjmpc_lab.app.bench import bench_sessions
+        from fjmpc_lab.bench import bench_sessions
 
         print("\nLab sessions in one server (MPC-fast, N_P=50, N_C=5, 1 kHz at 1x, plots and scene streaming):")
         print(f"  {'sessions':>8} {'RTF min':>8} {'RTF mean':>9} {'plots Hz':>9} {'scene Hz':>9} {'loop busy':>10}")
@@ -235,7 +235,7 @@ def _session_counts(text: str) -> list[int]:
 
 
 def _bench_class(a: argparse.Namespace) -> None:
-    from fjmpc_lab.app.bench import bench_class
+    from fjmpc_lab.bench import bench_class
 
     if not 1 <= a.klass <= 50:
         raise ParameterError("--class", "an integer in [1, 50]", a.klass)

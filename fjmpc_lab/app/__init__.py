@@ -7,6 +7,6 @@ queues on shared threads), ``scheduler`` (one loop thread stepping every session
 time), ``session`` (one student's parameters, loop and history, no GUI), ``specs`` (the
 lab's controls, from the parameter registry), ``panels`` / ``plots`` / ``eigen_view`` /
 ``scene`` / ``analysis_tab`` (the page), ``maps`` (the analysis maps: worker processes,
-cache, rendering), ``lab`` (one tab's glue), ``bench`` (real-time factor with n sessions,
-a class's churn). Development tools live in ``fjmpc_lab.devtools``.
+cache, rendering), ``lab`` (one tab's glue). The lab's benchmarks are in
+``fjmpc_lab.bench``, development tools in ``fjmpc_lab.devtools``.
 """
