@@ -8,6 +8,7 @@ state x_k, the command computed from it and the torque the drive then holds over
 
 from __future__ import annotations
 
+import gc
 from collections.abc import Iterable
 
 import numpy as np
@@ -69,7 +70,21 @@ class Runner:
         self.controller = controller
 
     def advance(self, n: int) -> Block:
-        """Run n steps (fewer if the safety stop trips) and return their log."""
+        """Run n steps (fewer if the safety stop trips) and return their log.
+
+        The garbage collector is held off while the steps run: the loop makes no reference
+        cycles, and a full collection started by one of its allocations (the growing log is
+        thousands of tuples) stretched single steps from ~5 µs to 14-24 ms.
+        """
+        collect = gc.isenabled()
+        gc.disable()
+        try:
+            return self._advance(n)
+        finally:
+            if collect:
+                gc.enable()
+
+    def _advance(self, n: int) -> Block:
         ctrl, plant, safety = self.controller, self.plant, self.safety
         Ts, tau_max, M = plant.params.Ts, plant.params.tau_max, plant.params.M
         P = ctrl.preview

@@ -137,3 +137,30 @@ def test_public_functions_are_documented():
         obj = getattr(fjmpc_lab, name)
         if inspect.isclass(obj) or inspect.isfunction(obj):
             assert inspect.getdoc(obj), name
+
+
+def test_no_garbage_collection_inside_the_steps() -> None:
+    """The collector is off while steps run (its full passes stretched steps to 14-24 ms) and restored after."""
+    import gc
+
+    from fjmpc_lab.references import make_reference
+
+    seen = []
+    ctrl = make_controller("sp")
+    inner = ctrl.compute
+
+    def compute(x, r):  # noqa: ANN001, ANN202
+        seen.append(gc.isenabled())
+        return inner(x, r)
+
+    ctrl.compute = compute  # type: ignore[method-assign]
+    runner = Runner(ctrl, make_reference("septic"))
+    assert gc.isenabled()
+    runner.advance(50)
+    assert seen == [False] * 50 and gc.isenabled()
+    gc.disable()
+    try:
+        runner.advance(5)
+        assert not gc.isenabled()  # a caller's own setting is kept
+    finally:
+        gc.enable()
