@@ -59,7 +59,7 @@ class ControlPanel:
             self._add("controller")
             self._add("reference")
             self._add("amplitude")
-            self.pause = self._button("Pause", "pause or resume the loop", self._on_pause)
+            self.pause = self._button("Pause", "pause or resume the loop", self._on_pause, counted=True)
             self.reset = self._button("Reset", "start over at rest at t = 0", lambda: session.reset())
             self._add("speed")
             self._add("max_speed")
@@ -109,7 +109,7 @@ class ControlPanel:
             cast = int if c.kind == "int" else float
             h = gui.add_slider(c.label, min=cast(c.lo), max=cast(c.hi), step=cast(c.step),
                                initial_value=cast(value), hint=c.hint)  # fmt: skip
-            wire: Callable[[Any], Any] = cast
+            wire: Callable[[Any], Any] | None = cast
         elif c.kind == "bool":
             h = gui.add_checkbox(c.label, initial_value=bool(value), hint=c.hint)
             wire = bool
@@ -118,7 +118,7 @@ class ControlPanel:
             wire = str
         else:  # weights: the text box keeps the text the student typed
             h = gui.add_text(c.label, initial_value=format_weights(value), hint=c.hint)
-            wire = None  # type: ignore[assignment]
+            wire = None
         self.inputs[name] = h
         uuid = h._impl.uuid
         self._names[uuid] = name
@@ -137,13 +137,14 @@ class ControlPanel:
 
         h.on_update(on_update)
 
-    def _button(self, label: str, hint: str, action: Callable[[], Any]) -> Any:
+    def _button(self, label: str, hint: str, action: Callable[[], Any], *, counted: bool = False) -> Any:
+        """A button whose clicks queue ``action`` (coalesced; ``counted``: Pause, whose clicks are counted)."""
         h = self.client.gui.add_button(label, hint=hint or None)
         self._names[h._impl.uuid] = label
         self.validators[h._impl.uuid] = _button_click
 
         async def on_click(_event: Any) -> None:
-            if h is self.__dict__.get("pause"):
+            if counted:
                 with self._clicks_lock:
                     self._pause_clicks += 1
             self._queue("button:" + label, action)
