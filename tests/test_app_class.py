@@ -356,3 +356,22 @@ def test_a_registered_controller_appears_in_the_lab_with_its_own_controls(server
     finally:
         rc.close()
         unregister("test-stiff-pd")
+
+
+def test_a_burst_of_pause_clicks_toggles_by_their_count(server: LabServer) -> None:
+    """Coalescing must not turn two clicks into one: an even burst leaves the run as it was."""
+    rc = RawClient(server.port)
+    try:
+        lab = _new_lab(server, set())
+        pause = lab.panel.pause._impl.uuid
+        passed = server.gate.passed
+        for _ in range(40):
+            rc.send_gui_value(pause, True)
+        _wait(lambda: server.gate.passed >= passed + 40)  # all 40 clicks reached the lab
+        assert lab.mailbox.wait_idle() and not lab.session.paused
+        for _ in range(41):
+            rc.send_gui_value(pause, True)
+        _wait(lambda: lab.session.paused)
+        assert lab.mailbox.wait_idle() and lab.session.paused
+    finally:
+        rc.close()
