@@ -367,7 +367,7 @@ def test_a_burst_of_pause_clicks_toggles_by_their_count(server: LabServer) -> No
         passed = server.gate.passed
         for _ in range(40):
             rc.send_gui_value(pause, True)
-        _wait(lambda: server.gate.passed >= passed + 40)  # all 40 clicks reached the lab
+        _wait(lambda: server.gate.passed >= passed + 40)  # all 40 clicks were handled (and queued)
         assert lab.mailbox.wait_idle() and not lab.session.paused
         for _ in range(41):
             rc.send_gui_value(pause, True)

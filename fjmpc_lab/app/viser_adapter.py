@@ -213,8 +213,8 @@ class MessageGate:
         async def gated(client_id: int, message: Any) -> None:
             checked = self._check(client_id, message)
             if checked is not None:
-                self.passed += 1
                 await inner(client_id, checked)  # type: ignore[arg-type]
+                self.passed += 1  # counted once viser (and the lab's callback) handled it
 
         conn._handle_incoming_message = gated  # type: ignore[method-assign]
 
