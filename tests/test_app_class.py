@@ -223,8 +223,9 @@ def test_values_are_checked_before_viser_casts_them(server: LabServer, control: 
         rc.close()
 
 
-def test_sigterm_leaves_no_child_process(tmp_path) -> None:  # noqa: ANN001
-    """``fjmpc-lab serve`` stopped by SIGTERM ends its analysis worker processes too."""
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_leaves_no_child_process(sig: int) -> None:
+    """``fjmpc-lab serve`` stopped by SIGTERM or Ctrl-C ends its analysis worker processes too, at once."""
     proc = subprocess.Popen([sys.executable, "-m", "fjmpc_lab.cli", "serve", "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
     try:
@@ -245,8 +246,10 @@ def test_sigterm_leaves_no_child_process(tmp_path) -> None:  # noqa: ANN001
         _wait(lambda: len(children()) >= 2, timeout=30.0, step=0.1)  # the maps' worker processes
         kids = children()
         rc.close()
-        proc.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        proc.send_signal(sig)
         assert proc.wait(20) == 0
+        assert time.monotonic() - t0 < 10.0  # Ctrl-C used to take about a minute
         time.sleep(0.5)
         assert not [k for k in kids if os.path.exists(f"/proc/{k}") and "zombie" not in _state(k)]
     finally:
