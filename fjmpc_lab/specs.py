@@ -105,6 +105,8 @@ SPECS: dict[str, Spec] = {
                 lo_open=True),
     "max_speed": Spec("bool", label="As fast as possible", default=False, hint="ignore the speed and run flat out"),
     "paused": Spec("bool", label="Paused", default=False, hint="hold the loop; parameters can still change"),
+    "torque_view": Spec("choice", label="Torque plot", choices=("limits", "components"), default="limits",
+                        hint="limits: τ_m against ±τ_max; components: τ_m,slow and τ_m,fast alone, autoscaled"),
     "exaggeration": _f(1.0, 1e3, "×", "", "Deflection exaggeration", 10.0,
                        "scene only: deflection θ − q drawn this many times larger", (1.0, 100.0, 1.0)),
 }  # fmt: skip

@@ -97,6 +97,7 @@ class ControlPanel:
             self.load.on_upload(on_upload)
         with gui.add_folder("View"):
             self._add("exaggeration")
+            self._add("torque_view")
         self.refresh()
 
     # ---- building ------------------------------------------------------------------------

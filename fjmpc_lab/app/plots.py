@@ -2,7 +2,9 @@
 
 Four time plots over the last ``WINDOW_S`` seconds, ``POINTS`` points each: link position
 q against q_d; tracking error q_d − q; the motor torque split into τ_m,slow and τ_m,fast
-with the applied total τ_m, the command τ_m,cmd and ±τ_max (the paper's Fig. 7 bottom);
+with the applied total τ_m, the command τ_m,cmd and ±τ_max (the paper's Fig. 7 bottom), or
+the two components alone, autoscaled (``torque_view``: MPC-fast's ≈3 N·m and ≈0.07 N·m lie
+flat on zero at the ±100 N·m scale);
 the QP solve time per step against the 1 ms deadline (bucket maxima, so no slow step is
 hidden by decimation). A fifth plot, the s-plane of the SP loop, is drawn by
 ``EigenView``.
@@ -82,14 +84,16 @@ class LivePlots:
         t = rows[:, COL["t"]]
         q, qd = rows[:, COL["q"]], rows[:, COL["q_d"]]
         lim = np.full(len(t), tau_max, dtype=np.float32)
+        tau_m, tau_cmd = rows[:, COL["tau_m"]], rows[:, COL["tau_m_cmd"]]
+        if session.torque_view == "components":  # hide the large curves: the axis scales to the split
+            lim = tau_m = tau_cmd = np.full(len(t), np.nan, dtype=np.float32)
         solve_us = (solve * 1e6).astype(np.float32)
         solve_us[solve_us <= 0.0] = np.nan  # controllers without a QP
         push(self.position, data=(t, qd, q))
         push(self.error, data=(t, 1e3 * (qd - q)))
         push(
             self.torque,
-            data=(t, rows[:, COL["tau_m_slow"]], rows[:, COL["tau_m_fast"]], rows[:, COL["tau_m"]],
-                  rows[:, COL["tau_m_cmd"]], lim, -lim),
+            data=(t, rows[:, COL["tau_m_slow"]], rows[:, COL["tau_m_fast"]], tau_m, tau_cmd, lim, -lim),
         )  # fmt: skip
         push(self.solve, data=(t, solve_us, np.full(len(t), Ts * 1e6, dtype=np.float32)))
         self.pushes += 1

@@ -1,0 +1,50 @@
+"""What a student reads: the displays follow the session (raw websocket clients on loopback)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from fjmpc_lab.app.server import LabServer
+from fjmpc_lab.devtools.rawclient import RawClient
+
+pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
+
+
+def _wait(cond, timeout: float = 20.0) -> None:  # noqa: ANN001
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.02)
+    raise AssertionError("condition not met in time")
+
+
+@pytest.fixture
+def lab(lab_server: LabServer):
+    before = set(lab_server.labs)
+    rc = RawClient(lab_server.port)
+    try:
+        _wait(lambda: set(lab_server.labs) - before)
+        (cid,) = set(lab_server.labs) - before
+        yield rc, lab_server.labs[cid]
+    finally:
+        rc.close()
+
+
+def test_the_torque_split_can_be_seen_at_its_own_scale(lab) -> None:  # noqa: ANN001
+    """'components' hides τ_m, the command and ±τ_max, so the axis autoscales to MPC-fast's small split."""
+    rc, lab = lab
+    _wait(lambda: lab.session.t > 1.2)  # into the septic's move: both components non-zero
+    data = lab.plots.torque._impl.props.data
+    assert np.all(np.asarray(data[5]) == lab.session.joint.tau_max)  # limits shown by default
+    rc.send_gui_value(lab.panel.inputs["torque_view"]._impl.uuid, "components")
+    _wait(lambda: lab.session.torque_view == "components")
+    pushes = lab.plots.pushes
+    _wait(lambda: lab.plots.pushes > pushes + 2)
+    slow, fast, total, cmd, hi, lo = (np.asarray(d) for d in lab.plots.torque._impl.props.data[1:])
+    assert np.all(np.isnan(total)) and np.all(np.isnan(cmd)) and np.all(np.isnan(hi)) and np.all(np.isnan(lo))
+    assert np.all(np.isfinite(slow)) and np.all(np.isfinite(fast))
+    assert np.max(np.abs(slow)) < 0.2 * lab.session.joint.tau_max  # the split is small next to the limits
