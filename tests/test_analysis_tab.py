@@ -71,6 +71,10 @@ def test_analysis_tab_marks_and_follows_the_session() -> None:
 
         sep = sp_separation(JointParams(K=2000.0), PRESETS["sp"])  # the verdict shown is the analysis' own
         assert ("✅ time scales separated" in tab._sep_md.content) is bool(sep.separated)
+        # each verdict says which question it answers; the ideal ratio is the ideal subsystems' own
+        assert "Do the two time scales exist?" in tab._sep_md.content
+        assert "Does SP still track?" in tab._val_md.content
+        assert f"ratio ω_f/ω_n = {sep.fast_wn[0] / sep.slow_wn[0]:.2f}" in tab._sep_md.content
         tab.update(JointParams(K=2000.0), dataclasses.replace(PRESETS["sp"], omega_n=8.0))
         assert _wait(lambda: "ω_n = 8 rad/s:" in tab._val_md.content)
         tab.close()

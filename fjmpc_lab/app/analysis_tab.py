@@ -23,7 +23,8 @@ import numpy as np
 import viser
 
 from fjmpc_lab.analysis import live
-from fjmpc_lab.analysis.eigen import sp_separation
+from fjmpc_lab.analysis.eigen import RATIO_MIN, ZETA_MIN, sp_separation
+from fjmpc_lab.analysis.validity import THRESHOLD
 from fjmpc_lab.app.maps import AnalysisMaps
 from fjmpc_lab.controllers import SingularPerturbation
 from fjmpc_lab.params import PRESETS, Gains, JointParams
@@ -105,10 +106,14 @@ class AnalysisTab:
                 continue  # listed with its conjugate
             modes.append(f"{wn:.1f} rad/s ζ {z:.2f}" + (" (pair)" if p.imag > 0 else ""))
         status = "✅ time scales separated" if sep.separated else f"⚠️ {sep.warning}"
+        ideal_ratio = sep.fast_wn[0] / max(sep.slow_wn[0], 1e-12)
         self._sep_md.content = (
-            f"**SP closed-loop modes:** {'; '.join(modes)}  \n"
+            "*Do the two time scales exist? The eigenvalues of the linearised SP loop against the "
+            f"ideal slow (9) and fast subsystems; separated when min|λ_fast| / max|λ_slow| ≥ {RATIO_MIN:g} "
+            f"and every mode keeps ζ ≥ {ZETA_MIN:g}.*  \n"
+            f"**SP closed-loop modes:** {'; '.join(modes)}; their ratio {sep.ratio:.2f}  \n"
             f"ideal: slow ω_n = {gains.omega_n:g} rad/s (ζ {gains.zeta:g}), fast ω_f = {sep.fast_wn[0]:.1f} rad/s "
-            f"(ζ_f {gains.zeta_f:g}); ratio {sep.ratio:.2f}; ε = 1/√K = {sep.epsilon:.3g}  \n{status}"
+            f"(ζ_f {gains.zeta_f:g}), ratio ω_f/ω_n = {ideal_ratio:.2f}; ε = 1/√K = {sep.epsilon:.3g}  \n{status}"
         )
 
     def _update_validity(self, joint: JointParams, gains: Gains) -> None:
@@ -125,6 +130,9 @@ class AnalysisTab:
         note = " (gravity ignored in the map)" if joint.mgl else ""
         assert m.lookup is not None  # both renderers of live.render set it
         self._val_md.content = (
+            "*Does SP still track? Fig. 5's criterion: the simulated step's mean |e| over 5 s against "
+            f"{THRESHOLD:g} rad. It can hold where the time scales are not separated (below), and fail "
+            "where they are.*  \n"
             f"● K = {joint.K:g} N·m/rad, γ_rf = {gains.gamma_rf:g}, ω_n = {gains.omega_n:g} rad/s: "
             f"{m.lookup(joint.K, gains.gamma_rf)}{note}"
         )
