@@ -48,3 +48,16 @@ def test_the_torque_split_can_be_seen_at_its_own_scale(lab) -> None:  # noqa: AN
     assert np.all(np.isnan(total)) and np.all(np.isnan(cmd)) and np.all(np.isnan(hi)) and np.all(np.isnan(lo))
     assert np.all(np.isfinite(slow)) and np.all(np.isfinite(fast))
     assert np.max(np.abs(slow)) < 0.2 * lab.session.joint.tau_max  # the split is small next to the limits
+
+
+def test_the_eigen_view_says_whose_loop_it_shows(lab) -> None:  # noqa: ANN001
+    """MPC-fast's own linearised loop by default; for motor-PD, the SP loop, and it says so."""
+    from fjmpc_lab.analysis.eigen import mpc_fast_separation
+    from fjmpc_lab.params import PRESETS, JointParams
+
+    rc, lab = lab
+    _wait(lambda: "closed loop of **mpc-fast**" in lab.eigen.text.content)
+    ratio = mpc_fast_separation(JointParams(), PRESETS["mpc-fast"]).ratio
+    assert f"separation ratio **{ratio:.2f}**" in lab.eigen.text.content
+    rc.send_gui_value(lab.panel.inputs["controller"]._impl.uuid, "motor-pd")
+    _wait(lambda: "motor-pd does not use the SP law" in lab.eigen.text.content)

@@ -16,6 +16,7 @@ import viser
 import viser.uplot as U
 
 from fjmpc_lab.app.viser_adapter import push
+from fjmpc_lab.controllers import MPCFast, MPCSlow
 from fjmpc_lab.controllers.registry import SP_LAW_USERS
 from fjmpc_lab.params import Gains, JointParams
 
@@ -69,28 +70,41 @@ class EigenView:
         self.available = True
 
     def update(self, controller: str, joint: JointParams, gains: Gains, sp_gains: Gains) -> None:
-        """Recompute for the current parameters (≈1 ms; called off the 1 kHz loop)."""
+        """Recompute for the current parameters (≈1-5 ms; called off the 1 kHz loop).
+
+        MPC-fast and MPC-slow show their own loop (the controller linearised with its bounds
+        inactive), the other SP-law users the SP loop with their gains, and a controller
+        without the SP law the SP controller's loop with its gains; the text says which.
+        """
         try:
-            from fjmpc_lab.analysis.eigen import sp_separation
+            from fjmpc_lab.analysis import eigen
         except ImportError:
             if self.available:
                 self.available = False
                 self.text.content = "*eigen analysis not installed (fjmpc_lab.analysis.eigen)*"
             return
+        own = {MPCFast.name: eigen.mpc_fast_separation, MPCSlow.name: eigen.mpc_slow_separation}.get(controller)
         uses = controller in SP_USERS
         try:
-            sep = sp_separation(joint, gains if uses else sp_gains)
+            if own is not None:
+                sep = own(joint, gains)
+                shown = f"the closed loop of **{controller}** (linearised, its bounds inactive)"
+            elif uses:
+                sep = eigen.sp_separation(joint, gains)
+                shown = f"the SP loop (3) + (10) of **{controller}**, with its gains"
+            else:
+                sep = eigen.sp_separation(joint, sp_gains)
+                shown = f"*{controller} does not use the SP law:* the SP controller's loop, with the SP gains"
         except Exception as exc:  # the analysis must never take the session down
             self.text.content = f"**eigen analysis failed:** {type(exc).__name__}: {exc}"
             return
         data = eigen_series(sep)
         push(self.plot, data=data, scales=plane_scales(data))
         lines = [
-            f"separation ratio **{sep.ratio:.2f}** · ε = {sep.epsilon:.3g} · "
+            f"Shown: {shown}, beside its ideal slow and fast subsystems.",
+            f"separation ratio **{sep.ratio:.2f}** (separated at ≥ {eigen.RATIO_MIN:g}) · ε = {sep.epsilon:.3g} · "
             + ("**separated**" if sep.separated else "**NOT separated**"),
         ]
         if sep.warning:
             lines.append(f"<span style='color:#c00'>⚠ {sep.warning}</span>")
-        if not uses:
-            lines.append(f"*{controller} does not use the SP law: shown with the SP controller's gains*")
         self.text.content = "\n\n".join(lines)
