@@ -61,3 +61,16 @@ def test_the_eigen_view_says_whose_loop_it_shows(lab) -> None:  # noqa: ANN001
     assert f"separation ratio **{ratio:.2f}**" in lab.eigen.text.content
     rc.send_gui_value(lab.panel.inputs["controller"]._impl.uuid, "motor-pd")
     _wait(lambda: "motor-pd does not use the SP law" in lab.eigen.text.content)
+
+
+def test_a_preset_says_what_it_changed(lab) -> None:  # noqa: ANN001
+    """Applying Table I after a change lists the change it undid."""
+    rc, lab = lab
+    rc.send_gui_value(lab.panel.inputs["N_P"]._impl.uuid, 80)
+    _wait(lambda: lab.session.gains.N_P == 80)
+    sent = []
+    lab.client.add_notification = lambda title, body, **kw: sent.append((title, body))  # what the tab is told
+    rc.send_gui_value(lab.panel.apply_preset._impl.uuid, True)
+    _wait(lambda: bool(sent))
+    assert lab.session.gains.N_P == 50
+    assert sent[-1][0].startswith("Preset applied") and "N_P 80 → 50" in sent[-1][1]

@@ -30,6 +30,12 @@ MAX_UPLOAD = 100_000  # largest parameter file accepted [B]
 NOTICE_S = 1.0  # at most one refusal notice per input per this many seconds [s]
 
 
+def _show(value: Any) -> str:
+    if isinstance(value, tuple):
+        return format_weights(value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
 def _button_click(raw: Any) -> bool:
     if raw is not True:
         raise ParameterError("button", "a click (true)", raw if len(repr(raw)) < 40 else repr(raw)[:37] + "...")
@@ -57,6 +63,7 @@ class ControlPanel:
         gui = client.gui
         with gui.add_folder("Run"):
             self._add("controller")
+            gui.add_markdown("<small>Each controller keeps its own gains: switching back restores them.</small>")
             self._add("reference")
             self._add("amplitude")
             self.pause = self._button("Pause", "pause or resume the loop", self._on_pause, counted=True)
@@ -254,7 +261,12 @@ class ControlPanel:
         key = _PRESETS.get(self.preset.value)
         if key is None:
             raise ParameterError("preset", "one of " + ", ".join(_PRESETS), self.preset.value)
+        before = self._shown_values()
         self.session.apply_preset(key)
+        after = self._shown_values()
+        changed = [f"{n} {_show(before[n])} → {_show(after[n])}" for n in after if after[n] != before[n]]
+        text = ("changed " + ", ".join(changed)) if changed else "nothing changed: the values were the preset's"
+        self.client.add_notification(f"Preset applied: {self.preset.value}", text[:400], auto_close_seconds=8.0)
 
     def _on_export(self) -> None:
         stamp = time.strftime("%Y%m%d-%H%M%S")
