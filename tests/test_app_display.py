@@ -74,3 +74,15 @@ def test_a_preset_says_what_it_changed(lab) -> None:  # noqa: ANN001
     _wait(lambda: bool(sent))
     assert lab.session.gains.N_P == 50
     assert sent[-1][0].startswith("Preset applied") and "N_P 80 → 50" in sent[-1][1]
+
+
+def test_every_plot_has_a_sentence_on_what_to_look_at(lab) -> None:  # noqa: ANN001
+    """The guide names each plot in the tab, in order, with what it shows."""
+    from fjmpc_lab.app.plots import GUIDE
+
+    _, lab = lab
+    titles = [lab.plots.position, lab.plots.error, lab.plots.torque, lab.plots.solve, lab.eigen.plot]
+    assert len(GUIDE) == len(titles)
+    for (name, text), plot in zip(GUIDE, titles, strict=True):
+        assert name.split()[0].lower() in plot._impl.props.title.lower() and len(text) > 40
+        assert f"**{name}.**" in lab.plots.guide.content

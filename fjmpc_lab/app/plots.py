@@ -24,6 +24,19 @@ POINTS = 200  # points per series after decimation
 
 _X = {"x": U.Scale(time=False, auto=True)}
 
+#: what to look at in each plot, in the order they appear (shown in a collapsible folder)
+GUIDE = (
+    ("Link position", "q follows q_d. A lag or overshoot here is the slow (link) time scale's response; "
+     "ringing around q_d is the fast joint vibration that reached the link."),
+    ("Tracking error", "q_d − q in mrad: the paper's RMSE figures (Table II) are the root mean square of this."),
+    ("Motor torque", "The command split as in Fig. 7: τ_m,slow moves the link, τ_m,fast damps the spring's "
+     "vibration. Watch τ_m hit ±τ_max (SP on the chirp); 'components' in View scales to the split alone."),
+    ("QP solve time", "Each step's QP against the 1 ms period (log scale). Points above the red line are "
+     "missed deadlines: at 1 kHz on hardware the command would be late."),
+    ("SP eigenvalues", "The closed loop's four eigenvalues (black) beside the ideal slow and fast subsystems: "
+     "the two time scales exist while black sits near blue (slow) and orange (fast), far apart."),
+)
+
 
 def _series(label: str, stroke: str, width: float = 1.5, dash: tuple[float, ...] | None = None) -> U.Series:
     s = U.Series(label=label, stroke=stroke, width=width)
@@ -41,6 +54,8 @@ class LivePlots:
 
     def __init__(self, client: viser.ClientHandle, height: int = 165) -> None:
         gui = client.gui
+        with gui.add_folder("What the plots show", expand_by_default=False):
+            self.guide = gui.add_markdown("\n\n".join(f"**{title}.** {text}" for title, text in GUIDE))
         z = np.zeros(2)
         t = _series("t [s]", "#000")
         self.position = gui.add_uplot(
