@@ -105,6 +105,8 @@ SPECS: dict[str, Spec] = {
                 lo_open=True),
     "max_speed": Spec("bool", label="As fast as possible", default=False, hint="ignore the speed and run flat out"),
     "paused": Spec("bool", label="Paused", default=False, hint="hold the loop; parameters can still change"),
+    "plot_window": _f(0.0, 3600.0, "s", "", "Plot window", 5.0, "seconds of history the time plots show (30 s kept)",
+                      (1.0, 30.0, 1.0), lo_open=True),
     "torque_view": Spec("choice", label="Torque plot", choices=("limits", "components"), default="limits",
                         hint="limits: τ_m against ±τ_max; components: τ_m,slow and τ_m,fast alone, autoscaled"),
     "exaggeration": _f(1.0, 1e3, "×", "", "Deflection exaggeration", 10.0,

@@ -86,3 +86,16 @@ def test_every_plot_has_a_sentence_on_what_to_look_at(lab) -> None:  # noqa: ANN
     for (name, text), plot in zip(GUIDE, titles, strict=True):
         assert name.split()[0].lower() in plot._impl.props.title.lower() and len(text) > 40
         assert f"**{name}.**" in lab.plots.guide.content
+
+
+def test_the_plots_show_the_window_asked_for(lab) -> None:  # noqa: ANN001
+    """plot_window = 20 s spreads the time plots over 20 s of the kept history; solve times up to 100 ms fit."""
+    rc, lab = lab
+    rc.send_gui_value(lab.panel.inputs["plot_window"]._impl.uuid, 20.0)
+    rc.send_gui_value(lab.panel.inputs["max_speed"]._impl.uuid, True)  # fill the history quickly
+    _wait(lambda: lab.session.t > 21.0, timeout=60.0)
+    pushes = lab.plots.pushes
+    _wait(lambda: lab.plots.pushes > pushes + 2)
+    t = np.asarray(lab.plots.position._impl.props.data[0])
+    assert 19.0 < t[-1] - t[0] <= 20.0
+    assert lab.plots.solve._impl.props.scales["y"]["range"][1] >= 1e5  # a 10 ms solve stays on the chart

@@ -105,6 +105,7 @@ class ControlPanel:
         with gui.add_folder("View"):
             self._add("exaggeration")
             self._add("torque_view")
+            self._add("plot_window")
         self.refresh()
 
     # ---- building ------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """Live uPlot charts of one session: a sliding window of the history, decimated.
 
-Four time plots over the last ``WINDOW_S`` seconds, ``POINTS`` points each: link position
+Four time plots over the session's last ``plot_window`` seconds (5 s by default, up to the
+30 s kept), ``POINTS`` points each: link position
 q against q_d; tracking error q_d − q; the motor torque split into τ_m,slow and τ_m,fast
 with the applied total τ_m, the command τ_m,cmd and ±τ_max (the paper's Fig. 7 bottom), or
 the two components alone, autoscaled (``torque_view``: MPC-fast's ≈3 N·m and ≈0.07 N·m lie
@@ -19,7 +20,6 @@ import viser.uplot as U
 from fjmpc_lab.app.session import COL, LabSession
 from fjmpc_lab.app.viser_adapter import push
 
-WINDOW_S = 5.0  # shown history [s of simulated time]
 POINTS = 200  # points per series after decimation
 
 _X = {"x": U.Scale(time=False, auto=True)}
@@ -75,9 +75,9 @@ class LivePlots:
         )  # fmt: skip
         self.solve = gui.add_uplot(
             data=(z, z, z), title="QP solve time per step [µs] vs the 1 ms deadline", height=height,
-            scales={"x": U.Scale(time=False, auto=True), "y": U.Scale(distr=3, auto=False, range=(1.0, 3000.0))},
+            scales={"x": U.Scale(time=False, auto=True), "y": U.Scale(distr=3, auto=False, range=(1.0, 1e5))},
             series=(t, _series("solve (max per point)", "#8c564b"), _series("deadline Ts", "#d62728", 1.0, (8, 4))),
-            axes=(U.Axis(label="t [s]"), U.Axis(label="µs", size=60, splits=(1.0, 10.0, 100.0, 1000.0))),
+            axes=(U.Axis(label="t [s]"), U.Axis(label="µs", size=60, splits=(1.0, 10.0, 100.0, 1e3, 1e4, 1e5))),
         )  # fmt: skip
         self.misses = gui.add_markdown("missed 1 ms deadlines: **0** since reset")
         self.pushes = 0  # plot updates sent (for the benchmark's plot rate)
@@ -88,7 +88,7 @@ class LivePlots:
             hist = session.history
             Ts = session.joint.Ts
             tau_max = session.joint.tau_max
-            n_win = min(len(hist), int(round(WINDOW_S / Ts)))
+            n_win = min(len(hist), int(round(session.plot_window / Ts)))
             if n_win < 2:
                 return False
             stride = max(1, n_win // POINTS)
