@@ -99,3 +99,19 @@ def test_the_plots_show_the_window_asked_for(lab) -> None:  # noqa: ANN001
     t = np.asarray(lab.plots.position._impl.props.data[0])
     assert 19.0 < t[-1] - t[0] <= 20.0
     assert lab.plots.solve._impl.props.scales["y"]["range"][1] >= 1e5  # a 10 ms solve stays on the chart
+
+
+def test_the_feasibility_map_shows_one_structure_readably(lab) -> None:  # noqa: ANN001
+    """One structure at a time, at a readable size; the dropdown and Re-measure pass the gate."""
+    rc, lab = lab
+    tab = lab.analysis
+    _wait(lambda: "p99" in tab._feas_md.content, timeout=90.0)
+    first = np.array(tab._feas_img.image)
+    assert first.shape[1] >= 400 and first.shape[0] >= 300  # not three maps in 341 × 121 px
+    other = [o for o in tab._structure._impl.props.options if o != tab._structure.value][0]
+    rc.send_gui_value(tab._structure._impl.uuid, other)
+    _wait(lambda: tab._structure.value == other)
+    _wait(lambda: tab._shown.get("feasibility", (None, None))[1] == other)
+    assert not np.array_equal(first, np.array(tab._feas_img.image))
+    rc.send_gui_value(tab._remeasure._impl.uuid, True)
+    _wait(lambda: "Measuring" in tab._feas_md.content)  # the click reached the tab

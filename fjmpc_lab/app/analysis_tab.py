@@ -27,7 +27,24 @@ from fjmpc_lab.analysis.eigen import RATIO_MIN, ZETA_MIN, sp_separation
 from fjmpc_lab.analysis.validity import THRESHOLD
 from fjmpc_lab.app.maps import AnalysisMaps
 from fjmpc_lab.controllers import SingularPerturbation
+from fjmpc_lab.controllers.registry import mpc_structures
+from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.params import PRESETS, Gains, JointParams
+
+
+def _click(raw: object) -> bool:
+    if raw is not True:
+        raise ParameterError("button", "a click (true)", str(raw)[:40])
+    return True
+
+
+def _one_of(options: tuple[str, ...]) -> Callable[[object], str]:
+    def check(raw: object) -> str:
+        if not isinstance(raw, str) or raw not in options:
+            raise ParameterError("MPC structure", "one of " + ", ".join(options), str(raw)[:40])
+        return raw
+
+    return check
 
 
 def _placeholder(shape: tuple[int, int] = (120, 460)) -> np.ndarray:
@@ -61,9 +78,19 @@ class AnalysisTab:
             self._sep_md = gui.add_markdown("")
         with gui.add_folder("Real-time feasibility (paper Fig. 4)"):
             self._feas_md = gui.add_markdown("Measuring QP solve times (a few seconds, in the background) …")
-            self._feas_img = gui.add_image(_placeholder((110, 900)), format="png")
+            structures = mpc_structures()
+            self._structure = gui.add_dropdown("MPC structure", structures, initial_value=structures[0],
+                                               hint="whose QP times the map shows")  # fmt: skip
+            self._feas_img = gui.add_image(_placeholder((360, 460)), format="png")
             self._remeasure = gui.add_button("Re-measure solve times", hint="time the QP again on this machine")
         self._remeasure.on_click(self._on_remeasure)
+        self._structure.on_update(self._on_structure)
+        #: uuid -> raw-value check of this tab's inputs (the server's message gate applies them)
+        self.validators = {self._remeasure._impl.uuid: _click, self._structure._impl.uuid: _one_of(structures)}
+
+    async def _on_structure(self, event: viser.GuiEvent) -> None:
+        if event.client is not None:
+            self._request()
 
     async def _on_remeasure(self, _event: object) -> None:
         with self._lock:
@@ -142,9 +169,10 @@ class AnalysisTab:
         m = self._maps.get_map(key, joint, gains, owner=self._owner, done=self._map_ready)
         if m is None:
             return
-        shown = (key, m.to_pixel[0](gains.N_P, gains.N_C))
+        part = m.parts.get(self._structure.value, m)
+        shown = (key, self._structure.value, part.to_pixel[0](gains.N_P, gains.N_C))
         if self._shown.get("feasibility") != shown:
-            self._feas_img.image = m.marked([(gains.N_P, gains.N_C)] * len(m.to_pixel))
+            self._feas_img.image = part.marked([(gains.N_P, gains.N_C)])
             self._shown["feasibility"] = shown
         assert m.lookup is not None  # both renderers of live.render set it
         self._feas_md.content = f"● {m.lookup(gains.N_P, gains.N_C)}"

@@ -15,7 +15,7 @@ import multiprocessing
 import threading
 from collections.abc import Callable
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 
 import numpy as np
@@ -158,6 +158,7 @@ class RenderedMap:
     to_pixel: list[Callable[[float, float], tuple[float, float]]]
     data: object
     lookup: Callable[[float, float], str] | None = None
+    parts: dict[str, RenderedMap] = field(default_factory=dict)  #: one map per MPC structure (feasibility)
 
     def marked(self, points: list[tuple[float, float]]) -> np.ndarray:
         """Copy of the image with a ring-and-cross marker at each panel's point (x, y)."""
@@ -202,24 +203,10 @@ class RenderedMap:
 
     @classmethod
     def of_feasibility(cls, fm: FeasibilityMap) -> RenderedMap:
-        n = len(fm.structures)
-        fig = Figure(figsize=(3.0 * n, 3.2), dpi=100)
-        axes = [fig.add_subplot(1, n, i + 1) for i in range(n)]
+        """One readable map per MPC structure (``parts``, with a colour bar each); the map
+        itself is the first structure's."""
         ok = fm.feasible()
         xs, ys = np.arange(len(fm.N_C)), np.arange(len(fm.N_P))
-        for s, ax in enumerate(axes):
-            img = np.log10(fm.p99[s, 0] * 1e6)
-            ax.imshow(img, origin="lower", cmap="viridis", aspect="auto", vmin=0.5, vmax=4.0)
-            top = np.array([np.max(np.flatnonzero(ok[s, 0, a]), initial=-1) for a in ys], float)
-            ax.step(top + 0.5, ys, where="mid", color="r", lw=2)
-            ax.set_xticks(xs, [str(n) for n in fm.N_C], fontsize=6)  # labels as matplotlib would print them
-            ax.set_yticks(ys, [str(n) for n in fm.N_P], fontsize=6)
-            ax.set_xlabel("N_C", fontsize=7)
-            ax.set_ylabel("N_P", fontsize=7)
-            ax.set_title(f"{fm.structures[s]}", fontsize=8)
-        fig.suptitle(f"p99 QP time, {fm.solvers[0]} (red: ≤ {fm.margin * fm.Ts * 1e3:g} ms border)", fontsize=8)
-        fig.tight_layout()
-        rgb, px = _render(fig, axes)
 
         def index(v: float, grid: tuple[int, ...]) -> float:
             return float(np.interp(np.log(max(v, 1e-9)), np.log(grid), np.arange(len(grid))))
@@ -230,8 +217,6 @@ class RenderedMap:
 
             return to_px
 
-        to_pixel = [panel(f) for f in px]
-
         def lookup(N_P: float, N_C: float) -> str:
             a = int(np.argmin(np.abs(np.log(fm.N_P) - np.log(N_P))))
             b = int(np.argmin(np.abs(np.log(fm.N_C) - np.log(N_C))))
@@ -241,7 +226,26 @@ class RenderedMap:
                 parts.append(f"{st} {v * 1e6:.0f} µs" if np.isfinite(v) else f"{st} –")
             return f"p99 QP at N_P={fm.N_P[a]}, N_C={fm.N_C[b]} (nearest): " + ", ".join(parts)
 
-        return cls(rgb, to_pixel, fm, lookup)
+        maps: dict[str, RenderedMap] = {}
+        for s, name in enumerate(fm.structures):
+            fig = Figure(figsize=(4.6, 3.6), dpi=100)
+            ax = fig.add_subplot()
+            im = ax.imshow(np.log10(fm.p99[s, 0] * 1e6), origin="lower", cmap="viridis", aspect="auto",
+                           vmin=0.5, vmax=4.0)  # fmt: skip
+            top = np.array([np.max(np.flatnonzero(ok[s, 0, a]), initial=-1) for a in ys], float)
+            ax.step(top + 0.5, ys, where="mid", color="r", lw=2)
+            ax.set_xticks(xs, [str(n) for n in fm.N_C], fontsize=7)  # labels as matplotlib would print them
+            ax.set_yticks(ys, [str(n) for n in fm.N_P], fontsize=7)
+            ax.set_xlabel("control horizon N_C [steps]", fontsize=8)
+            ax.set_ylabel("prediction horizon N_P [steps]", fontsize=8)
+            ax.set_title(f"{name}: p99 QP time, {fm.solvers[0]}\nred line: the ≤ {fm.margin * fm.Ts * 1e3:g} ms border",
+                         fontsize=8)  # fmt: skip
+            fig.colorbar(im, ax=ax, label="log10 p99 QP time [µs] (3 = 1 ms)")
+            fig.tight_layout()
+            rgb, px = _render(fig, [ax])
+            maps[name] = cls(rgb, [panel(px[0])], fm, lookup)
+        first = maps[fm.structures[0]]
+        return cls(first.rgb, first.to_pixel, fm, lookup, maps)
 
 
 def _render(fig: Figure, axes: list) -> tuple[np.ndarray, list[_ToPixel]]:

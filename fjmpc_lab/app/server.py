@@ -170,7 +170,8 @@ class LabServer:
                 lab.close()
                 return
             self.labs[cid] = lab
-            self.gate.bind(cid, lab.panel.validators, uploads=frozenset({lab.panel.load._impl.uuid}))
+            inputs = {**lab.panel.validators, **lab.analysis.validators}
+            self.gate.bind(cid, inputs, uploads=frozenset({lab.panel.load._impl.uuid}))
             self.scheduler.add(cid, lab)
 
     async def _disconnect(self, client: viser.ClientHandle) -> None:
