@@ -115,3 +115,11 @@ def test_the_feasibility_map_shows_one_structure_readably(lab) -> None:  # noqa:
     assert not np.array_equal(first, np.array(tab._feas_img.image))
     rc.send_gui_value(tab._remeasure._impl.uuid, True)
     _wait(lambda: "Measuring" in tab._feas_md.content)  # the click reached the tab
+
+
+def test_every_input_of_a_tab_is_bound_to_the_gate(lab, lab_server: LabServer) -> None:  # noqa: ANN001
+    """An input the gate does not know would silently ignore the student: there is none."""
+    _, lab = lab
+    inputs = set(lab.client.gui._gui_input_handle_from_uuid)
+    bound = set(lab_server.gate._inputs[lab.client.client_id]) | set(lab_server.gate._uploads[lab.client.client_id])
+    assert inputs and inputs <= bound
