@@ -73,11 +73,12 @@ class LivePlots:
                     _series("τ_m,cmd", "#9467bd", 1.0, (3, 3)), _series("+τ_max", "#d62728", 1.0, (8, 4)),
                     _series("−τ_max", "#d62728", 1.0, (8, 4))),
         )  # fmt: skip
+        # log axis to 100 ms (a slow solve stays on the chart), no tick label at its top edge (it was cut off)
         self.solve = gui.add_uplot(
             data=(z, z, z), title="QP solve time per step [µs] vs the 1 ms deadline", height=height,
             scales={"x": U.Scale(time=False, auto=True), "y": U.Scale(distr=3, auto=False, range=(1.0, 1e5))},
             series=(t, _series("solve (max per point)", "#8c564b"), _series("deadline Ts", "#d62728", 1.0, (8, 4))),
-            axes=(U.Axis(label="t [s]"), U.Axis(label="µs", size=60, splits=(1.0, 10.0, 100.0, 1e3, 1e4, 1e5))),
+            axes=(U.Axis(label="t [s]"), U.Axis(label="µs", size=60, splits=(1.0, 10.0, 100.0, 1e3, 1e4))),
         )  # fmt: skip
         self.misses = gui.add_markdown("missed 1 ms deadlines: **0** since reset")
         self.pushes = 0  # plot updates sent (for the benchmark's plot rate)
