@@ -218,3 +218,22 @@ def test_live_map_marks_the_point() -> None:
     strict = render(dataclasses.replace(vm, threshold=0.1, invalid=vm.mean_abs_error > 0.1))
     assert vm.mean_abs_error[0, 0, 0] > 0.1 and " → SP invalid (" in strict.lookup(vm.K[0], vm.gamma_rf[0])
     assert vm.mean_abs_error[0, -1, -1] < 0.1 and " → SP valid (" in strict.lookup(vm.K[-1], vm.gamma_rf[-1])
+
+
+def test_coupling_falls_monotonically_with_K_to_the_ideal_separation() -> None:
+    """The continuous measure moves with K, γ_rf and ω_n, falls with K and vanishes as K → ∞,
+    also over the range where a mode sits between the time scales and the ratio stays 1."""
+    import dataclasses
+
+    from fjmpc_lab.analysis.eigen import sp_separation
+    from fjmpc_lab.params import PRESETS, JointParams
+
+    sp = PRESETS["sp"]
+    Ks = np.geomspace(10.0, 1e6, 200)
+    c = np.array([sp_separation(JointParams(K=K), sp).coupling for K in Ks])
+    assert np.all(np.diff(c) < 0) and c[-1] < 0.05 and c[0] > 0.5
+    stuck = [K for K in Ks if sp_separation(JointParams(K=K), sp).ratio == pytest.approx(1.0)]
+    assert len(stuck) > 50  # the old ratio said 1.00 over this whole range; the coupling still moves there
+    at = sp_separation(JointParams(), sp).coupling
+    assert sp_separation(JointParams(), dataclasses.replace(sp, gamma_rf=4.0)).coupling != pytest.approx(at)
+    assert sp_separation(JointParams(), dataclasses.replace(sp, omega_n=8.0)).coupling < at

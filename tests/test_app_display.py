@@ -57,8 +57,9 @@ def test_the_eigen_view_says_whose_loop_it_shows(lab) -> None:  # noqa: ANN001
 
     rc, lab = lab
     _wait(lambda: "closed loop of **mpc-fast**" in lab.eigen.text.content)
-    ratio = mpc_fast_separation(JointParams(), PRESETS["mpc-fast"]).ratio
-    assert f"separation ratio **{ratio:.2f}**" in lab.eigen.text.content
+    sep = mpc_fast_separation(JointParams(), PRESETS["mpc-fast"])
+    assert f"separation ratio {sep.ratio:.2f}" in lab.eigen.text.content
+    assert f"coupling **{sep.coupling:.3f}**" in lab.eigen.text.content
     rc.send_gui_value(lab.panel.inputs["controller"]._impl.uuid, "motor-pd")
     _wait(lambda: "motor-pd does not use the SP law" in lab.eigen.text.content)
 
@@ -123,3 +124,19 @@ def test_every_input_of_a_tab_is_bound_to_the_gate(lab, lab_server: LabServer) -
     inputs = set(lab.client.gui._gui_input_handle_from_uuid)
     bound = set(lab_server.gate._inputs[lab.client.client_id]) | set(lab_server.gate._uploads[lab.client.client_id])
     assert inputs and inputs <= bound
+
+
+def test_the_coupling_shown_moves_when_K_moves(lab) -> None:  # noqa: ANN001
+    """K from 362 to 1000 to 3000 N·m/rad: the shown coupling falls each time (the ratio showed 1.00 throughout)."""
+    import re
+
+    rc, lab = lab
+    rc.send_gui_value(lab.panel.inputs["controller"]._impl.uuid, "sp")
+    _wait(lambda: "SP loop (3) + (10) of **sp**" in lab.eigen.text.content)
+    shown = []
+    for K in (362.0, 1000.0, 3000.0):
+        rc.send_gui_value(lab.panel.inputs["K"]._impl.uuid, K)
+        _wait(lambda K=K: lab.session.joint.K == K and lab._analysis_version == lab.session.version)
+        assert lab.mailbox.wait_idle()
+        shown.append(float(re.search(r"coupling \*\*([0-9.]+)\*\*", lab.eigen.text.content).group(1)))
+    assert shown[0] > shown[1] > shown[2] > 0.0

@@ -90,6 +90,11 @@ class Separation:
         slow_error: max relative distance of the closed-loop slow eigenvalues from the
             ideal slow ones (0 = ideal separation).
         fast_error: the same for the fast eigenvalues.
+        coupling: how far the closed loop is from the ideal separation, continuously:
+            max_i |a_i − b_i| / b_i over the coefficients of its characteristic polynomial
+            (a) and of the ideal slow × fast one (b). 0 when the closed loop is exactly the
+            two subsystems; it falls as K rises (the coupling terms scale with ε), also while
+            a mode sits between the time scales and ``ratio`` stays 1.
         stable: all closed-loop eigenvalues in the open left half-plane.
         separated: stable, ratio ≥ RATIO_MIN and every mode's damping ≥ ZETA_MIN.
         warning: None if separated, else which criterion fails, in words.
@@ -109,6 +114,7 @@ class Separation:
     ratio: float
     slow_error: float
     fast_error: float
+    coupling: float
     stable: bool
     separated: bool
     warning: str | None
@@ -177,6 +183,13 @@ def _match_error(actual: np.ndarray, ideal: np.ndarray) -> float:
     return float(min(d1, d2) / scale)
 
 
+def coupling(closed_loop: np.ndarray, ideal: np.ndarray) -> float:
+    """Largest relative difference between the coefficients of the two characteristic polynomials."""
+    a = np.real(np.poly(closed_loop))[1:]
+    b = np.real(np.poly(ideal))[1:]
+    return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300)))
+
+
 def _judge(poles: np.ndarray, zeta: np.ndarray, ratio: float) -> tuple[bool, bool, str | None]:
     worst = poles[int(np.argmax(poles.real))]
     stable = bool(worst.real < 0.0)
@@ -229,6 +242,7 @@ def _separation(
         ratio=ratio,
         slow_error=_match_error(poles[:2], slow),
         fast_error=_match_error(poles[2:], fast),
+        coupling=coupling(poles, np.concatenate([slow, fast])),
         stable=stable,
         separated=separated,
         warning=warning,

@@ -140,7 +140,8 @@ class AnalysisTab:
             f"and every mode keeps ζ ≥ {ZETA_MIN:g}.*  \n"
             f"**SP closed-loop modes:** {'; '.join(modes)}; their ratio {sep.ratio:.2f}  \n"
             f"ideal: slow ω_n = {gains.omega_n:g} rad/s (ζ {gains.zeta:g}), fast ω_f = {sep.fast_wn[0]:.1f} rad/s "
-            f"(ζ_f {gains.zeta_f:g}), ratio ω_f/ω_n = {ideal_ratio:.2f}; ε = 1/√K = {sep.epsilon:.3g}  \n{status}"
+            f"(ζ_f {gains.zeta_f:g}), ratio ω_f/ω_n = {ideal_ratio:.2f}; ε = 1/√K = {sep.epsilon:.3g}  \n"
+            f"coupling {sep.coupling:.3f} (0 = ideal separation)  \n{status}"
         )
 
     def _update_validity(self, joint: JointParams, gains: Gains) -> None:

@@ -2,9 +2,11 @@
 
 The closed-loop eigenvalues of the linearised SP-controlled joint are drawn beside those
 of the ideal slow and fast subsystems (``fjmpc_lab.analysis.eigen.sp_separation``); the
-text gives ε, the separation ratio and the analysis' warning when the two time scales
-are no longer separated. The controllers without the SP law (motor-PD, MPC-full) show
-the SP controller's own gains, and say so.
+text gives the coupling (how far the closed loop is from the ideal separation, a measure
+that moves smoothly with K, γ_rf and ω_n), ε, the verdict with its thresholds and the
+analysis' warning when the two time scales are no longer separated. MPC-fast and MPC-slow
+show their own loop; the controllers without the SP law (motor-PD, MPC-full) the SP
+controller's, with its gains, and say so.
 """
 
 from __future__ import annotations
@@ -102,8 +104,9 @@ class EigenView:
         push(self.plot, data=data, scales=plane_scales(data))
         lines = [
             f"Shown: {shown}, beside its ideal slow and fast subsystems.",
-            f"separation ratio **{sep.ratio:.2f}** (separated at ≥ {eigen.RATIO_MIN:g}) · ε = {sep.epsilon:.3g} · "
-            + ("**separated**" if sep.separated else "**NOT separated**"),
+            f"coupling **{sep.coupling:.3f}** (0 = the ideal separation; falls as K rises) · ε = {sep.epsilon:.3g}",
+            f"verdict: separation ratio {sep.ratio:.2f} (separated at ≥ {eigen.RATIO_MIN:g}, every ζ ≥ "
+            f"{eigen.ZETA_MIN:g}) · " + ("**separated**" if sep.separated else "**NOT separated**"),
         ]
         if sep.warning:
             lines.append(f"<span style='color:#c00'>⚠ {sep.warning}</span>")
