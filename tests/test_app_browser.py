@@ -216,15 +216,20 @@ def test_csv_export_and_json_parameters_round_trip(browser, lab_server: LabServe
 
 
 def test_reloads_and_closed_pages_free_their_sessions(browser, lab_server: LabServer) -> None:
-    """Ten reloads of a real page, some before the page finished loading, leave one session."""
+    """A reload and six pages closed (some before they finished loading) leave one session, no extra thread."""
     import threading
 
     page, lab = _open(browser, lab_server)
     others = set(lab_server.labs) - {lab.client.client_id}
     threads = threading.active_count()
     try:
-        for i in range(10):
-            page.reload(wait_until="commit" if i % 3 == 0 else "load")  # every third: before it was built
+        for i in range(6):  # each a tab opened and closed; every third closed before its lab was built
+            p = browser.new_page(viewport={"width": 800, "height": 600})
+            p.goto(lab_server.url, wait_until="commit" if i % 3 == 0 else "load")
+            if i % 3:
+                p.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=30_000)
+            p.close()
+        page.reload(wait_until="load")
         page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=30_000)
         _wait(lambda: len(set(lab_server.labs) - others) == 1 and not lab_server.building(), timeout=30)
         (cid,) = set(lab_server.labs) - others

@@ -140,3 +140,12 @@ def test_the_coupling_shown_moves_when_K_moves(lab) -> None:  # noqa: ANN001
         assert lab.mailbox.wait_idle()
         shown.append(float(re.search(r"coupling \*\*([0-9.]+)\*\*", lab.eigen.text.content).group(1)))
     assert shown[0] > shown[1] > shown[2] > 0.0
+
+
+def test_the_time_plots_share_one_cursor_and_do_not_unlink_by_zoom(lab) -> None:  # noqa: ANN001
+    """All four time plots sync their cursor on t, and none zooms on drag (the window is a control)."""
+    _, lab = lab
+    plots = (lab.plots.position, lab.plots.error, lab.plots.torque, lab.plots.solve)
+    cursors = [p._impl.props.cursor for p in plots]
+    assert {c["sync"]["key"] for c in cursors} == {"fjmpc-t"}
+    assert all(c["drag"]["setScale"] is False for c in cursors)

@@ -23,6 +23,10 @@ from fjmpc_lab.app.viser_adapter import push
 POINTS = 200  # points per series after decimation
 
 _X = {"x": U.Scale(time=False, auto=True)}
+# one cursor across the time plots (the same t on each); no drag-to-zoom: a zoomed plot left
+# the others' time axis and trailed them once the data moved on (the window is set instead)
+_CURSOR = U.Cursor(sync=U.Cursor_Sync(key="fjmpc-t", scales=("x", None)),
+                   drag=U.Cursor_Drag(x=False, y=False, setScale=False))  # fmt: skip
 
 #: what to look at in each plot, in the order they appear (shown in a collapsible folder)
 GUIDE = (
@@ -59,23 +63,23 @@ class LivePlots:
         z = np.zeros(2)
         t = _series("t [s]", "#000")
         self.position = gui.add_uplot(
-            data=(z, z, z), title="Link position q vs desired q_d [rad]", height=height, scales=_X,
+            data=(z, z, z), title="Link position q vs desired q_d [rad]", height=height, scales=_X, cursor=_CURSOR,
             series=(t, _series("q_d", "#2ca02c", dash=(6, 4)), _series("q", "#1f77b4")), axes=_axes("rad"),
         )  # fmt: skip
         self.error = gui.add_uplot(
-            data=(z, z), title="Tracking error q_d − q [mrad]", height=height, scales=_X,
+            data=(z, z), title="Tracking error q_d − q [mrad]", height=height, scales=_X, cursor=_CURSOR,
             series=(t, _series("q_d − q", "#d62728")), axes=_axes("mrad"),
         )  # fmt: skip
         self.torque = gui.add_uplot(
             data=(z,) * 7, title="Motor torque τ_m [N·m]: slow, fast, total, command, limits", height=height,
-            scales=_X, axes=_axes("N·m"),
+            scales=_X, axes=_axes("N·m"), cursor=_CURSOR,
             series=(t, _series("τ_m,slow", "#1f77b4"), _series("τ_m,fast", "#ff7f0e"), _series("τ_m", "#000", 2.0),
                     _series("τ_m,cmd", "#9467bd", 1.0, (3, 3)), _series("+τ_max", "#d62728", 1.0, (8, 4)),
                     _series("−τ_max", "#d62728", 1.0, (8, 4))),
         )  # fmt: skip
         # log axis to 100 ms (a slow solve stays on the chart), no tick label at its top edge (it was cut off)
         self.solve = gui.add_uplot(
-            data=(z, z, z), title="QP solve time per step [µs] vs the 1 ms deadline", height=height,
+            data=(z, z, z), title="QP solve time per step [µs] vs the 1 ms deadline", height=height, cursor=_CURSOR,
             scales={"x": U.Scale(time=False, auto=True), "y": U.Scale(distr=3, auto=False, range=(1.0, 1e5))},
             series=(t, _series("solve (max per point)", "#8c564b"), _series("deadline Ts", "#d62728", 1.0, (8, 4))),
             axes=(U.Axis(label="t [s]"), U.Axis(label="µs", size=60, splits=(1.0, 10.0, 100.0, 1e3, 1e4))),
