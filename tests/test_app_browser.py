@@ -239,3 +239,33 @@ def test_reloads_and_closed_pages_free_their_sessions(browser, lab_server: LabSe
     finally:
         page.close()
     _wait(lambda: set(lab_server.labs) == others and not lab_server.building(), timeout=30)
+
+
+def test_a_1280x720_projector_shows_every_plot_title(browser, lab_server: LabServer) -> None:
+    """On each plots tab every plot title lies inside the 1280 × 720 window, none overlapping another."""
+    before = set(lab_server.labs)
+    page = browser.new_page(viewport={"width": 1280, "height": 720})
+    try:
+        page.goto(lab_server.url)
+        page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=30_000)
+        _wait(lambda: set(lab_server.labs) - before)
+        seen = set()
+        for tab in ("Tracking and torque", "Solve time and eigenvalues"):
+            page.get_by_text(tab, exact=False).first.click()
+            time.sleep(0.5)
+            boxes = page.evaluate(
+                """() => [...document.querySelectorAll('.uplot .u-title')]
+                    .map(e => [e.textContent, e.getBoundingClientRect()])
+                    .filter(([, r]) => r.width > 0 && r.height > 0)
+                    .map(([t, r]) => [t, r.left, r.top, r.right, r.bottom])"""
+            )
+            assert boxes, tab
+            for title, left, top, right, bottom in boxes:
+                assert 0 <= left and right <= 1280 and 0 <= top and bottom <= 720, (title, top, bottom)
+                seen.add(title)
+            for i, a in enumerate(boxes):
+                for b in boxes[i + 1 :]:
+                    assert a[4] <= b[2] or b[4] <= a[2], (a[0], b[0])  # one above the other
+        assert len(seen) == 5  # position, error, torque, solve time, eigenvalues
+    finally:
+        page.close()

@@ -87,8 +87,11 @@ class ClientLab:
             self.analysis = AnalysisTab(client, maps, request=self._request_analysis_tab)
         checkpoint()
         self.plots_panel = gui.add_panel()
-        with self.plots_panel.add_tab("Live plots"):
-            self.plots = LivePlots(client)
+        tracking = self.plots_panel.add_tab("Tracking and torque")
+        timing = self.plots_panel.add_tab("Solve time and eigenvalues")
+        with tracking:
+            self.plots = LivePlots(client, timing_tab=timing)
+        with timing:
             self.eigen = EigenView(client)
         self.plots_panel.dock_right()
         self.plots_panel.set_width(440)

@@ -13,6 +13,9 @@ hidden by decimation). A fifth plot, the s-plane of the SP loop, is drawn by
 
 from __future__ import annotations
 
+import contextlib
+from typing import Any
+
 import numpy as np
 import viser
 import viser.uplot as U
@@ -50,13 +53,17 @@ def _series(label: str, stroke: str, width: float = 1.5, dash: tuple[float, ...]
 
 
 def _axes(y_label: str) -> tuple[U.Axis, U.Axis]:
-    return (U.Axis(label="t [s]"), U.Axis(label=y_label, size=60))
+    # ticks 20 px apart at least (uPlot's default 30 left only "0" labelled on a short plot)
+    return (U.Axis(label="t [s]"), U.Axis(label=y_label, size=60, space=20))
 
 
 class LivePlots:
     """The four time plots, built in the current GUI container of ``client``."""
 
-    def __init__(self, client: viser.ClientHandle, height: int = 165) -> None:
+    def __init__(self, client: viser.ClientHandle, timing_tab: Any = None, height: int = 140) -> None:
+        """The position, error and torque plots go into the current container, the solve-time
+        plot into ``timing_tab`` (a tab handle; the current container if None): on a
+        1280×720 projector a tab of three plots fits without scrolling."""
         gui = client.gui
         with gui.add_folder("What the plots show", expand_by_default=False):
             self.guide = gui.add_markdown("\n\n".join(f"**{title}.** {text}" for title, text in GUIDE))
@@ -77,6 +84,11 @@ class LivePlots:
                     _series("τ_m,cmd", "#9467bd", 1.0, (3, 3)), _series("+τ_max", "#d62728", 1.0, (8, 4)),
                     _series("−τ_max", "#d62728", 1.0, (8, 4))),
         )  # fmt: skip
+        with timing_tab if timing_tab is not None else contextlib.nullcontext():
+            self._add_solve_plot(gui, t, z, height)
+        self.pushes = 0  # plot updates sent (for the benchmark's plot rate)
+
+    def _add_solve_plot(self, gui: Any, t: U.Series, z: np.ndarray, height: int) -> None:
         # log axis to 100 ms (a slow solve stays on the chart), no tick label at its top edge (it was cut off)
         self.solve = gui.add_uplot(
             data=(z, z, z), title="QP solve time per step [µs] vs the 1 ms deadline", height=height, cursor=_CURSOR,
@@ -85,7 +97,6 @@ class LivePlots:
             axes=(U.Axis(label="t [s]"), U.Axis(label="µs", size=60, splits=(1.0, 10.0, 100.0, 1e3, 1e4))),
         )  # fmt: skip
         self.misses = gui.add_markdown("missed 1 ms deadlines: **0** since reset")
-        self.pushes = 0  # plot updates sent (for the benchmark's plot rate)
 
     def update(self, session: LabSession) -> bool:
         """Send the newest window of ``session``'s history; False if there is nothing new."""

@@ -85,7 +85,8 @@ class JointScene:
         sc.add_box("/stand/beam", dimensions=(0.04, 0.34, 0.04), color=(90, 90, 90),
                    position=(L_LINK, -0.28, _PIVOT[2]))  # fmt: skip
         sc.add_label("/labels/motor", "motor θ (rotor)", position=(0.0, -0.25, Z_ROTOR))
-        sc.add_label("/labels/spring", "elastic element θ − q", position=(0.0, 0.12, 0.5 * (Z_ROTOR + Z_LINK)))
+        # left of the joint: on a 1280-px screen the plots panel covers the right of the scene
+        sc.add_label("/labels/spring", "elastic element θ − q", position=(0.0, -0.3, 0.5 * (Z_ROTOR + Z_LINK)))
         sc.add_label("/labels/link", "link q, ghost q_d", position=(0.45, 0.12, Z_LINK + 0.08))
         sc.add_label("/labels/pendulum", "pendulum", position=tuple(_PIVOT + np.array([0.0, -0.1, 0.05])))
         v, f = _cube()
