@@ -107,6 +107,8 @@ SPECS: dict[str, Spec] = {
     "paused": Spec("bool", label="Paused", default=False, hint="hold the loop; parameters can still change"),
     "plot_window": _f(0.0, 3600.0, "s", "", "Plot window", 5.0, "seconds of history the time plots show (30 s kept)",
                       (1.0, 30.0, 1.0), lo_open=True),
+    "plot_back": _f(0.0, 3600.0, "s", "", "Plots: scrolled back", 0.0,
+                    "how far before now the plots' window ends (scroll back while paused); 0 = now", (0.0, 29.0, 0.5)),
     "torque_view": Spec("choice", label="Torque plot", choices=("limits", "components"), default="limits",
                         hint="limits: τ_m against ±τ_max; components: τ_m,slow and τ_m,fast alone, autoscaled"),
     "exaggeration": _f(1.0, 1e3, "×", "", "Deflection exaggeration", 10.0,

@@ -149,3 +149,19 @@ def test_the_time_plots_share_one_cursor_and_do_not_unlink_by_zoom(lab) -> None:
     cursors = [p._impl.props.cursor for p in plots]
     assert {c["sync"]["key"] for c in cursors} == {"fjmpc-t"}
     assert all(c["drag"]["setScale"] is False for c in cursors)
+
+
+def test_paused_plots_scroll_back_through_the_history(lab) -> None:  # noqa: ANN001
+    """Paused, plot_back = 10 s moves the plots' window to end 10 s before now."""
+    rc, lab = lab
+    rc.send_gui_value(lab.panel.inputs["max_speed"]._impl.uuid, True)
+    _wait(lambda: lab.session.t > 15.0, timeout=60.0)
+    rc.send_gui_value(lab.panel.pause._impl.uuid, True)
+    _wait(lambda: lab.session.paused)
+    now = lab.session.t
+    rc.send_gui_value(lab.panel.inputs["plot_back"]._impl.uuid, 10.0)
+    _wait(lambda: lab.session.plot_back == 10.0)
+    pushes = lab.plots.pushes
+    _wait(lambda: lab.plots.pushes > pushes + 2)
+    t = np.asarray(lab.plots.position._impl.props.data[0])
+    assert abs(t[-1] - (now - 10.0)) < 0.05 and t[-1] - t[0] > 4.0

@@ -103,6 +103,12 @@ def test_ring_window_matches_last() -> None:
     rows, col = r.window(40, 4, 1)
     ref = r.last(40)
     assert np.array_equal(rows, ref[3::4]) and np.array_equal(col, ref[:, 1])
+    for skip in (0, 1, 7, 23, 30):  # scrolled back: the same rows, ending ``skip`` before the newest
+        rows, col = r.window(20, 4, 1, skip=skip)
+        ref = r.last(20 + skip)[:20]
+        assert np.array_equal(rows, ref[3::4]) and np.array_equal(col, ref[:, 1]), skip
+    rows, col = r.window(40, 4, 1, skip=45)  # no further back than the history holds
+    assert len(col) == 5 and col[-1] == -(72.0 - 45)
 
 
 def test_session_history_is_bounded() -> None:

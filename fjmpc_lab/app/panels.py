@@ -106,6 +106,7 @@ class ControlPanel:
             self._add("exaggeration")
             self._add("torque_view")
             self._add("plot_window")
+            self._add("plot_back")
         self.refresh()
 
     # ---- building ------------------------------------------------------------------------

@@ -104,12 +104,13 @@ class LivePlots:
             hist = session.history
             Ts = session.joint.Ts
             tau_max = session.joint.tau_max
-            n_win = min(len(hist), int(round(session.plot_window / Ts)))
+            skip = min(len(hist) - 2, int(round(session.plot_back / Ts)))  # scrolled back this far
+            n_win = min(len(hist) - max(skip, 0), int(round(session.plot_window / Ts)))
             if n_win < 2:
                 return False
             stride = max(1, n_win // POINTS)
             n_win -= n_win % stride
-            rows, solve = hist.window(n_win, stride, COL["qp_solve_s"])
+            rows, solve = hist.window(n_win, stride, COL["qp_solve_s"], skip=max(skip, 0))
         solve = solve.reshape(-1, stride).max(axis=1)
         rows = rows.astype(np.float32)  # half the bytes on the wire; plenty for a plot
         t = rows[:, COL["t"]]

@@ -69,15 +69,17 @@ class RingBuffer:
             return None
         return self._data[(self._head - 1) % self.capacity]
 
-    def window(self, n: int, stride: int, col: int) -> tuple[np.ndarray, np.ndarray]:
-        """The newest ``n`` rows (n a multiple of ``stride``): every ``stride``-th row (the
-        last of each group), and the full column ``col``; copies, oldest first."""
-        n = max(0, min(int(n), self._size))
-        start = (self._head - n) % self.capacity
+    def window(self, n: int, stride: int, col: int, skip: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` rows (n a multiple of ``stride``) ending ``skip`` rows before the newest: every
+        ``stride``-th row (the last of each group), and the full column ``col``; copies, oldest first."""
+        skip = max(0, min(int(skip), self._size))
+        n = max(0, min(int(n), self._size - skip))
+        end = (self._head - skip) % self.capacity
+        start = (end - n) % self.capacity
         if start + n <= self.capacity:  # contiguous: slices, no index arrays
             block = self._data[start : start + n]
             return block[stride - 1 :: stride].copy(), block[:, col].copy()
-        idx = self.indices(n)
+        idx = (end - n + np.arange(n)) % self.capacity
         return self._data[idx[stride - 1 :: stride]], self._data[idx, col]
 
     def indices(self, n: int) -> np.ndarray:

@@ -69,6 +69,7 @@ class LabSession:
         self.exaggeration = 10.0
         self.torque_view = SPECS["torque_view"].default  # the torque plot: limits or components
         self.plot_window = SPECS["plot_window"].default  # seconds of history the time plots show [s]
+        self.plot_back = SPECS["plot_back"].default  # how far before now the plots' window ends [s]
         self.m_p = 1.0
         self.release_angle = 0.6
         self.pendulum_release_t: float | None = None  # simulated time of the last release [s]
@@ -104,7 +105,7 @@ class LabSession:
             "controller": self.controller_name, "reference": self.reference_name, "amplitude": self.amplitude,
             "speed": self.speed, "max_speed": self.max_speed, "paused": self.paused, "safety": self.safety_on,
             "exaggeration": self.exaggeration, "m_p": self.m_p, "release_angle": self.release_angle,
-            "torque_view": self.torque_view, "plot_window": self.plot_window,
+            "torque_view": self.torque_view, "plot_window": self.plot_window, "plot_back": self.plot_back,
         }[name]  # fmt: skip
 
     def set_value(self, name: str, value: Any) -> None:
@@ -144,7 +145,7 @@ class LabSession:
             elif name == "safety":
                 self.safety_on = v
                 self.runner.safety = SafetyEnvelope(enabled=v)
-            else:  # exaggeration, torque_view, plot_window, m_p, release_angle: display and pendulum only
+            else:  # exaggeration, torque_view, plot_window/back, m_p, release_angle: display and pendulum only
                 setattr(self, name, v)
             self.version += 1
 

@@ -34,7 +34,7 @@ class Control(NamedTuple):
 LAB_PARAMETERS = (
     "controller", "reference", "amplitude", "K", "B", "M", "tau_max", "gamma_rf", "zeta_f", "omega_n", "zeta",
     "N_P", "N_C", "Q_y", "Q_u", "solver", "terminal_cost", "slow_inertia", "speed", "max_speed", "paused",
-    "safety", "exaggeration", "torque_view", "plot_window", "m_p", "release_angle",
+    "safety", "exaggeration", "torque_view", "plot_window", "plot_back", "m_p", "release_angle",
 )  # fmt: skip
 
 
