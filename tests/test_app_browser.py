@@ -269,3 +269,75 @@ def test_a_1280x720_projector_shows_every_plot_title(browser, lab_server: LabSer
         assert len(seen) == 5  # position, error, torque, solve time, eigenvalues
     finally:
         page.close()
+
+
+def _number_box(page, label: str):
+    return _control(page, label).locator("xpath=..").locator("input[inputmode]").first
+
+
+def test_the_page_shows_the_coupling_move_with_K_and_both_verdicts(browser, lab_server: LabServer) -> None:
+    """Typing K = 1000, then 3000, lowers the coupling the page shows; the Analysis tab says which
+    question each verdict answers."""
+    page, lab = _open(browser, lab_server)
+    try:
+        page.get_by_text("Solve time and eigenvalues", exact=False).first.click()
+        shown = []
+        for K in ("1000", "3000"):
+            box = _number_box(page, "Joint stiffness K")
+            box.fill(K)
+            box.press("Enter")
+            _wait(lambda K=K: lab.session.joint.K == float(K))
+            _wait(lambda: lab._analysis_version == lab.session.version)
+            text = page.get_by_text(re.compile(r"coupling [0-9.]+")).first
+            _wait(lambda text=text: lab.eigen.text.content.split("coupling **")[1][:5] in text.inner_text())
+            shown.append(float(re.search(r"coupling ([0-9.]+)", text.inner_text()).group(1)))
+        assert shown[0] > shown[1] > 0.0
+        page.get_by_role("tab", name="Analysis").click()
+        page.get_by_text("Do the two time scales exist?", exact=False).first.wait_for(timeout=30_000)
+        page.get_by_text("Does SP still track?", exact=False).first.wait_for(timeout=60_000)
+    finally:
+        page.close()
+
+
+def test_the_safety_stop_notice_goes_with_reset(browser, lab_server: LabServer) -> None:
+    """The page shows the safety-stop notice; clicking Reset removes it and the run goes on."""
+    page, lab = _open(browser, lab_server)
+    try:
+        with lab.session.lock:
+            lab.session.runner.x = (0.0, 40.0, 0.0, 0.0)  # |q̇| = 40 rad/s: outside the envelope
+        notice = page.get_by_text("Change parameters and press Reset", exact=False).first
+        notice.wait_for(timeout=30_000)
+        page.get_by_role("button", name="Reset", exact=True).click()
+        notice.wait_for(state="detached", timeout=30_000)
+        _wait(lambda: lab.session.stop_event is None and lab.session.t > 0.2)
+    finally:
+        page.close()
+
+
+def test_the_exported_chirp_turns_back_without_a_jump(browser, lab_server: LabServer) -> None:
+    """The CSV the page downloads, across the chirp's turn at T = 20 s: q̇_d changes per row no
+    faster than within the sweep (a restart dropped it by 3.77 rad/s)."""
+    import numpy as np
+
+    page, lab = _open(browser, lab_server)
+    try:
+        _control(page, "Reference q_d").click()
+        page.get_by_role("option", name="chirp", exact=True).click()
+        _wait(lambda: lab.session.reference_name == "chirp")
+        lab.session.reset()
+        lab.session.set_value("max_speed", True)  # to the turn quickly, then hold there
+        end = time.monotonic() + 120.0
+        while lab.session.t < 21.0 and time.monotonic() < end:
+            time.sleep(0.002)
+        lab.session.set_value("paused", True)
+        page.get_by_text("Data", exact=True).click()
+        with page.expect_download(timeout=30_000) as dl:
+            page.get_by_role("button", name="Export run as CSV").click()
+        data = np.genfromtxt(dl.value.path(), delimiter=",", names=True)
+        t, dqd = data["t"], data["dq_d"]
+        assert t[0] < 19.0 and t[-1] > 21.0
+        jumps = np.abs(np.diff(dqd))
+        turn = np.abs(t[1:] - 20.0) < 0.0015  # the rows at the turn
+        assert turn.any() and jumps[turn].max() <= jumps[t[1:] < 20.0].max() * (1 + 1e-6)
+    finally:
+        page.close()
