@@ -11,8 +11,10 @@ import os
 import re
 import shutil
 import time
+from functools import partial
 
 import pytest
+from _util import wait
 
 from fjmpc_lab.app.server import LabServer
 from fjmpc_lab.devtools.rawclient import RawClient
@@ -58,13 +60,7 @@ def browser():
         b.close()
 
 
-def _wait(cond, timeout: float = 15.0) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return
-        time.sleep(0.05)
-    raise AssertionError("condition not met in time")
+_wait = partial(wait, timeout=15.0, step=0.05)
 
 
 def _open(browser, server: LabServer):

@@ -14,8 +14,10 @@ import sys
 import threading
 import time
 import weakref
+from functools import partial
 
 import pytest
+from _util import wait
 
 from fjmpc_lab.app.lab import ClientLab
 from fjmpc_lab.app.server import LabServer
@@ -24,14 +26,7 @@ from fjmpc_lab.devtools.rawclient import RawClient
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
 
 
-def _wait(cond, timeout: float = 20.0, step: float = 0.01) -> float:  # noqa: ANN001
-    """Wait until ``cond()``; returns the seconds it took."""
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if cond():
-            return time.monotonic() - t0
-        time.sleep(step)
-    raise AssertionError("condition not met in time")
+_wait = partial(wait, step=0.01)
 
 
 def _rss_mb() -> float:

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
+from _util import wait
 
 from fjmpc_lab.app.server import LabServer
 from fjmpc_lab.devtools.rawclient import RawClient
@@ -13,13 +12,7 @@ from fjmpc_lab.devtools.rawclient import RawClient
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
 
 
-def _wait(cond, timeout: float = 20.0) -> None:  # noqa: ANN001
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return
-        time.sleep(0.02)
-    raise AssertionError("condition not met in time")
+_wait = wait
 
 
 @pytest.fixture

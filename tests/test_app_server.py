@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import time
+from functools import partial
 
 import pytest
+from _util import wait
 
 from fjmpc_lab.app.server import LabServer, ShareRefused
 from fjmpc_lab.devtools.rawclient import RawClient
@@ -12,13 +14,7 @@ from fjmpc_lab.devtools.rawclient import RawClient
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
 
 
-def _wait(cond, timeout: float = 10.0) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return
-        time.sleep(0.02)
-    raise AssertionError("condition not met in time")
+_wait = partial(wait, timeout=10.0)
 
 
 def _new_lab(server: LabServer, client: RawClient):
