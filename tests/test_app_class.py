@@ -128,9 +128,10 @@ def test_one_tabs_flood_does_not_delay_another_tab(server: LabServer) -> None:
 
 def test_nan_flood_and_reset_burst_leave_the_sender_responsive(server: LabServer) -> None:
     """10,000 NaN and 500 Reset clicks: refused/coalesced, and the sender's next change applies."""
+    before = set(server.labs)  # the tabs of earlier tests may still be closing
     rc = RawClient(server.port)
     try:
-        lab = _new_lab(server, set(server.labs) - set())
+        lab = _new_lab(server, before)
         k, reset = lab.panel.inputs["K"]._impl.uuid, lab.panel.reset._impl.uuid
         for _ in range(10_000):
             rc.send_gui_value(k, math.nan)
@@ -174,9 +175,10 @@ def test_relayed_and_unused_messages_are_dropped(server: LabServer) -> None:
 
 def test_uploads_are_bounded_as_they_arrive(server: LabServer) -> None:
     """A huge declared upload is refused at its start; parts beyond the declared size are dropped."""
+    before = set(server.labs)  # the tabs of earlier tests may still be closing
     rc = RawClient(server.port)
     try:
-        lab = _new_lab(server, set())
+        lab = _new_lab(server, before)
         up = lab.panel.load._impl.uuid
         states = lab.client.gui._current_file_upload_states
         rc.send("FileTransferStartUpload", source_component_uuid=up, transfer_uuid="big", filename="a.json",
@@ -205,9 +207,10 @@ def test_uploads_are_bounded_as_they_arrive(server: LabServer) -> None:
 )  # fmt: skip
 def test_values_are_checked_before_viser_casts_them(server: LabServer, control: str, raw: object) -> None:
     """Fractional and out-of-range integers and non-bool checkbox values are refused with a notice."""
+    before = set(server.labs)  # the tabs of earlier tests may still be closing
     rc = RawClient(server.port)
     try:
-        lab = _new_lab(server, set())
+        lab = _new_lab(server, before)
         before = lab.session.value(control)
         rc.send_gui_value(lab.panel.inputs[control]._impl.uuid, raw)
         _wait(lambda: len(lab.panel.refused) >= 1)
@@ -299,9 +302,10 @@ def test_attacks_log_one_bounded_line_each(server: LabServer, caplog) -> None:  
     for _ in range(30):
         with socket.create_connection(("127.0.0.1", server.port)):
             pass
+    before = set(server.labs)  # the tabs of earlier tests may still be closing
     rc = RawClient(server.port)
     try:
-        lab = _new_lab(server, set())
+        lab = _new_lab(server, before)
         huge = "9" * 1_000_000
         for _ in range(5):
             rc.send_gui_value(lab.panel.inputs["K"]._impl.uuid, huge)
@@ -340,9 +344,10 @@ def test_a_registered_controller_appears_in_the_lab_with_its_own_controls(server
         preset = {"omega_n": 20.0, "zeta": 0.7}
 
     register(_Stiff)
+    before = set(server.labs)  # the tabs of earlier tests may still be closing
     rc = RawClient(server.port)
     try:
-        lab = _new_lab(server, set())
+        lab = _new_lab(server, before)
         dropdown = lab.panel.inputs["controller"]
         assert "test-stiff-pd" in dropdown._impl.props.options
         rc.send_gui_value(dropdown._impl.uuid, "test-stiff-pd")
@@ -358,9 +363,10 @@ def test_a_registered_controller_appears_in_the_lab_with_its_own_controls(server
 
 def test_a_burst_of_pause_clicks_toggles_by_their_count(server: LabServer) -> None:
     """Coalescing must not turn two clicks into one: an even burst leaves the run as it was."""
+    before = set(server.labs)  # the tabs of earlier tests may still be closing
     rc = RawClient(server.port)
     try:
-        lab = _new_lab(server, set())
+        lab = _new_lab(server, before)
         pause = lab.panel.pause._impl.uuid
         passed = server.gate.passed
         for _ in range(40):
