@@ -92,12 +92,11 @@ def test_two_hundred_tabs_opened_and_closed_leave_nothing_behind(server: LabServ
 
 def test_one_tabs_flood_does_not_delay_another_tab(server: LabServer) -> None:
     """10,000 slider values in a second from one tab; another tab's K applies within 0.5 s."""
+    before = set(server.labs)  # the tabs of earlier tests may still be closing
     flood, other = RawClient(server.port), RawClient(server.port)
     try:
-        labs = server.wait_for_labs(2)
-        a, b = labs[-2], labs[-1]
-        if a.client.client_id > b.client.client_id:
-            a, b = b, a  # a: the flooding tab (connected first)
+        _wait(lambda: len(set(server.labs) - before) == 2)
+        a, b = (server.labs[cid] for cid in sorted(set(server.labs) - before))  # a: the flooding tab (first)
         uuid_a, uuid_b = a.panel.inputs["K"]._impl.uuid, b.panel.inputs["K"]._impl.uuid
         sent = threading.Event()
 
