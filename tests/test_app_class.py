@@ -5,6 +5,7 @@ Raw websocket clients on loopback only; every loop is bounded in count and time.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import math
 import os
@@ -14,6 +15,7 @@ import sys
 import threading
 import time
 import weakref
+from collections.abc import Iterator
 from functools import partial
 
 import pytest
@@ -38,6 +40,17 @@ def _new_lab(server: LabServer, before: set[int]) -> ClientLab:
     _wait(lambda: set(server.labs) - before)
     (cid,) = set(server.labs) - before
     return server.labs[cid]
+
+
+@contextlib.contextmanager
+def _tab(server: LabServer) -> Iterator[tuple[RawClient, ClientLab]]:
+    """A new tab (raw client) and its lab, closed after the block."""
+    before = set(server.labs)  # the tabs of earlier tests may still be closing
+    rc = RawClient(server.port)
+    try:
+        yield rc, _new_lab(server, before)
+    finally:
+        rc.close()
 
 
 def _idle(server: LabServer) -> dict[str, int]:
@@ -127,10 +140,7 @@ def test_one_tabs_flood_does_not_delay_another_tab(server: LabServer) -> None:
 
 def test_nan_flood_and_reset_burst_leave_the_sender_responsive(server: LabServer) -> None:
     """10,000 NaN and 500 Reset clicks: refused/coalesced, and the sender's next change applies."""
-    before = set(server.labs)  # the tabs of earlier tests may still be closing
-    rc = RawClient(server.port)
-    try:
-        lab = _new_lab(server, before)
+    with _tab(server) as (rc, lab):
         k, reset = lab.panel.inputs["K"]._impl.uuid, lab.panel.reset._impl.uuid
         for _ in range(10_000):
             rc.send_gui_value(k, math.nan)
@@ -142,8 +152,6 @@ def test_nan_flood_and_reset_burst_leave_the_sender_responsive(server: LabServer
         assert lab.session.joint.K == 900.0
         assert len(lab.panel.refused) >= 1 and "nan" in lab.panel.refused[0]
         assert server.gate.dropped.get("GuiUpdateMessage", 0) >= 10_000
-    finally:
-        rc.close()
 
 
 def test_relayed_and_unused_messages_are_dropped(server: LabServer) -> None:
@@ -174,10 +182,7 @@ def test_relayed_and_unused_messages_are_dropped(server: LabServer) -> None:
 
 def test_uploads_are_bounded_as_they_arrive(server: LabServer) -> None:
     """A huge declared upload is refused at its start; parts beyond the declared size are dropped."""
-    before = set(server.labs)  # the tabs of earlier tests may still be closing
-    rc = RawClient(server.port)
-    try:
-        lab = _new_lab(server, before)
+    with _tab(server) as (rc, lab):
         up = lab.panel.load._impl.uuid
         states = lab.client.gui._current_file_upload_states
         rc.send("FileTransferStartUpload", source_component_uuid=up, transfer_uuid="big", filename="a.json",
@@ -195,8 +200,6 @@ def test_uploads_are_bounded_as_they_arrive(server: LabServer) -> None:
         _wait(lambda: server.gate.dropped.get("FileTransferPart", 0) >= 21)
         assert "liar" not in states and not server.gate._transfers
         assert lab.session.joint.K == 362.0  # nothing was loaded
-    finally:
-        rc.close()
 
 
 @pytest.mark.parametrize(
@@ -206,18 +209,13 @@ def test_uploads_are_bounded_as_they_arrive(server: LabServer) -> None:
 )  # fmt: skip
 def test_values_are_checked_before_viser_casts_them(server: LabServer, control: str, raw: object) -> None:
     """Fractional and out-of-range integers and non-bool checkbox values are refused with a notice."""
-    before = set(server.labs)  # the tabs of earlier tests may still be closing
-    rc = RawClient(server.port)
-    try:
-        lab = _new_lab(server, before)
+    with _tab(server) as (rc, lab):
         before = lab.session.value(control)
         rc.send_gui_value(lab.panel.inputs[control]._impl.uuid, raw)
         _wait(lambda: len(lab.panel.refused) >= 1)
         assert f"'{control}'" in lab.panel.refused[-1]
         assert lab.mailbox.wait_idle()
         assert lab.session.value(control) == before and lab.session.safety_on
-    finally:
-        rc.close()
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
@@ -301,17 +299,12 @@ def test_attacks_log_one_bounded_line_each(server: LabServer, caplog) -> None:  
     for _ in range(30):
         with socket.create_connection(("127.0.0.1", server.port)):
             pass
-    before = set(server.labs)  # the tabs of earlier tests may still be closing
-    rc = RawClient(server.port)
-    try:
-        lab = _new_lab(server, before)
+    with _tab(server) as (rc, lab):
         huge = "9" * 1_000_000
         for _ in range(5):
             rc.send_gui_value(lab.panel.inputs["K"]._impl.uuid, huge)
         _wait(lambda: server.gate.dropped.get("GuiUpdateMessage", 0) >= 5 and lab.panel.refused)
         time.sleep(0.5)
-    finally:
-        rc.close()
     records = [r for r in caplog.records if r.name.startswith(("fjmpc_lab", "websockets", "asyncio"))]
     assert len(records) <= 10
     assert all(r.exc_info is None and len(r.getMessage()) <= 400 for r in records)
@@ -343,29 +336,23 @@ def test_a_registered_controller_appears_in_the_lab_with_its_own_controls(server
         preset = {"omega_n": 20.0, "zeta": 0.7}
 
     register(_Stiff)
-    before = set(server.labs)  # the tabs of earlier tests may still be closing
-    rc = RawClient(server.port)
     try:
-        lab = _new_lab(server, before)
-        dropdown = lab.panel.inputs["controller"]
-        assert "test-stiff-pd" in dropdown._impl.props.options
-        rc.send_gui_value(dropdown._impl.uuid, "test-stiff-pd")
-        _wait(lambda: lab.session.controller_name == "test-stiff-pd")
-        assert lab.mailbox.wait_idle()
-        assert lab.session.gains.omega_n == 20.0 and lab.panel.inputs["omega_n"].value == 20.0
-        enabled = {n for n, h in lab.panel.inputs.items() if not h.disabled}
-        assert {"omega_n", "zeta"} <= enabled and not {"N_P", "gamma_rf", "Q_y"} & enabled
+        with _tab(server) as (rc, lab):
+            dropdown = lab.panel.inputs["controller"]
+            assert "test-stiff-pd" in dropdown._impl.props.options
+            rc.send_gui_value(dropdown._impl.uuid, "test-stiff-pd")
+            _wait(lambda: lab.session.controller_name == "test-stiff-pd")
+            assert lab.mailbox.wait_idle()
+            assert lab.session.gains.omega_n == 20.0 and lab.panel.inputs["omega_n"].value == 20.0
+            enabled = {n for n, h in lab.panel.inputs.items() if not h.disabled}
+            assert {"omega_n", "zeta"} <= enabled and not {"N_P", "gamma_rf", "Q_y"} & enabled
     finally:
-        rc.close()
         unregister("test-stiff-pd")
 
 
 def test_a_burst_of_pause_clicks_toggles_by_their_count(server: LabServer) -> None:
     """Coalescing must not turn two clicks into one: an even burst leaves the run as it was."""
-    before = set(server.labs)  # the tabs of earlier tests may still be closing
-    rc = RawClient(server.port)
-    try:
-        lab = _new_lab(server, before)
+    with _tab(server) as (rc, lab):
         pause = lab.panel.pause._impl.uuid
         passed = server.gate.passed
         for _ in range(40):
@@ -376,5 +363,3 @@ def test_a_burst_of_pause_clicks_toggles_by_their_count(server: LabServer) -> No
             rc.send_gui_value(pause, True)
         _wait(lambda: lab.session.paused)
         assert lab.mailbox.wait_idle() and lab.session.paused
-    finally:
-        rc.close()
