@@ -53,11 +53,6 @@ class Workers:
         for t in self._threads:
             t.join(timeout)
 
-    @property
-    def alive(self) -> int:
-        """Worker threads still running."""
-        return sum(t.is_alive() for t in self._threads)
-
     def _run(self) -> None:
         while True:
             item = self._ready.get()
@@ -112,11 +107,6 @@ class Mailbox:
         with self._lock:
             self.closed = True
             self._pending.clear()
-
-    def pending(self) -> int:
-        """Jobs queued now (not counting one being run)."""
-        with self._lock:
-            return len(self._pending)
 
     def wait_idle(self, timeout: float = 10.0) -> bool:
         """Block until nothing is queued or running (tests, benchmarks); False on timeout."""
