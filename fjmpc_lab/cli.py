@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -29,6 +30,7 @@ from fjmpc_lab.specs import SPECS, check, parse_value
 #: model; after the ``--realism`` preset); each checked by its registry spec
 SETTABLE = (*JOINT_FIELDS, *GAIN_FIELDS, "amplitude", "dq_max", "deflection_max", "safety", "t_impact",
             "release_angle", "m_p", "contact_stiffness", *REALISM_SETS)  # fmt: skip
+LECTURER_ENV = "FJMPC_LAB_LECTURER_CODE"  #: the lecturer code without putting it on the command line (ps)
 _DISTURBANCE_SETS = ("t_impact", "release_angle", "m_p", "contact_stiffness")
 
 SET_HELP = "NAME=VALUE, NAME one of: " + "; ".join(
@@ -258,6 +260,11 @@ def cmd_compare(a: argparse.Namespace) -> int:
 def cmd_serve(a: argparse.Namespace) -> int:
     if not 0 <= a.port <= 65535:
         raise ParameterError("--port", "an integer in [0, 65535]", a.port)
+    code = a.lecturer_code if a.lecturer_code is not None else os.environ.get(LECTURER_ENV) or None
+    if code is not None:  # checked before anything starts
+        from fjmpc_lab.app.classroom import check_code
+
+        check_code(code)
     if a.lessons is not None:  # checked before serving; kept for the lab (fjmpc_lab.lessons.lab_lessons)
         from fjmpc_lab.lessons import use_lessons_dir
 
@@ -265,7 +272,7 @@ def cmd_serve(a: argparse.Namespace) -> int:
         print(f"fjmpc-lab: {n} lessons, the shipped ones and those in {a.lessons}")
     from fjmpc_lab.app.server import serve
 
-    serve(host=a.host, port=a.port)
+    serve(host=a.host, port=a.port, lecturer_code=code)
     return 0
 
 
@@ -413,6 +420,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     s.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
     s.add_argument("--lessons", default=None, metavar="DIR", help="also offer the lessons in DIR (*.toml)")
+    s.add_argument("--lecturer-code", default=None, metavar="CODE",
+                   help=f"the code that makes a tab the lecturer's (6-64 characters; default ${LECTURER_ENV}, "
+                        "else a random one, printed at start)")  # fmt: skip
     s.set_defaults(func=cmd_serve)
 
     ls = sub.add_parser("lessons", help="list or check guided lessons (the shipped ones, or those in DIR)")

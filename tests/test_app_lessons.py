@@ -36,13 +36,13 @@ def test_a_student_sets_up_predicts_runs_and_gets_the_verdict(lab) -> None:  # n
     assert lab.session.t >= step.duration - 1e-9 or lab.session.stop_event is not None
     _pick(rc, tab.check_button, True)
     wait(lambda: "It did not" in tab.verdict.content)
-    assert f"*{step.prediction.answer}*" in tab.verdict.content and tab.completed[("torque-limits", 1)] is False
+    assert f"*{step.prediction.answer}*" in tab.verdict.content and tab.progress[("torque-limits", 1)].held is False
     right = next(o for o in tab.choice.options if o.startswith(str(step.prediction.answer) + ":"))
     _pick(rc, tab.choice, right)
     wait(lambda: tab.choice.value == right)
     _pick(rc, tab.check_button, True)
     wait(lambda: "Your prediction held" in tab.verdict.content)
-    assert tab.completed[("torque-limits", 1)] is True
+    assert tab.progress[("torque-limits", 1)].held is True
     _pick(rc, tab.choice, "z: forged")  # not an offered option: the gate refuses it
     wait(lambda: any("prediction" in m for m in lab.panel.refused))
     assert tab.choice.value == right

@@ -36,6 +36,7 @@ BAD = [
     (["run", "--set", "safety=maybe"], "'safety'"),
     (["run", "--set", "K"], "'--set'"),
     (["serve", "--port", "70000"], "'--port'"),
+    (["serve", "--port", "0", "--lecturer-code", "ab-c"], "'--lecturer-code'"),
     (["compare", "--set", "omega_n=0"], "'omega_n'"),
     (["bench", "--sessions", "0"], "--sessions"),
 ]

@@ -21,6 +21,7 @@ from typing import Any
 import viser
 
 from fjmpc_lab.app.analysis_tab import AnalysisTab
+from fjmpc_lab.app.classroom import Classroom
 from fjmpc_lab.app.eigen_view import EigenView
 from fjmpc_lab.app.lessons_tab import LessonsTab
 from fjmpc_lab.app.maps import AnalysisMaps
@@ -53,10 +54,13 @@ class ClientLab:
         phase: offset of this lab's UI updates in [0, 1) of a period, to spread the work
             of many sessions over time.
         cancelled: polled during the build; True aborts it with ``BuildCancelled``.
+        classroom: the server's class (lecturer code, followers); the server adds the lab
+            to it once built.
     """
 
     def __init__(self, client: viser.ClientHandle, *, maps: AnalysisMaps, mailbox: Mailbox, phase: float = 0.0,
-                 cancelled: Callable[[], bool] = lambda: False) -> None:  # fmt: skip
+                 cancelled: Callable[[], bool] = lambda: False,
+                 classroom: Classroom | None = None) -> None:  # fmt: skip
         def checkpoint() -> None:
             if cancelled():
                 raise BuildCancelled
@@ -89,7 +93,8 @@ class ClientLab:
         checkpoint()
         with tabs.add_tab("Lessons"):
             self.lessons = LessonsTab(client, self.session, mailbox, on_change=self.panel.refresh,
-                                      refuse=self.panel.refuse)  # fmt: skip
+                                      refuse=self.panel.refuse, classroom=classroom)  # fmt: skip
+            self.panel.report_files = self.lessons.report_files  # the progress goes with the lab report
         checkpoint()
         self.plots_panel = gui.add_panel()
         tracking = self.plots_panel.add_tab("Tracking, torque")

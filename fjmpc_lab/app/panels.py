@@ -63,6 +63,8 @@ class ControlPanel:
         self.refused: collections.deque[str] = collections.deque(maxlen=50)
         self.validators: dict[str, Callable[[Any], Any]] = {}  # uuid -> raw-value check (for the gate)
         self._names: dict[str, str] = {}  # uuid -> control name
+        #: more files for the lab report's zip (the Lessons tab's progress), name -> bytes
+        self.report_files: Callable[[], dict[str, bytes]] = dict
         self._notice: dict[str, tuple[float, int]] = {}  # input -> (time of last notice, refusals since)
         self._pause_clicks = 0  # clicks on Pause not yet applied (two clicks cancel out)
         self._clicks_lock = threading.Lock()
@@ -319,7 +321,7 @@ class ControlPanel:
         self.client.send_file_download(f"fjmpc_lab_report_{stamp}.html", html.encode(), save_immediately=True)
         pack = io.BytesIO()
         with zipfile.ZipFile(pack, "w", zipfile.ZIP_DEFLATED) as z:
-            for name, data in csvs.items():
+            for name, data in {**csvs, **self.report_files()}.items():
                 z.writestr(name, data)
         self.client.send_file_download(f"fjmpc_lab_report_{stamp}_csv.zip", pack.getvalue(), save_immediately=True)
 

@@ -28,6 +28,7 @@ import warnings
 
 import viser
 
+from fjmpc_lab.app.classroom import Classroom
 from fjmpc_lab.app.lab import BuildCancelled, ClientLab
 from fjmpc_lab.app.maps import AnalysisMaps
 from fjmpc_lab.app.panels import MAX_UPLOAD
@@ -82,12 +83,15 @@ class LabServer:
         workers: the threads running every tab's queued changes.
         builder: the thread building new tabs' labs, one at a time.
         maps: the analysis maps' cache and worker processes.
+        classroom: the lecturer code and the class (followers, answer counts).
         gate: the check of every client message.
         labs: client id -> ``ClientLab`` of each connected tab.
         share_requests_refused: share-URL requests refused so far.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8080, *, maps: AnalysisMaps | None = None) -> None:
+    def __init__(self, host: str = "127.0.0.1", port: int = 8080, *, maps: AnalysisMaps | None = None,
+                 lecturer_code: str | None = None) -> None:  # fmt: skip
+        self.classroom = Classroom(lecturer_code)  # a bad --lecturer-code is refused before anything starts
         _check_port_free(host, port)
         # the loop thread and viser's event loop share the GIL; hand it over every 1 ms
         # instead of 5 ms so neither waits long for the other (measured: +2 Hz scene rate
@@ -155,7 +159,8 @@ class LabServer:
         mailbox = self.workers.mailbox()
         phase = (next(self._phase) * 0.618) % 1.0  # spread the UI work of many sessions
         try:
-            lab = ClientLab(client, maps=self.maps, mailbox=mailbox, phase=phase, cancelled=cancel.is_set)
+            lab = ClientLab(client, maps=self.maps, mailbox=mailbox, phase=phase, cancelled=cancel.is_set,
+                            classroom=self.classroom)  # fmt: skip
         except Exception as exc:
             mailbox.close()
             with self._lock:
@@ -173,6 +178,7 @@ class LabServer:
             inputs = {**lab.panel.validators, **lab.analysis.validators, **lab.lessons.validators}
             self.gate.bind(cid, inputs, uploads=frozenset({lab.panel.load._impl.uuid}))
             self.scheduler.add(cid, lab)
+            self.classroom.join(cid, lab.lessons)
 
     async def _disconnect(self, client: viser.ClientHandle) -> None:
         cid = client.client_id
@@ -183,6 +189,7 @@ class LabServer:
             lab = self.labs.pop(cid, None)
             self.scheduler.remove(cid)
             self.gate.unbind(cid)
+            self.classroom.leave(cid)
         if lab is not None:
             lab.close()
         self._closed_since_trim = True
@@ -229,6 +236,7 @@ class LabServer:
             for cancel in self._building.values():
                 cancel.set()
         for lab in labs:
+            self.classroom.leave(lab.client.client_id)
             lab.close()
         self.builder.stop()
         self.workers.stop()
@@ -237,7 +245,8 @@ class LabServer:
         gc.unfreeze()
 
 
-def serve(host: str = "127.0.0.1", port: int = 8080, *, block: bool = True) -> LabServer:
+def serve(host: str = "127.0.0.1", port: int = 8080, *, block: bool = True,
+          lecturer_code: str | None = None) -> LabServer:  # fmt: skip
     """Start the lab at ``http://host:port`` and print the URL.
 
     Args:
@@ -245,12 +254,16 @@ def serve(host: str = "127.0.0.1", port: int = 8080, *, block: bool = True) -> L
         port: TCP port; 0 picks a free one (see ``.port``); a busy port is refused.
         block: serve until Ctrl-C or SIGTERM (then stop everything) if True; else return
             the running server at once.
+        lecturer_code: the code a tab enters to lead the class (random when None); printed
+            here, on the server's terminal, and never sent to a browser.
 
     Returns:
         The ``LabServer``, with ``.port``, ``.url`` and ``.stop()``.
     """
-    lab = LabServer(host, port)
+    lab = LabServer(host, port, lecturer_code=lecturer_code)
     print(f"fjmpc-lab: open {lab.url} in a browser (Ctrl-C to stop)", flush=True)
+    print(f"fjmpc-lab: lecturer code {lab.classroom.code} (Lessons tab → Lecturer; keep it off the projector)",
+          flush=True)  # fmt: skip
     if not block:
         return lab
     done = threading.Event()

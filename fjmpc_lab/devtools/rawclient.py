@@ -21,9 +21,10 @@ class RawClient:
     Attributes:
         received_messages: websocket frames received so far (each a window of messages).
         received_bytes: bytes received so far [B].
+        frames: every frame received, if asked for with ``keep=True`` (tests read what was sent).
     """
 
-    def __init__(self, port: int, host: str = "127.0.0.1") -> None:
+    def __init__(self, port: int, host: str = "127.0.0.1", *, keep: bool = False) -> None:
         import viser
         from websockets.sync.client import connect
 
@@ -36,6 +37,7 @@ class RawClient:
         )
         self.received_messages = 0
         self.received_bytes = 0
+        self.frames: list[bytes] | None = [] if keep else None
         self._closed = False
         self._thread = threading.Thread(target=self._drain, name="rawclient-drain", daemon=True)
         self._thread.start()
@@ -51,6 +53,8 @@ class RawClient:
             for frame in self._ws:
                 self.received_messages += 1
                 self.received_bytes += len(frame)
+                if self.frames is not None:
+                    self.frames.append(frame if isinstance(frame, bytes) else frame.encode())
         except Exception:  # connection closed (by us or the server)
             pass
 
@@ -61,6 +65,21 @@ class RawClient:
     def send_gui_value(self, uuid: str, value: Any) -> None:
         """Send a new ``value`` for the GUI element ``uuid``, as a browser would on input."""
         self.send("GuiUpdateMessage", uuid=uuid, updates={"value": value})
+
+    def payloads(self) -> list[bytes]:
+        """The kept frames' message payloads (msgpack, strings as UTF-8), decompressed.
+
+        viser's frame: its payload's size and compressed size (8 bytes each, little-endian),
+        the zstd-compressed msgpack, then raw binary buffers (arrays), appended as they are.
+        """
+        import zstandard
+
+        out = []
+        for f in self.frames or []:
+            size, packed = int.from_bytes(f[:8], "little"), int.from_bytes(f[8:16], "little")
+            body = zstandard.ZstdDecompressor().decompress(f[16 : 16 + packed], max_output_size=size)
+            out.append(body + f[16 + packed :])
+        return out
 
     def close(self) -> None:
         """Close the connection (the server then frees this client's session)."""
