@@ -453,3 +453,92 @@ def test_compare_mode_runs_sp_beside_mpc_fast_on_one_clock(browser, lab_server: 
     finally:
         page.close()
         other.close()
+
+
+def _lessons(page) -> None:
+    page.get_by_role("tab", name="Lessons").click()
+
+
+def _choose(page, label: str, option: str) -> None:
+    _control(page, label).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def test_a_student_sets_up_a_lesson_predicts_runs_and_reads_the_verdict(browser, lab_server: LabServer) -> None:
+    """In the Lessons tab: the torque-limits lesson, Set up (SP on the chirp), the wrong choice,
+    Run, Check: the page says it did not hold and names the choice the run shows."""
+    page, lab = _open(browser, lab_server)
+    try:
+        _lessons(page)
+        tab = lab.lessons
+        title = next(t for t in tab._titles() if "Torque limits" in t)
+        _choose(page, "Lesson", title)
+        _wait(lambda: tab.current_lesson().id == "torque-limits")
+        page.get_by_text("Predict:", exact=False).first.wait_for(timeout=30_000)
+        page.get_by_role("button", name="Set up", exact=True).click()
+        _wait(lambda: lab.session.controller_name == "sp" and lab.session.reference_name == "chirp")
+        step = tab.current_step()
+        wrong = next(o for o in tab.choice.options if not o.startswith(f"{step.prediction.answer}:"))
+        _choose(page, "Your prediction", wrong)
+        _wait(lambda: tab.choice.value == wrong)
+        page.get_by_role("button", name="Run", exact=True).click()
+        page.get_by_text("now Check", exact=False).first.wait_for(timeout=90_000)
+        page.get_by_role("button", name="Check my prediction", exact=True).click()
+        verdict = page.get_by_text("It did not", exact=False).first
+        verdict.wait_for(timeout=30_000)
+        assert f"the run shows {step.prediction.answer}" in verdict.locator("xpath=../..").inner_text()
+        assert tab.progress[("torque-limits", step.number)].held is False
+    finally:
+        page.close()
+
+
+def _enter_code(page, lab, code: str) -> None:
+    """Type ``code`` into the Lecturer folder's box (it reaches the server) and press Enter code."""
+    # (viser's text box: its label's "for" names no element; the input sits beside the label)
+    box = page.locator("label", has_text="Lecturer code").first.locator("xpath=../../..").locator("input").first
+    box.fill(code)
+    _wait(lambda: lab.lessons.lecturer.code.value == code)
+    page.get_by_role("button", name="Enter code", exact=True).click()
+
+
+def test_a_lecturer_pushes_a_step_to_two_following_tabs_but_not_the_third(browser, lab_server: LabServer) -> None:
+    """A wrong code is refused and the next attempt is slowed; the right code gives the lecturer's
+    controls; the pushed step reaches the two tabs that follow, set up, and not the third."""
+    pages = [_open(browser, lab_server) for _ in range(4)]
+    (page, lab), students = pages[0], pages[1:]
+    try:
+        for p, _ in pages:
+            _lessons(p)
+        for p, s in students[:2]:
+            p.locator("label", has_text="Follow lecturer").first.click()
+            _wait(lambda s=s: s.lessons.following)
+        third = students[2][1]
+        before = (third.session.controller_name, third.session.reference_name, third.lessons.lesson.value)
+        page.get_by_text("Lecturer", exact=True).first.click()  # the folder
+        attempts = lab_server.classroom._attempts
+        _enter_code(page, lab, "WRONG-CODE")
+        page.get_by_text("wrong; next attempt in 2 s", exact=False).first.wait_for(timeout=30_000)
+        _enter_code(page, lab, "WRONG-CODE-2")  # slowed: refused unchecked, or checked after the 2 s with a longer wait
+        page.get_by_text(re.compile("tried again after the wait|next attempt in 4 s")).first.wait_for(timeout=30_000)
+        attempts[lab.client.client_id].next_ok = time.monotonic() + 60.0  # (a wait the page cannot outlast)
+        _enter_code(page, lab, lab_server.classroom.code)
+        page.get_by_text("tried again after the wait", exact=False).first.wait_for(timeout=30_000)
+        assert not lab_server.classroom.is_lecturer(lab.client.client_id)  # refused, though right
+        attempts[lab.client.client_id].next_ok = 0.0  # the wait is over
+        _enter_code(page, lab, lab_server.classroom.code.lower())
+        page.get_by_text("You lead the class", exact=False).first.wait_for(timeout=30_000)
+        page.get_by_text("2 follow", exact=False).first.wait_for(timeout=30_000)
+        title = next(t for t in lab.lessons._titles() if "Torque limits" in t)
+        _choose(page, "Lesson", title)
+        _wait(lambda: lab.lessons.current_lesson().id == "torque-limits")
+        page.get_by_role("button", name="Push this lesson step to followers", exact=True).click()
+        page.get_by_text("pushed to 2 following tabs", exact=False).first.wait_for(timeout=30_000)
+        for p, s in students[:2]:
+            _wait(lambda s=s: s.session.controller_name == "sp" and s.session.reference_name == "chirp")
+            p.get_by_text("The lecturer pushed this step", exact=False).first.wait_for(timeout=30_000)
+            assert _control(p, "Lesson").input_value() == title
+        assert (third.session.controller_name, third.session.reference_name, third.lessons.lesson.value) == before
+        assert _control(students[2][0], "Lesson").input_value() == before[2]
+    finally:
+        for p, _ in pages:
+            p.close()

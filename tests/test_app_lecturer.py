@@ -138,6 +138,10 @@ def test_a_lecturer_pushes_a_step_and_a_setup_to_the_followers_only(klass) -> No
     lecturer's counts. No frame the server sent to any tab holds the code."""
     server, (rl, r1, r2, r3), (lec, s1, s2, s3) = klass
     panel = lec.lessons.lecturer
+    _pick(r1, s1.lessons.follow, True)
+    _pick(r3, s3.lessons.lecturer.push_setup, True)  # a student forges the hidden lecturer button
+    wait(lambda: "entered the lecturer code" in s3.lessons.lecturer.status.content)
+    assert s3.panel.refused and "lecturer" in s3.panel.refused[-1]
     _pick(rl, panel.code, "front-row-41")  # wrong first
     _pick(rl, panel.enter, True)
     wait(lambda: "wrong" in panel.status.content)

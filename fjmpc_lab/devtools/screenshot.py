@@ -1,8 +1,10 @@
-"""A PNG of the running lab, from headless Chromium (for the README).
+"""PNGs of the running lab, from headless Chromium (for the README).
 
 ``python -m fjmpc_lab.devtools.screenshot assets/lab.png`` starts a server on a free port,
 opens the page, lets the septic reference run for a few seconds, releases the pendulum
-and captures the page as it strikes the link. Needs playwright and Debian's chromium.
+and captures the page as it strikes the link. ``... screenshot --lecturer
+assets/lab-lecturer.png`` captures a lecturer's Lessons tab after pushing a step to three
+raw-client students (two following, who answer). Needs playwright and Debian's chromium.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 CHROMIUM_ARGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -47,5 +50,72 @@ def take_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", 
     return path
 
 
+def take_lecturer_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", width: int = 1280,
+                             height: int = 900) -> Path:  # fmt: skip
+    """Save the lecturer's panel after a pushed step and two students' answers to ``path``."""
+    from playwright.sync_api import sync_playwright
+
+    from fjmpc_lab.app.server import serve
+    from fjmpc_lab.devtools.rawclient import RawClient
+
+    def until(cond: Any, timeout: float = 60.0) -> None:
+        end = time.monotonic() + timeout
+        while not cond():
+            if time.monotonic() > end:
+                raise TimeoutError("the lab did not get there")
+            time.sleep(0.05)
+
+    path = Path(path)
+    lab = serve(port=0, block=False)
+    students: list[RawClient] = []
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": width, "height": height})
+            page.goto(lab.url)
+            page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=60_000)
+            (lecturer,) = lab.labs.values()
+            for _ in range(3):
+                students.append(RawClient(lab.port))
+            until(lambda: len(lab.labs) == 4)
+            pupils = [lab.labs[c] for c in sorted(lab.labs) if lab.labs[c] is not lecturer]
+            for rc, s in zip(students[:2], pupils[:2], strict=True):
+                rc.send_gui_value(s.lessons.follow._impl.uuid, True)
+            until(lambda: sum(s.lessons.following for s in pupils) == 2)
+            page.evaluate("document.getElementById('webgl-software-rendering')?.remove()")
+            page.get_by_role("tab", name="Lessons").click()
+            tab = lecturer.lessons
+            title = next(t for t in tab._titles() if "Torque limits" in t)
+            page.locator("label", has_text="Lesson").first.click()
+            page.get_by_role("option", name=title, exact=True).click()
+            until(lambda: tab.current_lesson().id == "torque-limits")
+            page.get_by_text("Lecturer", exact=True).first.click()
+            box = page.locator("label", has_text="Lecturer code").first.locator("xpath=../../..").locator("input")
+            box.first.fill(lab.classroom.code)
+            until(lambda: tab.lecturer is not None and tab.lecturer.code.value == lab.classroom.code)
+            page.get_by_role("button", name="Enter code", exact=True).click()
+            page.get_by_role("button", name="Push this lesson step to followers", exact=True).click()
+            for k, (rc, s) in enumerate(zip(students[:2], pupils[:2], strict=True)):
+                until(lambda s=s: "pushed this step" in s.lessons.followed.content)
+                rc.send_gui_value(s.lessons.run_button._impl.uuid, True)
+                until(lambda s=s: "now Check" in s.lessons.verdict.content, 120.0)
+                rc.send_gui_value(s.lessons.choice._impl.uuid, s.lessons.choice.options[k])
+                until(lambda s=s, k=k: s.lessons.choice.value == s.lessons.choice.options[k])
+                rc.send_gui_value(s.lessons.check_button._impl.uuid, True)
+            page.get_by_text("2 answered", exact=False).first.wait_for(timeout=60_000)
+            page.get_by_text("2 answered", exact=False).first.scroll_into_view_if_needed()
+            time.sleep(1.0)
+            page.screenshot(path=str(path))
+            browser.close()
+    finally:
+        for rc in students:
+            rc.close()
+        lab.stop()
+    return path
+
+
 if __name__ == "__main__":
-    print(take_screenshot(sys.argv[1] if len(sys.argv) > 1 else "assets/lab.png"))
+    if sys.argv[1:2] == ["--lecturer"]:
+        print(take_lecturer_screenshot(sys.argv[2] if len(sys.argv) > 2 else "assets/lab-lecturer.png"))
+    else:
+        print(take_screenshot(sys.argv[1] if len(sys.argv) > 1 else "assets/lab.png"))
