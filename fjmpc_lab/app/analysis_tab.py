@@ -11,31 +11,31 @@ The tab owns no thread: ``refresh`` runs as a job of the tab's work queue. Maps 
 the server's ``AnalysisMaps`` (computed once per key in a worker process, cached for every
 client); a refresh only re-marks unless ω_n, ζ, ζ_f or the joint's inertias/limit changed
 (validity) or the solver changed (feasibility), in which case the new map is queued and
-the tab asks for another refresh when it is ready.
+the tab asks for another refresh when it is ready. Given the session, the tab also has the
+"Sweep this setup" folder (``sweep_panel``): its sweeps run in the maps' "sweep" worker
+process and ``refresh`` shows a finished one.
 """
 
 from __future__ import annotations
 
 import threading
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-import numpy as np
 import viser
 
 from fjmpc_lab.analysis import live
 from fjmpc_lab.analysis.eigen import RATIO_MIN, ZETA_MIN, sp_separation
 from fjmpc_lab.analysis.validity import THRESHOLD
-from fjmpc_lab.app.maps import AnalysisMaps
+from fjmpc_lab.app.maps import AnalysisMaps, placeholder
 from fjmpc_lab.app.specs import check_click, one_of
+from fjmpc_lab.app.sweep_panel import SweepPanel
 from fjmpc_lab.controllers import SingularPerturbation
 from fjmpc_lab.controllers.registry import mpc_structures
 from fjmpc_lab.params import PRESETS, Gains, JointParams
 
-
-def _placeholder(shape: tuple[int, int] = (120, 460)) -> np.ndarray:
-    img = np.full(shape + (3,), 245, np.uint8)
-    img[:2], img[-2:], img[:, :2], img[:, -2:] = 200, 200, 200, 200
-    return img
+if TYPE_CHECKING:
+    from fjmpc_lab.app.session import LabSession
 
 
 class AnalysisTab:
@@ -45,9 +45,11 @@ class AnalysisTab:
         client: the tab; the widgets go into the current GUI container.
         maps: the server's map cache and workers.
         request: asks for ``refresh`` to run soon, off the event loop (coalesced).
+        session: the tab's session, for the sweep folder (None: no sweep folder).
     """
 
-    def __init__(self, client: viser.ClientHandle, maps: AnalysisMaps, request: Callable[[], None]) -> None:
+    def __init__(self, client: viser.ClientHandle, maps: AnalysisMaps, request: Callable[[], None],
+                 session: LabSession | None = None) -> None:  # fmt: skip
         gui = client.gui
         self._owner = client.client_id
         self._maps = maps
@@ -59,20 +61,22 @@ class AnalysisTab:
         self._shown: dict[str, object] = {}  # what each image shows now (skip identical re-sends)
         with gui.add_folder("SP validity (paper Fig. 5)"):
             self._val_md = gui.add_markdown("Computing the validity map …")
-            self._val_img = gui.add_image(_placeholder(), format="png")
+            self._val_img = gui.add_image(placeholder(), format="png")
             self._sep_md = gui.add_markdown("")
         with gui.add_folder("Real-time feasibility (paper Fig. 4)"):
             self._feas_md = gui.add_markdown("Measuring QP solve times (a few seconds, in the background) …")
             structures = mpc_structures()
             self._structure = gui.add_dropdown("MPC structure", structures, initial_value=structures[0],
                                                hint="whose QP times the map shows")  # fmt: skip
-            self._feas_img = gui.add_image(_placeholder((360, 460)), format="png")
+            self._feas_img = gui.add_image(placeholder((360, 460)), format="png")
             self._remeasure = gui.add_button("Re-measure solve times", hint="time the QP again on this machine")
+        self.sweep = None if session is None else SweepPanel(client, session, maps, request)
         self._remeasure.on_click(self._on_remeasure)
         self._structure.on_update(self._on_structure)
         #: uuid -> raw-value check of this tab's inputs (the server's message gate applies them)
         self.validators = {self._remeasure._impl.uuid: check_click,
-                           self._structure._impl.uuid: one_of("MPC structure", structures)}  # fmt: skip
+                           self._structure._impl.uuid: one_of("MPC structure", structures),
+                           **(self.sweep.validators if self.sweep is not None else {})}  # fmt: skip
 
     async def _on_structure(self, event: viser.GuiEvent) -> None:
         if event.client is not None:
@@ -87,8 +91,10 @@ class AnalysisTab:
         self._request()
 
     def close(self) -> None:
-        """Stop updating (the client is gone) and drop this tab's map waiters."""
+        """Stop updating (the client is gone) and drop this tab's map and sweep waiters."""
         self._closed = True
+        if self.sweep is not None:
+            self.sweep.close()
         self._maps.release(self._owner)
 
     def update(self, joint: JointParams, gains: Gains) -> None:
@@ -102,9 +108,11 @@ class AnalysisTab:
             self._request()
 
     def refresh(self) -> None:
-        """Redraw the separation text and both maps for the newest parameters."""
+        """Show a finished sweep; redraw the separation text and both maps for the newest parameters."""
         if self._closed:
             return
+        if self.sweep is not None:
+            self.sweep.show()
         with self._lock:
             joint, gains = self._joint, self._gains
         self._update_separation(joint, gains)

@@ -89,7 +89,7 @@ class ClientLab:
             self.panel = ControlPanel(client, self.session, mailbox, on_change=self._changed)
         checkpoint()
         with tabs.add_tab("Analysis"):
-            self.analysis = AnalysisTab(client, maps, request=self._request_analysis_tab)
+            self.analysis = AnalysisTab(client, maps, request=self._request_analysis_tab, session=self.session)
         checkpoint()
         with tabs.add_tab("Lessons"):
             self.lessons = LessonsTab(client, self.session, mailbox, on_change=self.panel.refresh,

@@ -6,17 +6,22 @@ GIL, a long feasibility measurement does not delay a new validity map, and QP ti
 not disturbed by the lab's own threads. Each map is computed once per key
 (``fjmpc_lab.analysis.live``), rendered once with matplotlib (no pyplot), and kept
 (at most ``MAX_CACHED``); moving the session's marker only paints a few pixels into a
-copy of the rendered image.
+copy of the rendered image. Other background jobs go through ``submit`` (the Analysis tab's
+sweeps: kind "sweep", one process for the whole server at a lowered priority, so the
+sweeps of many tabs queue and never take more than one core).
 """
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
+import os
 import threading
 from collections.abc import Callable
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -28,12 +33,15 @@ from fjmpc_lab.analysis.validity import ValidityMap
 from fjmpc_lab.params import Gains, JointParams
 
 MAX_CACHED = 32  #: rendered maps kept (oldest dropped first)
+NICE = {"sweep": 10}  #: niceness added to a kind's worker process (the live loops come first)
 
 Compute = Callable[[tuple, JointParams, Gains], ValidityMap | FeasibilityMap]
 
 
 class AnalysisMaps:
-    """Cache, worker processes and waiters of the lab's maps; ``stop()`` ends every worker.
+    """Cache, worker processes and waiters of the lab's maps and jobs; ``stop()`` ends every worker.
+
+    One worker per kind ("validity", "feasibility", and the jobs of ``submit``, e.g. "sweep").
 
     Args:
         compute: the function that computes a map (``live.compute_data``; tests pass a
@@ -48,8 +56,9 @@ class AnalysisMaps:
         self._cache: dict[tuple, RenderedMap] = {}
         self._pending: dict[tuple, Future] = {}
         self._pools: dict[str, Executor] = {}
-        self._waiters: dict[tuple, dict[int, Callable[[], None]]] = {}
+        self._waiters: dict[tuple, dict[int, Callable[..., None]]] = {}  # key -> owner -> done
         self._failures: dict[tuple, int] = {}  # a map whose computation keeps failing is not retried forever
+        self._jobs = itertools.count()
         self._stopped = False
 
     def _executor(self, kind: str) -> Executor:
@@ -58,13 +67,51 @@ class AnalysisMaps:
             pool = None
             if self._processes:
                 try:
-                    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                               initializer=_lower_priority, initargs=(NICE.get(kind, 0),))  # fmt: skip
                 except (OSError, ValueError):  # no process support here
                     pool = None
             if pool is None:
                 pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"fjmpc-{kind}")
             self._pools[kind] = pool
         return pool
+
+    def _run(self, kind: str, fn: Callable[..., Any], *args: Any) -> Future:
+        """``fn(*args)`` on the worker of ``kind`` (the caller holds the lock)."""
+        try:
+            return self._executor(kind).submit(fn, *args)
+        except RuntimeError:  # a broken pool (BrokenProcessPool is one): start afresh, in a thread
+            self._processes = False  # a process that died once (or could not start) would again
+            self._pools.pop(kind, None)
+            return self._executor(kind).submit(fn, *args)
+
+    def submit(self, kind: str, fn: Callable[..., Any], *args: Any, owner: int = 0,
+               done: Callable[[Future], None] | None = None) -> Future:  # fmt: skip
+        """Run ``fn(*args)`` on the worker process of ``kind`` (jobs of one kind queue on it).
+
+        ``fn`` and ``args`` must pickle (a module-level function). ``done(future)`` (one waiter,
+        of ``owner``, dropped by ``release(owner)``) is called from a pool thread when it ends;
+        the future itself holds no reference to the waiter. Raises RuntimeError once stopped.
+        """
+        with self._lock:
+            if self._stopped:
+                raise RuntimeError("the analysis workers are stopped")
+            fut = self._run(kind, fn, *args)
+            key = ("job", kind, next(self._jobs))
+            if done is not None:
+                self._waiters[key] = {owner: done}
+        if done is not None:
+            fut.add_done_callback(partial(self._job_done, key))
+        return fut
+
+    def _job_done(self, key: tuple, fut: Future) -> None:
+        with self._lock:
+            waiters = list(self._waiters.pop(key, {}).values())
+        for w in waiters:
+            try:
+                w(fut)
+            except Exception:  # a closed client must not break the others
+                pass
 
     def get_map(self, key: tuple, joint: JointParams, gains: Gains, *, owner: int = 0,
                 done: Callable[[], None] | None = None) -> RenderedMap | None:  # fmt: skip
@@ -76,12 +123,7 @@ class AnalysisMaps:
             if self._stopped or self._failures.get(key, 0) >= 2:
                 return None
             if key not in self._pending:
-                try:
-                    fut = self._executor(key[0]).submit(self._compute, key, joint, gains)
-                except RuntimeError:  # a broken pool (BrokenProcessPool is one): start afresh, in a thread
-                    self._processes = False  # a process that died once (or could not start) would again
-                    self._pools.pop(key[0], None)
-                    fut = self._executor(key[0]).submit(self._compute, key, joint, gains)
+                fut = self._run(key[0], self._compute, key, joint, gains)
                 self._pending[key] = fut
                 fut.add_done_callback(partial(self._store, key))
             if done is not None:
@@ -118,13 +160,13 @@ class AnalysisMaps:
             for waiters in self._waiters.values():
                 waiters.pop(owner, None)
 
-    def waiting(self) -> int:
-        """Waiters registered now (a closed tab must leave none)."""
+    def waiting(self, owner: int | None = None) -> int:
+        """Waiters registered now, of ``owner`` or of all (a closed tab must leave none)."""
         with self._lock:
-            return sum(len(w) for w in self._waiters.values())
+            return sum(len(w) if owner is None else int(owner in w) for w in self._waiters.values())
 
     def stop(self) -> None:
-        """Stop every worker now (pending maps are dropped, worker processes terminated)."""
+        """Stop every worker now (pending maps and jobs are dropped, worker processes terminated)."""
         with self._lock:
             self._stopped = True
             pools = list(self._pools.values())
@@ -138,6 +180,22 @@ class AnalysisMaps:
                 proc.terminate()
             for proc in procs:
                 proc.join(timeout=5)
+
+
+def _lower_priority(nice: int) -> None:
+    """A worker process's initializer: run ``nice`` steps below the lab (POSIX; else nothing)."""
+    if nice:
+        try:
+            os.nice(nice)
+        except (AttributeError, OSError):
+            pass
+
+
+def placeholder(shape: tuple[int, int] = (120, 460)) -> np.ndarray:
+    """A light grey frame of ``shape`` (rows, columns) pixels, shown until an image is ready."""
+    img = np.full(shape + (3,), 245, np.uint8)
+    img[:2], img[-2:], img[:, :2], img[:, -2:] = 200, 200, 200, 200
+    return img
 
 
 def render(data: ValidityMap | FeasibilityMap) -> RenderedMap:
@@ -279,4 +337,4 @@ def _paint_marker(img: np.ndarray, r: int, c: int, radius: int = 7) -> None:
         img[ys[keep], xs[keep]] = color
 
 
-__all__ = ["AnalysisMaps", "RenderedMap", "render"]
+__all__ = ["AnalysisMaps", "RenderedMap", "placeholder", "render"]
