@@ -474,8 +474,16 @@ class _Group:
         if self.solve is not None:
             whole = self.steps_run == self.steps  # the runs that ran to the end, at once
             S = self.solve if whole.all() else self.solve[:, whole]
-            med[whole], p99[whole] = np.percentile(S, [50, 99], axis=0)  # one partition for both
-            miss[whole] = np.sum(S > self.Ts, axis=0)
+            if S.shape[1]:
+                # most runs hold the batch's shared time at every step: their figures once, from one column
+                same = np.all(S == S[:, :1], axis=0)
+                cols = np.flatnonzero(whole)
+                med[cols[same]], p99[cols[same]] = np.percentile(S[:, 0], [50, 99])
+                miss[cols[same]] = np.sum(S[:, 0] > self.Ts)
+                if not same.all():  # the others (their own backend at some step) one partition for all
+                    D = S[:, ~same]
+                    med[cols[~same]], p99[cols[~same]] = np.percentile(D, [50, 99], axis=0)
+                    miss[cols[~same]] = np.sum(D > self.Ts, axis=0)
             for i in np.flatnonzero(~whole):
                 s = self.solve[: self.steps_run[i], i].astype(float)
                 med[i], p99[i], miss[i] = np.median(s), np.percentile(s, 99), np.sum(s > self.Ts)
@@ -631,6 +639,9 @@ class _QP(_Law):
             Gr = -np.einsum("icd,idm->mci", H_inv, np.stack([m.Fr for m in mpcs]))  # (m, N_C, n)
             self.Gr = np.ascontiguousarray(Gr.reshape(Gr.shape[0], -1))  # (m, N_C·n): one product per step block
         self.exact = mpcs[0].exact_check
+        # one model for every run (runs differ in the true plant, reference or sensors): one H
+        self.H1 = self.H[0] if bool(np.all(self.H == self.H[0])) else None
+        self._inverses: dict[int, np.ndarray] = {}  # box_qp's reduced inverses of H1, by active set
         self.first = getattr(ctrls[0], "_first", 0)
         self._block: tuple[int, np.ndarray] | None = None
 
@@ -668,10 +679,15 @@ class _QP(_Law):
         idx = np.flatnonzero(alive & ~inside)
         if not idx.size:
             return idx
-        H, Ui = self.H[idx], U[:, idx].T
-        f = -np.einsum("mij,mj->mi", H, Ui)  # U* = −H⁻¹f
+        Ui = U[:, idx].T
+        if self.H1 is not None:
+            H: np.ndarray = self.H1
+            f = -(Ui @ H.T)  # U* = −H⁻¹f
+        else:
+            H = self.H[idx]
+            f = -np.einsum("mij,mj->mi", H, Ui)
         Us, ok = box_qp(H, f, np.broadcast_to(lb, U.shape)[:, idx].T, np.broadcast_to(ub, U.shape)[:, idx].T, Ui,
-                        self.BOX_ITERATIONS)
+                        self.BOX_ITERATIONS, self._inverses)
         U[:, idx[ok]] = Us[ok].T
         return idx[~ok]
 

@@ -124,7 +124,8 @@ def test_bad_batches_refused() -> None:
 @pytest.mark.parametrize("name", ["mpc-fast", "mpc-slow", "mpc-full"])
 def test_box_qp_is_the_daqp_minimiser(name: str) -> None:
     """box_qp on the presets' QPs with active bounds: DAQP's solution (an independent solver) where it
-    reports a row solved; most rows solved."""
+    reports a row solved, with a Hessian per row and with one shared (the inverses kept by active set);
+    most rows solved."""
     from fjmpc_lab.boxqp import box_qp
     from fjmpc_lab.controllers import make_controller
     from fjmpc_lab.solvers import make_backend
@@ -140,12 +141,15 @@ def test_box_qp_is_the_daqp_minimiser(name: str) -> None:
     half = 0.3 * np.abs(U0).max(axis=1, keepdims=True)
     lb, ub = np.repeat(mid - half, C, 1), np.repeat(mid + half, C, 1)
     active = ~np.all((lb <= U0) & (U0 <= ub), axis=1)
-    U, ok = box_qp(H, f, lb, ub, U0)
-    assert active.mean() > 0.9 and ok.mean() > 0.9
     backend = make_backend("daqp", mpc.H)
-    for i in np.flatnonzero(ok):
-        x, _ = backend.solve(f[i], lb[i], ub[i])
-        assert x is not None and np.allclose(U[i], x, rtol=1e-9, atol=1e-9 * np.abs(x).max()), i
+    cache: dict = {}
+    for Hs, kw in ((H, {}), (mpc.H, {"cache": cache}), (mpc.H, {"cache": cache})):  # per row; shared (cached)
+        U, ok = box_qp(Hs, f, lb, ub, U0, **kw)
+        assert active.mean() > 0.9 and ok.mean() > 0.9
+        for i in np.flatnonzero(ok):
+            x, _ = backend.solve(f[i], lb[i], ub[i])
+            assert x is not None and np.allclose(U[i], x, rtol=1e-9, atol=1e-9 * np.abs(x).max()), i
+    assert len(cache) > 3  # the shared path met several active sets and kept their inverses
 
 
 def test_own_backend_path(monkeypatch: pytest.MonkeyPatch) -> None:
