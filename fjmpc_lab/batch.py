@@ -196,7 +196,7 @@ def simulate_controllers(
     groups: dict[tuple[Any, ...], list[int]] = {}
     for i in range(n):
         if i not in alone:
-            groups.setdefault(_structure(controllers[i]), []).append(i)
+            groups.setdefault(structure(controllers[i]), []).append(i)
     metrics = {name: np.full(n, math.nan) for name in METRICS}
     stops: list[SafetyStop | None] = [None] * n
     trajs: list[Trajectory | None] = [None] * n
@@ -236,7 +236,7 @@ def _controllers(name: str, joints: list[JointParams], gains: list[Gains]) -> li
     return out
 
 
-def _structure(c: Controller) -> tuple[Any, ...]:
+def structure(c: Controller) -> tuple[Any, ...]:
     """What runs stepped together must share: the period, the preview, the QP's shape."""
     mpc = getattr(c, "mpc", None)
     qp = None if mpc is None else (mpc.N_C, mpc.n, mpc.exact_check, None if mpc.Fr is None else mpc.Fr.shape)
@@ -245,6 +245,53 @@ def _structure(c: Controller) -> tuple[Any, ...]:
 
 def _stack(values: list[float]) -> np.ndarray:
     return np.array(values, dtype=float)
+
+
+class PlantBatch:
+    """The true plants of many runs, stepped together: state x is (4, runs), one column a run.
+
+    Args:
+        plants: each run's true joint.
+        coulomb: each run's motor Coulomb friction [N·m].
+    """
+
+    def __init__(self, plants: Sequence[JointParams], coulomb: Sequence[float]) -> None:
+        tp = list(plants)
+        n = len(tp)
+        self.Ts = Ts = tp[0].Ts
+        self.coulomb = _stack(list(coulomb))
+        self.K = _stack([p.K for p in tp])
+        # the exact ZOH of every distinct plant in one expm of the stacked [[A, E], [0, 0]]·Ts
+        # (``plant.zoh`` per slice, the same matrices): G[i, c] maps [x; τ_m; τ_ext][c] to x_i⁺
+        distinct: dict[JointParams, int] = {}
+        where = np.array([distinct.setdefault(p, len(distinct)) for p in tp])
+        aug = np.zeros((len(distinct), 6, 6))
+        for p, u in distinct.items():
+            aug[u, :4, :4], aug[u, :4, 4:] = continuous_model(p)
+        phi = expm(aug * Ts)[:, :4, :]  # rows of [A_d | B_d]
+        self.G = np.ascontiguousarray(phi[where].transpose(1, 2, 0))  # (4, 6, n)
+        self.G1 = phi[0] if len(distinct) == 1 else None  # one plant for every run: one matrix product
+        self._xu, self._prod = np.empty((6, n)), np.empty((4, 6, n))  # [x; τ_m; τ_ext] and the products
+        self.linear = np.array([not p.mgl for p in tp]) & (self.coulomb == 0.0)
+        self.rk4 = np.flatnonzero(~self.linear)
+        if self.rk4.size:
+            s = self.rk4
+            self.rk = (self.K[s], _stack([tp[i].d_q for i in s]), _stack([tp[i].d_theta for i in s]),
+                       _stack([tp[i].mgl for i in s]), self.coulomb[s], 1.0 / _stack([tp[i].M for i in s]),
+                       1.0 / _stack([tp[i].B for i in s]), Plant(tp[s[0]]).substeps)  # fmt: skip
+
+    def step(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Every run's plant over one period: the ZOH as ``Plant._zoh`` (the same six products, summed
+        left to right), RK4 as ``Plant._rk4_friction``."""
+        xu, prod = self._xu, self._prod
+        xu[:4] = x
+        xu[4] = u
+        xu[5] = w
+        out = self.G1 @ xu if self.G1 is not None else np.multiply(self.G, xu, out=prod).sum(axis=1)
+        if self.rk4.size:
+            s = self.rk4
+            out[:, s] = _rk4(x[:, s], u[s], w[s], self.Ts, *self.rk)
+        return out
 
 
 class _Group:
@@ -267,27 +314,9 @@ class _Group:
         # the true plants (the model with each realism's plant.* values) and their motor friction
         tp = [re.true_joint(c.joint) for c, re in zip(ctrls, realisms, strict=True)]
         self.true_joints = tp
-        self.coulomb = _stack([re.coulomb for re in realisms])
-        self.K = _stack([p.K for p in tp])  # true stiffness: what the torque sensor measures
+        self.plants = PlantBatch(tp, [re.coulomb for re in realisms])
+        self.K = self.plants.K  # true stiffness: what the torque sensor measures
         self.tau_max = _stack([c.joint.tau_max for c in ctrls])
-        # the exact ZOH of every distinct plant in one expm of the stacked [[A, E], [0, 0]]·Ts
-        # (``plant.zoh`` per slice, the same matrices): G[i, c] maps [x; τ_m; τ_ext][c] to x_i⁺
-        distinct: dict[JointParams, int] = {}
-        where = np.array([distinct.setdefault(p, len(distinct)) for p in tp])
-        aug = np.zeros((len(distinct), 6, 6))
-        for p, u in distinct.items():
-            aug[u, :4, :4], aug[u, :4, 4:] = continuous_model(p)
-        phi = expm(aug * Ts)[:, :4, :]  # rows of [A_d | B_d]
-        self.G = np.ascontiguousarray(phi[where].transpose(1, 2, 0))  # (4, 6, n)
-        self.G1 = phi[0] if len(distinct) == 1 else None  # one plant for every run: one matrix product
-        self._xu, self._prod = np.empty((6, n)), np.empty((4, 6, n))  # [x; τ_m; τ_ext] and the products
-        self.linear = np.array([not p.mgl for p in tp]) & (self.coulomb == 0.0)
-        self.rk4 = np.flatnonzero(~self.linear)
-        if self.rk4.size:
-            s = self.rk4
-            self.rk = (self.K[s], _stack([tp[i].d_q for i in s]), _stack([tp[i].d_theta for i in s]),
-                       _stack([tp[i].mgl for i in s]), self.coulomb[s], 1.0 / _stack([tp[i].M for i in s]),
-                       1.0 / _stack([tp[i].B for i in s]), Plant(tp[s[0]]).substeps)  # fmt: skip
         # the external torque: the pulse's mean over each step for each run's true link inertia
         self.tau_ext: np.ndarray | None = None  # (steps, n) with a disturbance
         self.zero = np.zeros(n)
@@ -299,7 +328,7 @@ class _Group:
         self._sensors(realisms, steps)
         # the flat loop checks the envelope in a box first (Runner._advance), the measured loop every step
         self.flat = np.array([re.sensors_ideal for re in realisms])
-        self.law = _law(ctrls, self)
+        self.law = law_for(ctrls, self)
         self.has_qp = type(c0).has_qp
         self.keep_logs = keep_logs
         self.stops: list[SafetyStop | None] = [None] * n
@@ -409,7 +438,7 @@ class _Group:
                     logs[k] = np.column_stack([q, dq, th, dth, cmd, slow, fast, solve, status, tm])
                     meas[k] = np.column_stack(y)
                 # the plant (a stopped run steps on, unread)
-                x = self._step(x, tm, self.zero if self.tau_ext is None else self.tau_ext[k])
+                x = self.plants.step(x, tm, self.zero if self.tau_ext is None else self.tau_ext[k])
                 # the safety envelope: the flat loop checks a box first (Runner._advance), the measured every step
                 nq, ndq, nth = x[0], x[1], x[2]
                 defl = nth - nq
@@ -436,19 +465,6 @@ class _Group:
         self.logs, self.meas = logs, meas
         stopped = np.array([stop is not None for stop in self.stops])
         self.acc = np.where(stopped, snap, acc)
-
-    def _step(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """Every run's plant over one period: the ZOH as ``Plant._zoh`` (the same six products, summed
-        left to right), RK4 as ``Plant._rk4_friction``."""
-        xu, prod = self._xu, self._prod
-        xu[:4] = x
-        xu[4] = u
-        xu[5] = w
-        out = self.G1 @ xu if self.G1 is not None else np.multiply(self.G, xu, out=prod).sum(axis=1)
-        if self.rk4.size:
-            s = self.rk4
-            out[:, s] = _rk4(x[:, s], u[s], w[s], self.Ts, *self.rk)
-        return out
 
     def metrics(self) -> dict[str, np.ndarray]:
         """The accumulated figures as ``trajectory.compute_metrics`` gives them."""
@@ -519,7 +535,9 @@ def _rk4(x: np.ndarray, u: np.ndarray, w: np.ndarray, Ts: float, K: np.ndarray, 
     return np.stack(rk4_joint(acc, x, Ts / substeps, substeps))
 
 
-def _law(ctrls: list[Controller], group: _Group) -> _Law:
+def law_for(ctrls: list[Controller], group: Any) -> _Law:
+    """The vectorised law of ``ctrls`` (one class, one ``structure``); ``group`` is the ``_Group``,
+    or any object with ``one_ref = False`` when each run brings its own reference rows."""
     from fjmpc_lab.controllers import MotorPD, MPCFast, MPCFull, MPCSlow, SingularPerturbation
 
     kinds: dict[type, type[_Law]] = {MotorPD: _MotorPD, SingularPerturbation: _SP, MPCFast: _MPCFast,
@@ -572,8 +590,10 @@ class _Each(_Law):
 
 
 def _rows(r: np.ndarray, j: int) -> tuple[Any, Any, Any]:
-    row = r[j] if r.ndim == 2 else r[:, j]
-    return row[0], row[1], row[2]
+    """Row j of the reference window: (q_d, q̇_d, q̈_d), each a number (one reference) or one per run."""
+    if r.ndim == 2:  # (P + 1, 3): the batch's one reference
+        return r[j, 0], r[j, 1], r[j, 2]
+    return r[:, j, 0], r[:, j, 1], r[:, j, 2]  # (runs, P + 1, 3)
 
 
 class _MotorPD(_Law):
@@ -794,4 +814,4 @@ class _MPCFull(_QP):
         return self.finish(own, alive, time.perf_counter() - t0, y, r, out)
 
 
-__all__ = ["METRICS", "BatchResult", "simulate_batch", "simulate_controllers"]
+__all__ = ["METRICS", "BatchResult", "PlantBatch", "law_for", "simulate_batch", "simulate_controllers", "structure"]

@@ -101,6 +101,16 @@ def test_gravity_references_and_impact_per_run() -> None:
             assert np.max(np.abs(tr.columns["tau_ext"])) > 1.0
 
 
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_one_reference_per_run_in_one_batch(name: str) -> None:
+    """Three references in one batch (each run reads its own rows): each row as simulate."""
+    refs = [Septic(0.3), Chirp(0.1, T=1.0), Step(0.2)]
+    batch = simulate_batch(name, refs, duration=0.4, keep_logs=True)
+    assert batch.trajectories is not None
+    for i, ref in enumerate(refs):
+        _same(batch.trajectories[i], simulate(name, ref, duration=0.4), f"{name} run {i}")
+
+
 def test_metrics_without_logs_equal_with_logs() -> None:
     ref = Chirp(0.15, T=1.0)
     a = simulate_batch("mpc-slow", ref, realisms=[Realism(), MEASURED], duration=1.0)
