@@ -311,7 +311,9 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
         ``machine_us_per_step`` (one bare MPC-fast step here, to compare machines),
         ``loop_busy`` (fraction of wall time the scheduler thread worked), ``overruns``
         (ticks that took longer than their period), ``cpu_s`` (server process CPU time in
-        the window), ``safety_stops`` and ``deadline_misses`` (QP solves > Ts).
+        the window), ``loop_cpu_sim_s`` and ``loop_cpu_ui_s`` (the loop thread's CPU time
+        stepping and sending frames), ``batched`` (the fraction of session steps taken in
+        batches), ``safety_stops`` and ``deadline_misses`` (QP solves > Ts).
     """
     from fjmpc_lab.app.server import LabServer
 
@@ -351,7 +353,7 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
             return (time.perf_counter(), [lb.session.t for lb in labs], [lb.plots.pushes for lb in labs],
                     [lb.scene_pushes for lb in labs], sched.busy_s, sched.overruns,
                     resource.getrusage(resource.RUSAGE_SELF), dict(sched.cpu_s),
-                    [lb.session.dropped_s for lb in labs])  # fmt: skip
+                    [lb.session.dropped_s for lb in labs], sched.batched_steps)  # fmt: skip
 
         a = snap()
         time.sleep(seconds)
@@ -376,6 +378,7 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
             "cpu_s": round(cpu, 2),
             "loop_cpu_sim_s": round(b[7]["sim"] - a[7]["sim"], 2),
             "loop_cpu_ui_s": round(b[7]["ui"] - a[7]["ui"], 2),
+            "batched": round((b[9] - a[9]) / max(sum(b[1]) - sum(a[1]), 1e-9) * labs[0].session.joint.Ts, 3),
             "safety_stops": sum(lb.session.stop_event is not None for lb in labs),
             "deadline_misses": sum(lb.session.deadline_misses for lb in labs),
             "dropped_s_max": round(max(dropped), 3),

@@ -248,3 +248,83 @@ def test_the_repeating_chirp_turns_back_without_a_jump() -> None:
     near_turn = e[(log.t > 19.9) & (log.t < 21.0)].max()
     # no spike at the turn: the error stays that of the sweep's top frequency (a restart made it 2.8×)
     assert near_turn <= 1.25 * e[(log.t > 19.0) & (log.t < 19.9)].max()
+
+
+def test_the_scheduler_steps_sessions_of_one_structure_as_a_batch_with_their_own_logs() -> None:
+    """Three MPC-fast sessions (another K, another reference) stepped by a batching scheduler keep
+    the histories a scheduler stepping each alone gives them, to 1e-9 (the QP's wall time aside);
+    a session on the measured loop and one in compare mode step alone beside them."""
+    from types import SimpleNamespace
+
+    from fjmpc_lab.app.session import COL
+
+    def sessions() -> list[LabSession]:
+        out = [LabSession() for _ in range(5)]
+        out[1].set_value("K", 300.0)
+        out[2].set_value("reference", "chirp")
+        out[3].set_value("realism", "hardware")
+        out[4].set_compare(("sp",))
+        return out
+
+    batched, alone = sessions(), sessions()
+    schedulers = (Scheduler(batch=True), Scheduler(batch=False))
+    t0 = time.perf_counter()
+    for group, sched in zip((batched, alone), schedulers, strict=True):
+        for i, s in enumerate(group):
+            s.reset()
+            s._wall0, s._k0 = t0, 0  # one pacing origin for both schedulers
+            sched.add(i, SimpleNamespace(session=s, failed=None, tick=lambda now: None))
+    for k in range(1, 61):  # one simulated second of ticks
+        for sched in schedulers:
+            sched.run_once(t0 + k / 60.0)
+    assert schedulers[0].batched_steps == 3 * 1000 and schedulers[1].batched_steps == 0
+    keep = [i for i, c in enumerate(CSV_COLUMNS) if c != "qp_solve_s"]
+    for i, (a, b) in enumerate(zip(batched, alone, strict=True)):
+        ha, hb = a.history.last(), b.history.last()
+        assert len(ha) == len(hb) == 1000 and a.t == b.t, i
+        assert np.allclose(ha[:, keep], hb[:, keep], rtol=1e-9, atol=1e-9), i
+        assert np.all(ha[:, COL["t"]] == hb[:, COL["t"]]) and a.stop_event is None
+
+
+def _wakeup_race() -> RuntimeError:
+    """viser's race, made here: an asyncio.Event's waiters change while ``set`` walks them."""
+    import asyncio
+
+    event = asyncio.Event()
+
+    class Waiter:
+        def done(self) -> bool:
+            event._waiters.append(Waiter())  # what the event loop's thread does meanwhile
+            return True
+
+    event._waiters.append(Waiter())
+    try:
+        event.set()
+    except RuntimeError as exc:
+        return exc
+    raise AssertionError("no race")
+
+
+def test_viser_wakeup_race_in_a_frame_is_no_session_error() -> None:
+    """The race cuts one frame short and the session runs on; any other error in a frame pauses it."""
+    from types import SimpleNamespace
+
+    from fjmpc_lab.app.viser_adapter import is_wakeup_race
+
+    race = _wakeup_race()
+    assert is_wakeup_race(race) and not is_wakeup_race(RuntimeError("deque mutated during iteration"))
+
+    def raising(exc: BaseException):  # noqa: ANN202
+        def tick(now: float) -> None:
+            raise exc
+
+        return tick
+
+    sched = Scheduler()
+    racy = SimpleNamespace(session=LabSession(), failed=None, tick=raising(_wakeup_race()))
+    broken = SimpleNamespace(session=LabSession(), failed=None, tick=raising(ValueError("a bug")), client=None)
+    sched.add(1, racy)
+    sched.add(2, broken)
+    sched.run_once()
+    assert racy.failed is None and sched.frames_cut == 1 and not racy.session.paused
+    assert broken.failed == "ValueError: a bug" and broken.session.paused

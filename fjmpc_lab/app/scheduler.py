@@ -5,21 +5,30 @@ time, and 30 loop threads waking every few ms would mostly fight over it (each w
 GIL hand-off). One thread walks the sessions every ``TICK_S``: each advances the steps
 its pacing says are due (a chunk of ≈17 steps at 1×), then its lab sends whatever UI
 update is due. A session that raises is paused and its client told; the others go on.
+
+Sessions that share a controller structure (``LabSession.batch_key``: the flat loop, not
+flat out, no compare mode) take their due steps as one batch (``RunnerBatch``: each step
+for all of them at once, every session's log as its own loop gives it), which costs a
+fraction of stepping them one by one; the others step alone.
 """
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from typing import Protocol
 
 from fjmpc_lab.app.session import LabSession
+from fjmpc_lab.app.viser_adapter import is_wakeup_race
+from fjmpc_lab.runner_batch import RunnerBatch
 
 TICK_S = 1.0 / 60.0  # period of the scheduler loop [s]; a parameter change waits at most this long
 FLAT_OUT_SHARE = 0.5  # fraction of each tick's spare time given to "as fast as possible" sessions
+BATCH_MIN = 2  # sessions of one structure stepped as a batch from this many on
 
 log = logging.getLogger("fjmpc_lab.app")
 
@@ -42,9 +51,14 @@ class Scheduler:
         busy_s: Wall time spent working (not sleeping) [s].
     """
 
-    def __init__(self, *, every: tuple[float, Callable[[], None]] | None = None) -> None:
-        """``every = (period_s, fn)``: call ``fn`` (which must only hand work off) about every period."""
+    def __init__(self, *, every: tuple[float, Callable[[], None]] | None = None, batch: bool = True) -> None:
+        """``every = (period_s, fn)``: call ``fn`` (which must only hand work off) about every period;
+        ``batch``: step sessions of one structure together (False: each alone, e.g. to compare)."""
         self._every = every
+        self.batch = batch
+        self._runner_batch = RunnerBatch()
+        self.batched_steps = 0  # session-steps taken in batches so far
+        self.frames_cut = 0  # UI frames cut short by viser's wake-up race (``is_wakeup_race``)
         self._labs: dict[int, Tickable] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -102,7 +116,7 @@ class Scheduler:
         collect = gc.isenabled()
         gc.disable()
         try:
-            for lab in labs:
+            for lab in self._step_batches(labs, now) if self.batch else labs:
                 if lab.failed:
                     continue
                 try:
@@ -121,6 +135,9 @@ class Scheduler:
             try:
                 lab.tick(now)
             except Exception as exc:
+                if is_wakeup_race(exc):  # viser's, not the session's: this frame is cut short
+                    self.frames_cut += 1
+                    continue
                 self._fail(lab, exc)
         c2 = time.thread_time()
         self.cpu_s["sim"] += c1 - c0
@@ -137,6 +154,34 @@ class Scheduler:
                         break
                 if not flat_out:
                     break
+
+    def _step_batches(self, labs: list[Tickable], now: float) -> list[Tickable]:
+        """Step the due steps of the sessions that share a batch key together; returns the others."""
+        groups: dict[Hashable, list[Tickable]] = {}
+        alone: list[Tickable] = []
+        for lab in labs:
+            key = None if lab.failed else lab.session.batch_key()  # (a hint: checked again under the locks)
+            (alone if key is None else groups.setdefault(key, [])).append(lab)
+        for key, group in groups.items():
+            if len(group) < BATCH_MIN:
+                alone.extend(group)
+                continue
+            with contextlib.ExitStack() as held:
+                for lab in group:  # one lock at a time elsewhere: no order to deadlock on
+                    held.enter_context(lab.session.lock)
+                members = [lab for lab in group if lab.session.batch_key() == key]
+                alone.extend(lab for lab in group if lab not in members)
+                steps = [lab.session.due_steps(now) for lab in members]
+                try:
+                    blocks = self._runner_batch.advance([lab.session.runner for lab in members], steps)
+                except Exception:  # nothing was changed: each steps alone this tick
+                    log.exception("batch step failed; stepping its sessions alone")
+                    alone.extend(members)
+                    continue
+                for lab, block in zip(members, blocks, strict=True):
+                    lab.session.take(block)
+                    self.batched_steps += len(block.t)
+        return alone
 
     def _run(self) -> None:
         next_t = time.perf_counter()

@@ -17,6 +17,7 @@ import dataclasses
 import json
 import threading
 import time
+from collections.abc import Hashable
 from typing import Any, cast
 
 import numpy as np
@@ -33,6 +34,7 @@ from fjmpc_lab.params import GAIN_FIELDS, JOINT_FIELDS, PRESETS, Gains, JointPar
 from fjmpc_lab.realism import NAMES as REALISM_NAMES
 from fjmpc_lab.realism import REALISM, Realism
 from fjmpc_lab.references import Reference
+from fjmpc_lab.runner_batch import batchable
 from fjmpc_lab.safety import SafetyEnvelope, SafetyStop
 from fjmpc_lab.schema import CSV_COLUMNS, CSV_INDEX, csv_rows
 from fjmpc_lab.simulate import Block, Runner
@@ -421,21 +423,7 @@ class LabSession:
         of steps taken. With ``max_speed`` it takes up to ``budget_steps``.
         """
         with self.lock:
-            if not self.running:
-                return 0
-            now = time.perf_counter() if now is None else now
-            Ts = self.runner.plant.params.Ts
-            if self.max_speed:
-                n = budget_steps
-            else:
-                due = int((now - self._wall0) * self.speed / Ts) - (self.clock() - self._k0)
-                lag_steps = MAX_LAG * self.speed / Ts
-                if due > lag_steps:  # fell behind (machine overloaded): drop the backlog
-                    self.dropped_s += (due - lag_steps) * Ts / self.speed
-                    self._wall0 = now - lag_steps * Ts / self.speed
-                    self._k0 = self.clock()
-                    due = int(lag_steps)
-                n = min(due, budget_steps)
+            n = self.due_steps(now, budget_steps)
             if n <= 0:
                 return 0
             start, done = time.perf_counter(), 0
@@ -444,6 +432,36 @@ class LabSession:
                 if not self.running or time.perf_counter() - start > budget_s:
                     break
             return done
+
+    def due_steps(self, now: float | None = None, budget_steps: int = MAX_CHUNK) -> int:
+        """The steps real-time pacing at ``speed`` asks for now, at most ``budget_steps`` (0 when
+        not running); a backlog beyond ``MAX_LAG`` is dropped here. The caller holds ``lock``."""
+        if not self.running:
+            return 0
+        if self.max_speed:
+            return budget_steps
+        now = time.perf_counter() if now is None else now
+        Ts = self.runner.plant.params.Ts
+        due = int((now - self._wall0) * self.speed / Ts) - (self.clock() - self._k0)
+        lag_steps = MAX_LAG * self.speed / Ts
+        if due > lag_steps:  # fell behind (machine overloaded): drop the backlog
+            self.dropped_s += (due - lag_steps) * Ts / self.speed
+            self._wall0 = now - lag_steps * Ts / self.speed
+            self._k0 = self.clock()
+            due = int(lag_steps)
+        return min(due, budget_steps)
+
+    def batch_key(self) -> Hashable | None:
+        """The key of the sessions whose steps the scheduler may take as one batch with this one's
+        (``runner_batch.batchable``), or None: flat out, compare mode, or the measured loop
+        step alone. The caller holds ``lock``."""
+        if self.max_speed or self.compare is not None or not self.running:
+            return None
+        return batchable(self.runner)
+
+    def take(self, block: Block) -> None:
+        """Keep the log of steps the scheduler took for this session's runner in a batch (``lock`` held)."""
+        self._record(block)
 
     def step(self, n: int) -> int:
         """Advance every run n steps on the one clock and keep their logs (the caller holds

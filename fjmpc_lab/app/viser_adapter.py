@@ -84,6 +84,24 @@ def push(handle: Any, **props: Any) -> None:
 # ---- share tunnel -----------------------------------------------------------------------
 
 
+def is_wakeup_race(exc: BaseException) -> bool:
+    """True for viser's cross-thread wake-up race, harmless to the frame's data.
+
+    viser's message buffer sets its ``asyncio.Event`` from the pushing thread as well as
+    through the event loop; when the loop is iterating the event's waiters at that moment,
+    the set raises ``RuntimeError: deque mutated during iteration`` (seen once in a few
+    minutes with 100 sessions). The message is already in the buffer by then, and the
+    loop is woken by the next push or the end of the ``atomic`` block, so a frame that
+    raised it is only cut short: it is no session error.
+    """
+    if not isinstance(exc, RuntimeError) or str(exc) != "deque mutated during iteration":
+        return False
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    return tb is not None and tb.tb_frame.f_code.co_name == "set" and "asyncio" in tb.tb_frame.f_code.co_filename
+
+
 class ShareRefused(RuntimeError):
     """Raised by the disabled ``request_share_url``: this lab never opens a public tunnel."""
 
