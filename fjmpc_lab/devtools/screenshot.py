@@ -2,9 +2,10 @@
 
 ``python -m fjmpc_lab.devtools.screenshot assets/lab.png`` starts a server on a free port,
 opens the page, lets the septic reference run for a few seconds, releases the pendulum
-and captures the page as it strikes the link. ``... screenshot --lecturer
-assets/lab-lecturer.png`` captures a lecturer's Lessons tab after pushing a step to three
-raw-client students (two following, who answer). Needs playwright and Debian's chromium.
+and captures the page as it strikes the link. ``... screenshot --lesson assets/lab-lesson.png``
+captures a lesson step after Set up, a prediction, Run and Check; ``... screenshot --lecturer
+assets/lab-lecturer.png`` a lecturer's Lessons tab after pushing a step to three raw-client
+students (two following, who answer). Needs playwright and Debian's chromium.
 """
 
 from __future__ import annotations
@@ -43,6 +44,42 @@ def take_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", 
             lab_session.set_value("exaggeration", 25.0)
             lab_session.release_pendulum()
             time.sleep(0.25)
+            page.screenshot(path=str(path))
+            browser.close()
+    finally:
+        lab.stop()
+    return path
+
+
+def take_lesson_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", width: int = 1280,
+                           height: int = 900) -> Path:  # fmt: skip
+    """Save a lesson step (torque limits, step 1) after its check to ``path``."""
+    from playwright.sync_api import sync_playwright
+
+    from fjmpc_lab.app.server import serve
+
+    path = Path(path)
+    lab = serve(port=0, block=False)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": width, "height": height})
+            page.goto(lab.url)
+            page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=60_000)
+            page.evaluate("document.getElementById('webgl-software-rendering')?.remove()")
+            page.get_by_role("tab", name="Lessons").click()
+            tab = next(iter(lab.labs.values())).lessons
+            title = next(t for t in tab._titles() if "Torque limits" in t)
+            page.locator("label", has_text="Lesson").first.click()
+            page.get_by_role("option", name=title, exact=True).click()
+            page.get_by_text("Predict:", exact=False).first.wait_for(timeout=30_000)
+            page.get_by_role("button", name="Set up", exact=True).click()
+            page.get_by_text("Set up: predict", exact=False).first.wait_for(timeout=30_000)
+            page.get_by_role("button", name="Run", exact=True).click()
+            page.get_by_text("now Check", exact=False).first.wait_for(timeout=120_000)
+            page.get_by_role("button", name="Check my prediction", exact=True).click()
+            page.get_by_text("It did not", exact=False).first.wait_for(timeout=30_000)
+            time.sleep(1.0)
             page.screenshot(path=str(path))
             browser.close()
     finally:
@@ -117,5 +154,7 @@ def take_lecturer_screenshot(path: str | Path, *, executable: str = "/usr/bin/ch
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--lecturer"]:
         print(take_lecturer_screenshot(sys.argv[2] if len(sys.argv) > 2 else "assets/lab-lecturer.png"))
+    elif sys.argv[1:2] == ["--lesson"]:
+        print(take_lesson_screenshot(sys.argv[2] if len(sys.argv) > 2 else "assets/lab-lesson.png"))
     else:
         print(take_screenshot(sys.argv[1] if len(sys.argv) > 1 else "assets/lab.png"))
