@@ -10,8 +10,10 @@ students (two following, who answer). Needs playwright and Debian's chromium.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,15 +23,14 @@ CHROMIUM_ARGS = [
 ]  # fmt: skip
 
 
-def take_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", width: int = 1600,
-                    height: int = 1250, settle_s: float = 6.0) -> Path:  # fmt: skip
-    """Save a screenshot of a fresh lab page to ``path`` (PNG) and return the path."""
+@contextlib.contextmanager
+def _lab_page(executable: str, width: int, height: int) -> Iterator[tuple[Any, Any]]:
+    """A lab server on a free port and one page of it in headless Chromium, its controls shown:
+    (the server, the page); both closed afterwards."""
     from playwright.sync_api import sync_playwright
 
     from fjmpc_lab.app.server import serve
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     lab = serve(port=0, block=False)
     try:
         with sync_playwright() as p:
@@ -37,62 +38,54 @@ def take_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", 
             page = browser.new_page(viewport={"width": width, "height": height})
             page.goto(lab.url)
             page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=60_000)
-            time.sleep(settle_s)
             # headless Chromium renders WebGL in software, and viser says so in a notice
             page.evaluate("document.getElementById('webgl-software-rendering')?.remove()")
-            lab_session = next(iter(lab.labs.values())).session
-            lab_session.set_value("exaggeration", 25.0)
-            lab_session.release_pendulum()
-            time.sleep(0.25)
-            page.screenshot(path=str(path))
+            yield lab, page
             browser.close()
     finally:
         lab.stop()
+
+
+def take_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", width: int = 1600,
+                    height: int = 1250, settle_s: float = 6.0) -> Path:  # fmt: skip
+    """Save a screenshot of a fresh lab page to ``path`` (PNG) and return the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with _lab_page(executable, width, height) as (lab, page):
+        time.sleep(settle_s)
+        lab_session = next(iter(lab.labs.values())).session
+        lab_session.set_value("exaggeration", 25.0)
+        lab_session.release_pendulum()
+        time.sleep(0.25)
+        page.screenshot(path=str(path))
     return path
 
 
 def take_lesson_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", width: int = 1280,
                            height: int = 900) -> Path:  # fmt: skip
     """Save a lesson step (torque limits, step 1) after its check to ``path``."""
-    from playwright.sync_api import sync_playwright
-
-    from fjmpc_lab.app.server import serve
-
     path = Path(path)
-    lab = serve(port=0, block=False)
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport={"width": width, "height": height})
-            page.goto(lab.url)
-            page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=60_000)
-            page.evaluate("document.getElementById('webgl-software-rendering')?.remove()")
-            page.get_by_role("tab", name="Lessons").click()
-            tab = next(iter(lab.labs.values())).lessons
-            title = next(t for t in tab._titles() if "Torque limits" in t)
-            page.locator("label", has_text="Lesson").first.click()
-            page.get_by_role("option", name=title, exact=True).click()
-            page.get_by_text("Predict:", exact=False).first.wait_for(timeout=30_000)
-            page.get_by_role("button", name="Set up", exact=True).click()
-            page.get_by_text("Set up: predict", exact=False).first.wait_for(timeout=30_000)
-            page.get_by_role("button", name="Run", exact=True).click()
-            page.get_by_text("now Check", exact=False).first.wait_for(timeout=120_000)
-            page.get_by_role("button", name="Check my prediction", exact=True).click()
-            page.get_by_text("It did not", exact=False).first.wait_for(timeout=30_000)
-            time.sleep(1.0)
-            page.screenshot(path=str(path))
-            browser.close()
-    finally:
-        lab.stop()
+    with _lab_page(executable, width, height) as (lab, page):
+        page.get_by_role("tab", name="Lessons").click()
+        tab = next(iter(lab.labs.values())).lessons
+        title = next(t for t in tab._titles() if "Torque limits" in t)
+        page.locator("label", has_text="Lesson").first.click()
+        page.get_by_role("option", name=title, exact=True).click()
+        page.get_by_text("Predict:", exact=False).first.wait_for(timeout=30_000)
+        page.get_by_role("button", name="Set up", exact=True).click()
+        page.get_by_text("Set up: predict", exact=False).first.wait_for(timeout=30_000)
+        page.get_by_role("button", name="Run", exact=True).click()
+        page.get_by_text("now Check", exact=False).first.wait_for(timeout=120_000)
+        page.get_by_role("button", name="Check my prediction", exact=True).click()
+        page.get_by_text("It did not", exact=False).first.wait_for(timeout=30_000)
+        time.sleep(1.0)
+        page.screenshot(path=str(path))
     return path
 
 
 def take_lecturer_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", width: int = 1280,
                              height: int = 900) -> Path:  # fmt: skip
     """Save the lecturer's panel after a pushed step and two students' answers to ``path``."""
-    from playwright.sync_api import sync_playwright
-
-    from fjmpc_lab.app.server import serve
     from fjmpc_lab.devtools.rawclient import RawClient
 
     def until(cond: Any, timeout: float = 60.0) -> None:
@@ -103,14 +96,9 @@ def take_lecturer_screenshot(path: str | Path, *, executable: str = "/usr/bin/ch
             time.sleep(0.05)
 
     path = Path(path)
-    lab = serve(port=0, block=False)
     students: list[RawClient] = []
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport={"width": width, "height": height})
-            page.goto(lab.url)
-            page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=60_000)
+    with _lab_page(executable, width, height) as (lab, page):
+        try:
             (lecturer,) = lab.labs.values()
             for _ in range(3):
                 students.append(RawClient(lab.port))
@@ -119,7 +107,6 @@ def take_lecturer_screenshot(path: str | Path, *, executable: str = "/usr/bin/ch
             for rc, s in zip(students[:2], pupils[:2], strict=True):
                 rc.send_gui_value(s.lessons.follow._impl.uuid, True)
             until(lambda: sum(s.lessons.following for s in pupils) == 2)
-            page.evaluate("document.getElementById('webgl-software-rendering')?.remove()")
             page.get_by_role("tab", name="Lessons").click()
             tab = lecturer.lessons
             title = next(t for t in tab._titles() if "Torque limits" in t)
@@ -143,11 +130,9 @@ def take_lecturer_screenshot(path: str | Path, *, executable: str = "/usr/bin/ch
             page.get_by_text("2 answered", exact=False).first.scroll_into_view_if_needed()
             time.sleep(1.0)
             page.screenshot(path=str(path))
-            browser.close()
-    finally:
-        for rc in students:
-            rc.close()
-        lab.stop()
+        finally:
+            for rc in students:
+                rc.close()
     return path
 
 
