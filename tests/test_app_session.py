@@ -98,10 +98,15 @@ def test_ring_buffer_memory_is_bounded() -> None:
     assert np.array_equal(r.last()[:, 0], np.arange(0.0, 300.0, 3.0))
 
 
-def test_ring_window_matches_last() -> None:
-    """The decimated plot window equals every stride-th row of ``last``, also across the wrap."""
-    r = RingBuffer(50, 2)
+@pytest.mark.parametrize("side", [None, 1])
+def test_ring_window_matches_last(side: int | None) -> None:
+    """The decimated plot window equals every stride-th row of ``last``, also across the wrap,
+    with the column read from the rows or from its contiguous side copy."""
+    r = RingBuffer(50, 2, side=side)
     r.extend(np.column_stack([np.arange(73.0), -np.arange(73.0)]))
+    for k, n in enumerate((9, 69, 13, 7, 31)):  # appends that wrap, one longer than the ring; ends across the wrap
+        r.extend(np.column_stack([np.arange(float(n)), -np.arange(float(n))]) + 100.0 * (k + 1))
+    assert r._head < 40  # the window below crosses the wrap
     rows, col = r.window(40, 4, 1)
     ref = r.last(40)
     assert np.array_equal(rows, ref[3::4]) and np.array_equal(col, ref[:, 1])
@@ -110,7 +115,7 @@ def test_ring_window_matches_last() -> None:
         ref = r.last(20 + skip)[:20]
         assert np.array_equal(rows, ref[3::4]) and np.array_equal(col, ref[:, 1]), skip
     rows, col = r.window(40, 4, 1, skip=45)  # no further back than the history holds
-    assert len(col) == 5 and col[-1] == -(72.0 - 45)
+    assert len(col) == 5 and col[-1] == r.last(46)[0, 1]
 
 
 def test_session_history_is_bounded() -> None:

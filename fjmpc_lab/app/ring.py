@@ -11,13 +11,18 @@ class RingBuffer:
     Args:
         capacity: Rows kept [steps]; at 1 kHz, 30 000 rows are the last 30 s.
         ncols: Columns per row.
+        side: a column also kept contiguous, for ``window`` to read whole: read from the
+            rows it strides over the whole ring's memory (a cache line per value), and the
+            lab reads the QP-time column whole 24 times a second per session.
     """
 
-    def __init__(self, capacity: int, ncols: int) -> None:
+    def __init__(self, capacity: int, ncols: int, side: int | None = None) -> None:
         if capacity < 1:
             raise ValueError("capacity must be at least 1")
         self.capacity = int(capacity)
         self._data = np.zeros((self.capacity, ncols))
+        self._side_col = side
+        self._side = np.zeros(self.capacity) if side is not None else None
         self._head = 0  # next row to write
         self._size = 0
 
@@ -27,7 +32,7 @@ class RingBuffer:
     @property
     def nbytes(self) -> int:
         """Memory held by the rows [B]; constant whatever was appended."""
-        return self._data.nbytes
+        return self._data.nbytes + (0 if self._side is None else self._side.nbytes)
 
     def clear(self) -> None:
         """Forget every row (the memory is kept)."""
@@ -42,16 +47,23 @@ class RingBuffer:
         cap = self.capacity
         if n >= cap:
             self._data[:] = rows[-cap:]
+            if self._side is not None:
+                self._side[:] = rows[-cap:, self._side_col]
             self._head = 0
             self._size = cap
             return
         end = self._head + n
         if end <= cap:
             self._data[self._head : end] = rows
+            if self._side is not None:
+                self._side[self._head : end] = rows[:, self._side_col]
         else:
             first = cap - self._head
             self._data[self._head :] = rows[:first]
             self._data[: n - first] = rows[first:]
+            if self._side is not None:
+                self._side[self._head :] = rows[:first, self._side_col]
+                self._side[: n - first] = rows[first:, self._side_col]
         self._head = end % cap
         self._size = min(cap, self._size + n)
 
@@ -76,11 +88,12 @@ class RingBuffer:
         n = max(0, min(int(n), self._size - skip))
         end = (self._head - skip) % self.capacity
         start = (end - n) % self.capacity
+        column = self._side if col == self._side_col and self._side is not None else self._data[:, col]
         if start + n <= self.capacity:  # contiguous: slices, no index arrays
             block = self._data[start : start + n]
-            return block[stride - 1 :: stride].copy(), block[:, col].copy()
+            return block[stride - 1 :: stride].copy(), column[start : start + n].copy()
         idx = (end - n + np.arange(n)) % self.capacity
-        return self._data[idx[stride - 1 :: stride]], self._data[idx, col]
+        return self._data[idx[stride - 1 :: stride]], column[idx]
 
     def indices(self, n: int) -> np.ndarray:
         """Row indices of the newest ``n`` rows, oldest first (for ``take``)."""

@@ -86,7 +86,7 @@ class LabSession:
         self.realism_preset = "ideal"
         self.hardware: dict[str, Any] = {}  # realism entries set (registry names of HARDWARE)
         self.model_error = dict.fromkeys(ERRORS, 0.0)  # [%] of the model's K, B, M
-        self.history = RingBuffer(round(history_s / self.joint.Ts), len(CSV_COLUMNS))
+        self.history = RingBuffer(round(history_s / self.joint.Ts), len(CSV_COLUMNS), side=COL["qp_solve_s"])
         self.deadline_misses = 0
         self.steps_total = 0
         self.dropped_s = 0.0  # wall time the loop could not catch up on (overload) [s]
