@@ -27,7 +27,7 @@ from fjmpc_lab.safety import SafetyStop
 from fjmpc_lab.schema import LOG_COLUMNS, Block
 from fjmpc_lab.simulate import Runner
 
-CACHED = 16  #: laws and plants kept, by the identity of their runners' controllers and plants
+CACHED = 16  #: laws and plants kept, by the identity of their runners' controllers and plants (no hashing per tick)
 
 
 def batchable(runner: Runner) -> Hashable | None:
@@ -43,7 +43,7 @@ class RunnerBatch:
 
     def __init__(self) -> None:
         self._laws: dict[tuple[int, ...], tuple[list[Any], Any]] = {}
-        self._plants: dict[tuple[Any, ...], PlantBatch] = {}
+        self._plants: dict[tuple[int, ...], tuple[list[Any], PlantBatch]] = {}
 
     def _law(self, runners: Sequence[Runner]) -> Any:
         ctrls = [r.controller for r in runners]
@@ -56,13 +56,14 @@ class RunnerBatch:
         return hit[1]
 
     def _plant(self, runners: Sequence[Runner]) -> PlantBatch:
-        key = tuple((r.plant.params, r.realism.coulomb) for r in runners)
-        plant = self._plants.get(key)
-        if plant is None:
+        plants = [r.plant for r in runners]  # a runner's plant is replaced whenever its joint or realism changes
+        key = tuple(map(id, plants))
+        hit = self._plants.get(key)
+        if hit is None:  # (the plants are kept with the batch: their ids stay theirs)
             if len(self._plants) >= CACHED:
                 self._plants.pop(next(iter(self._plants)))
-            plant = self._plants[key] = PlantBatch([p for p, _ in key], [c for _, c in key])
-        return plant
+            hit = self._plants[key] = (plants, PlantBatch([p.params for p in plants], [p.coulomb for p in plants]))
+        return hit[1]
 
     def advance(self, runners: Sequence[Runner], steps: Sequence[int]) -> list[Block]:
         """Advance ``runners[i]`` by ``steps[i]`` steps (fewer if its safety stop trips); their logs.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Any
 
 
 def wait(cond: Callable[[], object], timeout: float = 20.0, step: float = 0.02) -> float:
@@ -14,3 +15,8 @@ def wait(cond: Callable[[], object], timeout: float = 20.0, step: float = 0.02) 
             return time.monotonic() - t0
         time.sleep(step)
     raise AssertionError("condition not met in time")
+
+
+def pick(rc: Any, handle: Any, value: Any) -> None:
+    """Send ``value`` for the GUI element ``handle`` from the raw client ``rc``, as a browser would."""
+    rc.send_gui_value(handle._impl.uuid, value)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from _util import wait
+from _util import pick, wait
 
 from fjmpc_lab.app.classroom import FIRST_WAIT_S, Classroom, check_code, new_code, normalized
 from fjmpc_lab.devtools.rawclient import RawClient
@@ -107,10 +107,6 @@ def test_pushes_reach_following_students_only_and_counts_are_counts() -> None:
     assert room.tabs() == 0 and not room.lecturers
 
 
-def _pick(rc: RawClient, handle, value) -> None:  # noqa: ANN001
-    rc.send_gui_value(handle._impl.uuid, value)
-
-
 @pytest.fixture
 def klass():
     """A server with a known code, a lecturer tab and three student tabs (raw clients keeping frames)."""
@@ -138,49 +134,49 @@ def test_a_lecturer_pushes_a_step_and_a_setup_to_the_followers_only(klass) -> No
     lecturer's counts. No frame the server sent to any tab holds the code."""
     server, (rl, r1, r2, r3), (lec, s1, s2, s3) = klass
     panel = lec.lessons.lecturer
-    _pick(r1, s1.lessons.follow, True)
-    _pick(r3, s3.lessons.lecturer.push_setup, True)  # a student forges the hidden lecturer button
+    pick(r1, s1.lessons.follow, True)
+    pick(r3, s3.lessons.lecturer.push_setup, True)  # a student forges the hidden lecturer button
     wait(lambda: "entered the lecturer code" in s3.lessons.lecturer.status.content)
     assert s3.panel.refused and "lecturer" in s3.panel.refused[-1]
-    _pick(rl, panel.code, "front-row-41")  # wrong first
-    _pick(rl, panel.enter, True)
+    pick(rl, panel.code, "front-row-41")  # wrong first
+    pick(rl, panel.enter, True)
     wait(lambda: "wrong" in panel.status.content)
     assert not server.classroom.is_lecturer(rl and lec.client.client_id)
-    _pick(rl, panel.code, "front-row-42")
-    _pick(rl, panel.enter, True)  # at once: refused by the wait, though right
+    pick(rl, panel.code, "front-row-42")
+    pick(rl, panel.enter, True)  # at once: refused by the wait, though right
     wait(lambda: "after the wait" in panel.status.content)
     server.classroom._attempts[lec.client.client_id].next_ok = 0.0  # (the wait is the unit test's)
-    _pick(rl, panel.code, "front-row-42")
+    pick(rl, panel.code, "front-row-42")
     wait(lambda: panel.code.value == "front-row-42")
-    _pick(rl, panel.enter, True)
+    pick(rl, panel.enter, True)
     wait(lambda: "You lead the class" in panel.status.content)
     assert panel.code.value == "" and panel.push_step.visible and not lec.lessons.follow.visible
     for rc, s in ((r1, s1), (r2, s2)):
-        _pick(rc, s.lessons.follow, True)
+        pick(rc, s.lessons.follow, True)
     wait(lambda: "2 follow" in panel.counts.content)
     s3_before = (s3.session.controller_name, s3.session.reference_name, s3.lessons.lesson.value)
 
     title = next(t for t in lec.lessons._titles() if "Torque limits" in t)
-    _pick(rl, lec.lessons.lesson, title)
+    pick(rl, lec.lessons.lesson, title)
     wait(lambda: lec.lessons.current_lesson().id == "torque-limits")
-    _pick(rl, panel.push_step, True)
+    pick(rl, panel.push_step, True)
     for s in (s1, s2):
         wait(lambda s=s: s.session.controller_name == "sp" and s.session.reference_name == "chirp")
         wait(lambda s=s: s.lessons.lesson.value == title and "lecturer pushed this step" in s.lessons.followed.content)
     assert (s3.session.controller_name, s3.session.reference_name, s3.lessons.lesson.value) == s3_before
 
-    _pick(rl, lec.panel.inputs["K"], 250.0)
+    pick(rl, lec.panel.inputs["K"], 250.0)
     wait(lambda: lec.session.joint.K == 250.0)
-    _pick(rl, panel.push_setup, True)
+    pick(rl, panel.push_setup, True)
     wait(lambda: s1.session.joint.K == 250.0 and s2.session.joint.K == 250.0)
     wait(lambda: s1.panel.inputs["K"].value == 250.0)  # the follower's controls show it
     assert s3.session.joint.K == 362.0 and s3.session.controller_name == s3_before[0]
 
-    _pick(rl, panel.push_step, True)  # the step again, then a follower answers it
+    pick(rl, panel.push_step, True)  # the step again, then a follower answers it
     wait(lambda: s1.session.joint.K == 362.0)  # the step's set-up starts from the paper's joint
-    _pick(r1, s1.lessons.run_button, True)
+    pick(r1, s1.lessons.run_button, True)
     wait(lambda: s1.session.paused and "now Check" in s1.lessons.verdict.content, timeout=60.0)
-    _pick(r1, s1.lessons.check_button, True)
+    pick(r1, s1.lessons.check_button, True)
     wait(lambda: "1 answered" in panel.counts.content)
     for rc in (rl, r1, r2, r3):
         sent = rc.payloads()
@@ -193,9 +189,9 @@ def test_unticking_follow_keeps_the_students_session(klass) -> None:  # noqa: AN
     """A student who unticks Follow lecturer is no longer pushed to."""
     server, (rl, r1, *_), (lec, s1, *_) = klass
     server.classroom.enter(lec.client.client_id, "FRONTROW42")
-    _pick(r1, s1.lessons.follow, True)
+    pick(r1, s1.lessons.follow, True)
     wait(lambda: server.classroom.counts().following == 1)
-    _pick(r1, s1.lessons.follow, False)
+    pick(r1, s1.lessons.follow, False)
     wait(lambda: server.classroom.counts().following == 0)
     assert server.classroom.push_setup(lec.client.client_id, lec.session.to_json()) == 0
 
@@ -206,10 +202,10 @@ def test_progress_is_kept_downloaded_as_json_and_goes_with_the_report(lab) -> No
     rc, lab = lab
     tab = lab.lessons
     assert tab.report_files() == {} and json.loads(tab.progress_json())["steps"] == []
-    _pick(rc, tab.setup_button, True)
-    _pick(rc, tab.run_button, True)
+    pick(rc, tab.setup_button, True)
+    pick(rc, tab.run_button, True)
     wait(lambda: lab.session.paused and "now Check" in tab.verdict.content, timeout=60.0)
-    _pick(rc, tab.check_button, True)
+    pick(rc, tab.check_button, True)
     wait(lambda: "steps checked" in tab.progress_md.content)
     doc = json.loads(tab.progress_json())
     step = tab.current_step()

@@ -3,15 +3,9 @@
 from __future__ import annotations
 
 import pytest
-from _util import wait
-
-from fjmpc_lab.devtools.rawclient import RawClient
+from _util import pick, wait
 
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
-
-
-def _pick(rc: RawClient, handle, value) -> None:  # noqa: ANN001
-    rc.send_gui_value(handle._impl.uuid, value)
 
 
 def test_a_student_sets_up_predicts_runs_and_gets_the_verdict(lab) -> None:  # noqa: ANN001
@@ -21,29 +15,29 @@ def test_a_student_sets_up_predicts_runs_and_gets_the_verdict(lab) -> None:  # n
     rc, lab = lab
     tab = lab.lessons
     title = next(t for t in tab._titles() if "Torque limits" in t)
-    _pick(rc, tab.lesson, title)
-    wait(lambda: tab._current().id == "torque-limits" and "chirp" in tab.text.content)
+    pick(rc, tab.lesson, title)
+    wait(lambda: tab.current_lesson().id == "torque-limits" and "chirp" in tab.text.content)
     step = tab.current_step()
     assert step.number == 1 and step.prediction.kind == "choice"
-    _pick(rc, tab.setup_button, True)
+    pick(rc, tab.setup_button, True)
     wait(lambda: lab.session.controller_name == "sp" and lab.session.reference_name == "chirp")
     wait(lambda: lab.panel.inputs["controller"].value == "sp")  # the controls follow the set-up
     wrong = next(o for o in tab.choice.options if not o.startswith(str(step.prediction.answer) + ":"))
-    _pick(rc, tab.choice, wrong)
+    pick(rc, tab.choice, wrong)
     wait(lambda: tab.choice.value == wrong)
-    _pick(rc, tab.run_button, True)
+    pick(rc, tab.run_button, True)
     wait(lambda: lab.session.paused and "now Check" in tab.verdict.content, timeout=60.0)
     assert lab.session.t >= step.duration - 1e-9 or lab.session.stop_event is not None
-    _pick(rc, tab.check_button, True)
+    pick(rc, tab.check_button, True)
     wait(lambda: "It did not" in tab.verdict.content)
     assert f"*{step.prediction.answer}*" in tab.verdict.content and tab.progress[("torque-limits", 1)].held is False
     right = next(o for o in tab.choice.options if o.startswith(str(step.prediction.answer) + ":"))
-    _pick(rc, tab.choice, right)
+    pick(rc, tab.choice, right)
     wait(lambda: tab.choice.value == right)
-    _pick(rc, tab.check_button, True)
+    pick(rc, tab.check_button, True)
     wait(lambda: "Your prediction held" in tab.verdict.content)
     assert tab.progress[("torque-limits", 1)].held is True
-    _pick(rc, tab.choice, "z: forged")  # not an offered option: the gate refuses it
+    pick(rc, tab.choice, "z: forged")  # not an offered option: the gate refuses it
     wait(lambda: any("prediction" in m for m in lab.panel.refused))
     assert tab.choice.value == right
 
@@ -55,20 +49,20 @@ def test_a_number_prediction_is_judged_within_its_tolerance(lab) -> None:  # noq
     tab = lab.lessons
     found = next((i, s) for i, les in enumerate(tab.lessons) for s in les.steps if s.prediction.kind == "number")
     i, step = found
-    _pick(rc, tab.lesson, tab._titles()[i])
-    wait(lambda: tab._current() is tab.lessons[i])
-    _pick(rc, tab.step, str(step.number))
+    pick(rc, tab.lesson, tab._titles()[i])
+    wait(lambda: tab.current_lesson() is tab.lessons[i])
+    pick(rc, tab.step, str(step.number))
     wait(lambda: tab.current_step() is step and tab.number.visible)
-    _pick(rc, tab.setup_button, True)
-    _pick(rc, tab.run_button, True)
+    pick(rc, tab.setup_button, True)
+    pick(rc, tab.run_button, True)
     wait(lambda: lab.session.paused and "now Check" in tab.verdict.content, timeout=60.0)
-    _pick(rc, tab.number, float(step.prediction.answer))
+    pick(rc, tab.number, float(step.prediction.answer))
     wait(lambda: tab.number.value == float(step.prediction.answer))
-    _pick(rc, tab.check_button, True)
+    pick(rc, tab.check_button, True)
     wait(lambda: "Your prediction held" in tab.verdict.content)
-    _pick(rc, tab.number, float(step.prediction.answer) + 100 * step.prediction.tolerance + 1.0)
+    pick(rc, tab.number, float(step.prediction.answer) + 100 * step.prediction.tolerance + 1.0)
     wait(lambda: tab.number.value != float(step.prediction.answer))
-    _pick(rc, tab.check_button, True)
+    pick(rc, tab.check_button, True)
     wait(lambda: "It did not" in tab.verdict.content)
-    _pick(rc, tab.number, float("nan"))
+    pick(rc, tab.number, float("nan"))
     wait(lambda: any("prediction" in m and "finite" in m for m in lab.panel.refused))

@@ -7,24 +7,20 @@ import time
 
 import numpy as np
 import pytest
-from _util import wait
+from _util import pick, wait
 
 from fjmpc_lab.devtools.rawclient import RawClient
 
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
 
 
-def _send(rc: RawClient, handle, value) -> None:  # noqa: ANN001
-    rc.send_gui_value(handle._impl.uuid, value)
-
-
 def _axis(rc: RawClient, panel, k: int, name: str, first=None, last=None, count=None) -> None:  # noqa: ANN001
     """Pick axis k (0 or 1) and its bounds as a student would, waiting until each value has landed."""
-    _send(rc, panel.axis[k], name)
+    pick(rc, panel.axis[k], name)
     wait(lambda: panel.axis[k].value == name)
     for h, v in ((panel.first[k], first), (panel.last[k], last), (panel.count[k], count)):
         if v is not None:
-            _send(rc, h, v)
+            pick(rc, h, v)
             wait(lambda h=h, v=v: h.value == v)
 
 
@@ -46,10 +42,10 @@ def test_a_2d_sweep_from_the_tab_equals_the_batch_runs_of_the_session_setup(lab)
         s.set_value(name, value)
     _axis(rc, panel, 0, "K", 300.0, 420.0, 3)
     _axis(rc, panel, 1, "gamma_rf", 1.0, 2.0, 2)
-    _send(rc, panel.metric, "vel_rmse")
-    _send(rc, panel.duration, 0.5)
+    pick(rc, panel.metric, "vel_rmse")
+    pick(rc, panel.duration, 0.5)
     wait(lambda: panel.metric.value == "vel_rmse" and panel.duration.value == 0.5)
-    _send(rc, panel.run, True)
+    pick(rc, panel.run, True)
     wait(lambda: panel.result is not None and "✅" in panel.status.content, timeout=180.0)
     out = panel.result
     assert out.pid != os.getpid()  # the sweep worker, not the lab's process
@@ -90,7 +86,7 @@ def test_bad_inputs_are_refused_in_one_line_and_the_session_runs_on(lab) -> None
     t0 = s.t
     for handle, value, text in refused:
         n = len(lab.panel.refused)
-        _send(rc, handle, value)
+        pick(rc, handle, value)
         wait(lambda n=n: len(lab.panel.refused) > n)
         assert text in lab.panel.refused[-1] and "\n" not in lab.panel.refused[-1]
     assert panel.count[0].value == 6 and panel.duration.value == 2.0  # nothing refused was taken
@@ -102,9 +98,9 @@ def test_bad_inputs_are_refused_in_one_line_and_the_session_runs_on(lab) -> None
     panel.first[0].value = 90.0  # set by code, past the slider's 80 rad/s: refused at Run, not only at the gate
     assert "'sweep axis 1 from (omega_n)' must be a number in [1, 80] rad/s" in panel.start()
     _axis(rc, panel, 0, "omega_n", 5.0, 25.0, 5)
-    _send(rc, panel.duration, 0.3)
+    pick(rc, panel.duration, 0.3)
     wait(lambda: panel.duration.value == 0.3)
-    _send(rc, panel.run, True)
+    pick(rc, panel.run, True)
     wait(lambda: panel.result is not None and "✅ 5 runs" in panel.status.content, timeout=180.0)
     assert panel.result.values.shape == (5, 1) and panel.result.grid == {"omega_n": (5.0, 10.0, 15.0, 20.0, 25.0)}
     wait(lambda: s.t > t0 + 0.5)  # the session ran on throughout
@@ -123,9 +119,9 @@ def test_one_sweep_at_a_time_the_largest_allowed_and_a_closed_tab_frees_its_wait
         blocker = maps.submit("sweep", release.wait, 600)  # another tab's job holds the one sweep worker
         _axis(rc, panel, 0, "N_P", 10.0, 120.0, 12)
         _axis(rc, panel, 1, "gamma_rf", 0.5, 6.0, 12)
-        _send(rc, panel.duration, 20.0)
+        pick(rc, panel.duration, 20.0)
         wait(lambda: panel.duration.value == 20.0)
-        _send(rc, panel.run, True)
+        pick(rc, panel.run, True)
         wait(lambda: panel._pending is not None and panel._pending.future is not None)
         assert panel._pending.runs == 144 and "⏳ 144 runs" in panel.status.content
         fut = panel._pending.future

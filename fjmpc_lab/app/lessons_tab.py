@@ -123,23 +123,20 @@ class LessonsTab:
     def _titles(self) -> tuple[str, ...]:
         return tuple(f"{i + 1}. {les.title}" for i, les in enumerate(self.lessons))
 
-    def _current(self) -> Lesson:
-        return self.lessons[self._titles().index(self.lesson.value)]
-
     def current_lesson(self) -> Lesson:
         """The lesson shown now."""
-        return self._current()
+        return self.lessons[self._titles().index(self.lesson.value)]
 
     def _step_names(self) -> tuple[str, ...]:
-        return tuple(str(s.number) for s in self._current().steps) if hasattr(self, "lesson") else ("1",)
+        return tuple(str(s.number) for s in self.current_lesson().steps) if hasattr(self, "lesson") else ("1",)
 
     def current_step(self) -> Step:
         """The step shown now."""
-        lesson = self._current()
+        lesson = self.current_lesson()
         return lesson.steps[min(int(self.step.value), len(lesson.steps)) - 1]
 
     def _show(self) -> None:
-        lesson, step = self._current(), self.current_step()
+        lesson, step = self.current_lesson(), self.current_step()
         p = step.prediction
         lines = [f"**{lesson.title}** · step {step.number} of {len(lesson.steps)} · compare with the paper's "
                  f"{lesson.paper}", step.text, f"**Predict:** {p.question}"]  # fmt: skip
@@ -225,7 +222,7 @@ class LessonsTab:
 
     def check(self) -> None:
         """Measure the step's outcome from the session, show the verdict and keep it in the progress."""
-        lesson, step = self._current(), self.current_step()
+        lesson, step = self.current_lesson(), self.current_step()
         answer = self.answer()
         v = verdict(step, answer, measure(self.session, step))
         self.progress[(lesson.id, step.number)] = Answered(
