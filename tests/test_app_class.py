@@ -328,6 +328,52 @@ def test_the_viser_internals_the_lab_relies_on_are_there(server: LabServer) -> N
         viser_adapter.check_compatible(Bare())  # type: ignore[arg-type]
 
 
+def test_pushed_frames_go_on_the_wire_as_viser_would_serialise_them() -> None:
+    """``push``'s short-cut serialisation gives viser's own wire dict and binary buffers, for a
+    uPlot data tuple, a pose update and a value that is not an array."""
+    import numpy as np
+    from viser import _messages
+
+    from fjmpc_lab.app import viser_adapter
+
+    rng = np.random.default_rng(3)
+    plot = _messages.GuiUpdateMessage("uuid-1", {"data": tuple(rng.random(200).astype(np.float32) for _ in range(4))})
+    poses = _messages.SceneNodeUpdateMessage("/joint/parts", {
+        "batched_wxyzs": rng.random((12, 4)).astype(np.float32), "batched_positions": rng.random((12, 3)),
+        "visible": True, "label": "τ_m", "scale": np.float32(0.5)})  # fmt: skip
+    poses.owner = "client-7"
+    for msg in (plot, poses):
+        ref: list[memoryview] = []
+        fast: list[memoryview] = []
+        expected = type(msg).as_serializable_dict(msg, ref)
+        assert viser_adapter._Wire(msg)(fast) == expected
+        assert [bytes(b) for b in fast] == [bytes(b) for b in ref] and len(ref) >= 2
+        assert viser_adapter._Wire(msg)() == type(msg).as_serializable_dict(msg)  # arrays inlined
+
+
+def test_pushes_keep_viser_s_coalescing_key_per_handle() -> None:
+    """A handle's later pushes carry the key viser itself would give them (so a newer frame
+    still replaces an unsent older one), for each set of properties pushed."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    from viser import _messages
+
+    from fjmpc_lab.app.viser_adapter import push
+
+    sent: list = []
+    api = SimpleNamespace(_websock_interface=SimpleNamespace(queue_message=sent.append))
+    impl = SimpleNamespace(uuid="plot-1", props=SimpleNamespace(), gui_api=api)
+    handle = SimpleNamespace(_impl=impl)
+    z = np.zeros(3, dtype=np.float32)
+    for props in ({"data": (z, z)}, {"data": (z, z)}, {"title": "x", "data": (z,)}, {"data": (z, z, z)}):
+        push(handle, **props)
+        fresh = _messages.GuiUpdateMessage("plot-1", dict(props))
+        assert sent[-1].redundancy_key() == fresh.redundancy_key()
+    assert sent[0].redundancy_key() == sent[1].redundancy_key() != sent[2].redundancy_key()
+    assert impl.props.data is sent[-1].updates["data"]
+
+
 def test_a_registered_controller_appears_in_the_lab_with_its_own_controls(server: LabServer) -> None:
     """A controller registered at run time is offered by a new tab's dropdown; its gains are enabled."""
     from fjmpc_lab.controllers import register, unregister

@@ -333,3 +333,78 @@ def test_viser_wakeup_race_in_a_frame_is_no_session_error() -> None:
     sched.run_once()
     assert racy.failed is None and sched.frames_cut == 1 and not racy.session.paused
     assert broken.failed == "ValueError: a bug" and broken.session.paused
+
+
+def test_the_scheduler_ticks_on_an_event_loop_and_stops_there() -> None:
+    """Started on an asyncio loop, every tick runs in the loop's thread, between the loop's own
+    callbacks; a tick that raises does not end the ticking; after ``stop`` no tick runs, and
+    the loop goes on."""
+    import asyncio
+    import threading
+
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    seen: set[int] = set()
+
+    class Lab:
+        def __init__(self) -> None:
+            self.session, self.failed, self.ticks = LabSession(), None, 0
+
+        def tick(self, now: float) -> None:
+            seen.add(threading.get_ident())
+            self.ticks += 1
+
+    lab, bad = Lab(), Lab()
+    bad.tick = lambda now: (_ for _ in ()).throw(ValueError("a bug"))  # type: ignore[method-assign]
+    sched = Scheduler()
+    sched.add(1, lab)
+    sched.add(2, bad)
+    try:
+        sched.start(loop)
+        t0 = time.perf_counter()
+        while lab.session.t < 0.3 and time.perf_counter() - t0 < 20.0:
+            time.sleep(0.01)
+        assert lab.session.t >= 0.3 and seen == {thread.ident}
+        assert bad.failed == "ValueError: a bug" and lab.failed is None
+        echoed = asyncio.run_coroutine_threadsafe(asyncio.sleep(0, "alive"), loop).result(5)
+        sched.stop()
+        ticks, t = sched.ticks, lab.session.t
+        time.sleep(0.2)
+        assert (sched.ticks, lab.session.t) == (ticks, t) and echoed == "alive"
+        assert asyncio.run_coroutine_threadsafe(asyncio.sleep(0, "after"), loop).result(5) == "after"
+    finally:
+        sched.stop()
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(5)
+        loop.close()
+
+
+def test_the_servers_heap_policy_frees_closed_tabs_cycles_and_restores_the_collector() -> None:
+    """A cycle alive when a tab settles is frozen (no collection scans or frees it); ``trim``
+    frees it once it is garbage; ``stop`` gives the collector back its thresholds, nothing frozen."""
+    import gc
+    import weakref
+
+    from fjmpc_lab.app.heap import YOUNG, Heap
+
+    class Node:
+        pass
+
+    before = gc.get_threshold()
+    heap = Heap()
+    heap.start()
+    try:
+        assert gc.get_threshold()[0] == YOUNG
+        a, b = Node(), Node()
+        a.other, b.other = b, a  # a closed tab's handles and callbacks refer to each other
+        heap.settle()
+        ref = weakref.ref(a)
+        del a, b
+        gc.collect()
+        assert ref() is not None  # frozen: out of every collection's reach
+        heap.trim()
+        assert ref() is None
+    finally:
+        heap.stop()
+    assert gc.get_threshold() == before and gc.get_freeze_count() == 0

@@ -29,6 +29,7 @@ from fjmpc_lab.app.panels import ControlPanel
 from fjmpc_lab.app.plots import LivePlots
 from fjmpc_lab.app.scene import JointScene, pendulum_angle
 from fjmpc_lab.app.session import COL, LabSession
+from fjmpc_lab.app.viser_adapter import frame
 from fjmpc_lab.app.workers import Mailbox
 from fjmpc_lab.controllers import SingularPerturbation
 
@@ -164,7 +165,7 @@ class ClientLab:
         if self._due("frame", FRAME_HZ, now):
             f = self._frame = self._frame + 1
             plot = f % PLOT_SKIP != PLOT_SKIP - 1  # 2 of 3 frames: 24 Hz
-            with self.client.atomic():  # one wake-up of the server's event loop per frame
+            with frame(self.client):  # one window of messages, one wake-up of the sender
                 self._update_scene()
                 if plot:
                     self.plots.update(s)

@@ -1,10 +1,16 @@
-"""One loop thread for every session: real-time pacing, UI ticks, error isolation.
+"""One loop for every session: real-time pacing, UI ticks, error isolation.
 
-Why one thread and not one per session: with the GIL only one thread runs Python at a
-time, and 30 loop threads waking every few ms would mostly fight over it (each wake-up a
-GIL hand-off). One thread walks the sessions every ``TICK_S``: each advances the steps
-its pacing says are due (a chunk of ≈17 steps at 1×), then its lab sends whatever UI
-update is due. A session that raises is paused and its client told; the others go on.
+Why one loop and not one thread per session: with the GIL only one thread runs Python at
+a time, and 30 loop threads waking every few ms would mostly fight over it (each wake-up a
+GIL hand-off). One loop walks the sessions every ``TICK_S``: each advances the steps its
+pacing says are due (a chunk of ≈17 steps at 1×), then its lab sends whatever UI update is
+due. A session that raises is paused and its client told; the others go on.
+
+The loop runs in its own thread, or (``start(loop)``, as the server does) as a callback
+on the asyncio event loop that serialises and sends the frames. There, building a frame
+and sending it take turns in one thread: with two threads the GIL went back and forth
+between them thousands of times a second, on two cores, and with 100 sessions the plots
+reached 9.6 Hz against 17.5 Hz in one thread (``fjmpc-lab bench --sessions 100``).
 
 Sessions that share a controller structure (``LabSession.batch_key``: the flat loop, not
 flat out, no compare mode) take their due steps as one batch (``RunnerBatch``: each step
@@ -14,6 +20,7 @@ fraction of stepping them one by one; the others step alone.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import gc
 import logging
@@ -63,20 +70,51 @@ class Scheduler:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fjmpc-lab-loop", daemon=True)
+        self._aio: asyncio.AbstractEventLoop | None = None  # the event loop ticking us, if any
+        self._ticking = threading.Lock()  # held through each tick on the event loop (``stop`` waits on it)
+        self._next = (0.0, 0.0)  # on the event loop: when the next tick and the next ``every`` are due [s]
         self.ticks = 0
         self.overruns = 0
         self.busy_s = 0.0
         self.cpu_s = {"sim": 0.0, "ui": 0.0}  # CPU time of this thread per kind of work [s]
 
-    def start(self) -> None:
-        """Start the loop thread."""
-        self._thread.start()
+    def start(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
+        """Start ticking: in a thread of its own, or as callbacks on the running event ``loop``."""
+        if loop is None:
+            self._thread.start()
+            return
+        self._aio = loop
+        now = time.perf_counter()
+        self._next = (now, now + (self._every[0] if self._every else 0.0))
+        loop.call_soon_threadsafe(self._tick_on_loop)
 
     def stop(self) -> None:
-        """Stop the loop thread (waits for the current tick)."""
+        """Stop ticking (waits for the current tick)."""
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=5)
+        loop = self._aio
+        if loop is not None and not (loop.is_running() and _in_loop_thread(loop)):
+            with self._ticking:  # the tick under way ends; the next sees the flag
+                pass
+
+    def _tick_on_loop(self) -> None:
+        """One tick on the event loop, then the next one scheduled at its time."""
+        loop = self._aio
+        assert loop is not None
+        with self._ticking:
+            if self._stop.is_set():
+                return
+            next_t, next_every = self._next
+            try:
+                self._next = self._paced(next_t, next_every)
+            except Exception:  # a fault of the loop itself (sessions' own are caught in ``run_once``)
+                log.exception("scheduler tick failed")
+                self._next = (time.perf_counter() + TICK_S, next_every)
+            finally:  # whatever happened, the loop goes on
+                delay = max(0.0, self._next[0] - time.perf_counter())
+                if not self._stop.is_set() and not loop.is_closed():
+                    loop.call_later(delay, self._tick_on_loop)
 
     def add(self, key: int, lab: Tickable) -> None:
         """Step ``lab`` from the next tick on."""
@@ -189,20 +227,34 @@ class Scheduler:
 
     def _loop(self, next_t: float, next_every: float) -> None:
         while not self._stop.is_set():
-            start = time.perf_counter()
-            self.run_once(start)
-            end = time.perf_counter()
-            self.ticks += 1
-            if self._every is not None and end > next_every:
-                next_every = end + self._every[0]
-                try:
-                    self._every[1]()
-                except Exception:
-                    log.exception("scheduler hook failed")
-            self.busy_s += end - start
-            next_t += TICK_S
-            if end > next_t:
-                self.overruns += 1
-                next_t = end
-            else:
-                time.sleep(next_t - end)
+            next_t, next_every = self._paced(next_t, next_every)
+            wait = next_t - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+
+    def _paced(self, next_t: float, next_every: float) -> tuple[float, float]:
+        """Tick now, call ``every`` if due; returns when the next tick and ``every`` are due."""
+        start = time.perf_counter()
+        self.run_once(start)
+        end = time.perf_counter()
+        self.ticks += 1
+        if self._every is not None and end > next_every:
+            next_every = end + self._every[0]
+            try:
+                self._every[1]()
+            except Exception:
+                log.exception("scheduler hook failed")
+        self.busy_s += end - start
+        next_t += TICK_S
+        if end > next_t:
+            self.overruns += 1
+            next_t = end
+        return next_t, next_every
+
+
+def _in_loop_thread(loop: asyncio.AbstractEventLoop) -> bool:
+    """True when called from the thread running ``loop``."""
+    try:
+        return asyncio.get_running_loop() is loop
+    except RuntimeError:
+        return False

@@ -7,16 +7,15 @@
   relayed and unused message types are dropped, uploads are bounded as they arrive;
 - a session per client, built on a worker (the event loop stays free) and cancelled if
   the tab closes meanwhile; a disconnect frees everything the tab held;
-- one owner for every thread and process: the scheduler thread steps all sessions, a few
-  worker threads run every tab's queued changes fairly (``workers``), the analysis maps'
-  worker processes belong to ``AnalysisMaps``; ``stop()`` ends them all, and ``serve``
-  calls it on Ctrl-C and on SIGTERM.
+- one owner for every thread and process: the scheduler steps all sessions on viser's
+  event loop (where their frames are sent), a few worker threads run every tab's queued
+  changes fairly (``workers``), the analysis maps' worker processes belong to
+  ``AnalysisMaps``; ``stop()`` ends them all, and ``serve`` calls it on Ctrl-C and on
+  SIGTERM.
 """
 
 from __future__ import annotations
 
-import ctypes
-import gc
 import itertools
 import logging
 import signal
@@ -29,6 +28,7 @@ import warnings
 import viser
 
 from fjmpc_lab.app.classroom import Classroom
+from fjmpc_lab.app.heap import Heap
 from fjmpc_lab.app.lab import BuildCancelled, ClientLab
 from fjmpc_lab.app.maps import AnalysisMaps
 from fjmpc_lab.app.panels import MAX_UPLOAD
@@ -39,6 +39,7 @@ from fjmpc_lab.app.viser_adapter import (
     bounded_loop_errors,
     check_compatible,
     disable_share_tunnel,
+    event_loop,
     quiet_transport_logs,
 )
 from fjmpc_lab.app.workers import Workers
@@ -52,14 +53,6 @@ WORKERS = 3  #: threads running the tabs' queued changes (one tab's burst holds 
 BUILD_DUTY = 0.5  #: most of the wall time lab builds may take while others are queued (the loop keeps the rest)
 TRIM_S = 10.0  #: at most one return of freed memory to the OS per this many seconds [s]
 
-
-def _release_memory() -> None:
-    """Hand freed heap back to the OS (glibc keeps it per thread arena: RSS grew by
-    hundreds of MB over thousands of closed tabs although nothing was reachable)."""
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):  # not glibc: nothing to do
-        pass
 
 __all__ = ["LabServer", "ShareRefused", "serve"]
 
@@ -79,7 +72,7 @@ class LabServer:
 
     Attributes:
         server: the viser server.
-        scheduler: the loop thread stepping every session.
+        scheduler: the loop stepping every session (on viser's event loop).
         workers: the threads running every tab's queued changes.
         builder: the thread building new tabs' labs, one at a time.
         maps: the analysis maps' cache and worker processes.
@@ -121,11 +114,9 @@ class LabServer:
         self.server.gui.configure_theme(show_share_button=False)
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
-        # what exists now lives as long as the server: keep it out of the collector's scans,
-        # whose full passes over it paused the 1 kHz loop for 10-20 ms
-        gc.collect()
-        gc.freeze()
-        self.scheduler.start()
+        self.heap = Heap()  # the collector's policy for a server of many tabs (see heap)
+        self.heap.start()
+        self.scheduler.start(event_loop(self.server))  # frames built where they are sent (see Scheduler)
 
     @property
     def port(self) -> int:
@@ -179,6 +170,7 @@ class LabServer:
             self.gate.bind(cid, inputs, uploads=frozenset({lab.panel.load._impl.uuid}))
             self.scheduler.add(cid, lab)
             self.classroom.join(cid, lab.lessons)
+        self.heap.settle()
 
     async def _disconnect(self, client: viser.ClientHandle) -> None:
         cid = client.client_id
@@ -197,7 +189,7 @@ class LabServer:
     def _maybe_release_memory(self) -> None:
         if self._closed_since_trim:  # tabs were freed since the last time
             self._closed_since_trim = False
-            self.workers.submit(_release_memory)
+            self.workers.submit(self.heap.trim)
 
     def _on_refused(self, client_id: int, uuid: str, text: str) -> None:
         lab = self.labs.get(client_id)
@@ -242,7 +234,7 @@ class LabServer:
         self.workers.stop()
         self.maps.stop()
         self.server.stop()
-        gc.unfreeze()
+        self.heap.stop()
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, *, block: bool = True,

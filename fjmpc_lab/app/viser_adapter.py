@@ -1,16 +1,19 @@
 """Every use of viser's private API, in one module, for the viser minor versions tested.
 
-The lab needs three things viser's public API does not give:
+The lab needs four things viser's public API does not give:
 
 - **fast pushes** (``push``): several properties of a handle in one update message,
-  without viser's per-assignment type casting (≈200 µs for a uPlot data tuple);
+  without viser's per-assignment type casting (≈200 µs for a uPlot data tuple), and
+  serialised without its walk over the type hints (``_Wire``), and a frame's messages
+  grouped (``frame``) without a cross-thread wake-up when pushed from the event loop;
 - **no public tunnel** (``disable_share_tunnel``): viser opens one on any client's
   ``ShareUrlRequest``, whatever the page shows;
 - **a gate on every client→server message** (``MessageGate``): viser casts client values
   with ``int()``/``bool()`` before callbacks see them, relays ``GuiFormDirtyMessage`` to
   every client (kept in its persistent buffer), and assembles uploads whole. The gate sees
   each raw message first and passes, rewrites or drops it (see ``MessageGate`` for the
-  policy per message type).
+  policy per message type);
+- **the event loop** (``event_loop``) that sends the frames, for the scheduler to tick on.
 
 ``check_compatible()`` fails loudly (``ViserIncompatible``) if a new viser moved any of
 these internals; the server calls it at start and a test calls it too.
@@ -18,15 +21,20 @@ these internals; the server calls it at start and a test calls it too.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import dataclasses
 import logging
 import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
 from typing import Any
 
+import numpy as np
 import viser
 from viser import _messages, infra
+from viser.infra._async_message_buffer import AsyncMessageBuffer
+from viser.infra._messages import _prepare_for_serialization, wire_field_names
 
 TESTED_MINOR = ("1.1",)  #: viser minor versions whose internals this module was checked against
 MAX_FRAME = 1 << 20  #: largest websocket message a client may send [B] (an upload part is 512 KiB)
@@ -44,7 +52,8 @@ def check_compatible(server: viser.ViserServer | None = None) -> None:
     minor = ".".join(viser.__version__.split(".")[:2])
     problems = [] if minor in TESTED_MINOR else [f"viser {viser.__version__} (tested: {', '.join(TESTED_MINOR)})"]
     need = {
-        infra.WebsockClientConnection: ("_handle_incoming_message", "register_handler", "queue_message"),
+        infra.WebsockClientConnection: ("_handle_incoming_message", "register_handler", "queue_message",
+                                        "get_message_buffer"),
         infra.WebsockServer: ("_handle_incoming_message", "on_client_connect", "unregister_handler"),
     }
     for cls, attrs in need.items():
@@ -53,6 +62,12 @@ def check_compatible(server: viser.ViserServer | None = None) -> None:
                  "FileTransferPart", "ViewerCameraMessage", "GuiFormDirtyMessage"):  # fmt: skip
         if not hasattr(_messages, name):
             problems.append(f"viser._messages.{name}")
+    buffer_fields = {f.name for f in dataclasses.fields(AsyncMessageBuffer)}
+    problems += [f"AsyncMessageBuffer.{a}" for a in ("atomic_counter", "buffer_lock", "message_event", "event_loop")
+                 if a not in buffer_fields]  # fmt: skip
+    for name, fields in WIRE_FIELDS.items():  # what ``_Wire`` writes must be all viser would
+        if hasattr(_messages, name) and wire_field_names(getattr(_messages, name)) != fields:
+            problems.append(f"viser._messages.{name} wire fields")
     if server is not None:
         problems += [f"ViserServer.{a}" for a in ("_websock_server", "_connected_clients") if not hasattr(server, a)]
         ws = getattr(server, "_websock_server", None)
@@ -66,6 +81,10 @@ def check_compatible(server: viser.ViserServer | None = None) -> None:
 # ---- fast pushes ------------------------------------------------------------------------
 
 
+#: the fields each pushed message type puts on the wire, besides ``updates`` (``_Wire``)
+WIRE_FIELDS = {"GuiUpdateMessage": ("uuid", "updates"), "SceneNodeUpdateMessage": ("name", "updates", "owner")}
+
+
 def push(handle: Any, **props: Any) -> None:
     """Set ``props`` on a viser GUI or scene handle and send them in one message.
 
@@ -75,10 +94,87 @@ def push(handle: Any, **props: Any) -> None:
     impl = handle._impl
     for name, value in props.items():
         setattr(impl.props, name, value)
-    if hasattr(impl, "gui_api"):
-        impl.gui_api._websock_interface.queue_message(_messages.GuiUpdateMessage(impl.uuid, props))
+    gui = hasattr(impl, "gui_api")
+    msg = _messages.GuiUpdateMessage(impl.uuid, props) if gui else _messages.SceneNodeUpdateMessage(impl.name, props)
+    msg.as_serializable_dict = _Wire(msg)  # type: ignore[method-assign]
+    # viser formats the message's coalescing key anew for each message (sorted prop names);
+    # it depends only on the handle and the names, so the handle keeps the first one made
+    keys = impl.__dict__.setdefault("_fjmpc_keys", {})
+    names = tuple(props)
+    if names in keys:
+        msg.__dict__["_cached_redundancy_key"] = keys[names]
     else:
-        impl.api._queue_scene_message(_messages.SceneNodeUpdateMessage(impl.name, props))
+        keys[names] = msg.redundancy_key()
+    if gui:
+        impl.gui_api._websock_interface.queue_message(msg)
+    else:
+        impl.api._queue_scene_message(msg)
+
+
+@contextlib.contextmanager
+def frame(client: viser.ClientHandle) -> Iterator[None]:
+    """``client.atomic()``: the messages pushed inside go to the browser in one window.
+
+    On the event loop's own thread (where the scheduler ticks) without viser's cross-thread
+    wake-up at its end (a write to the loop's self-pipe, a system call per frame): the
+    loop's sender cannot run before the tick returns, and is woken directly."""
+    buf = client._websock_connection.get_message_buffer()
+    if not _on_thread_of(buf.event_loop):
+        with client.atomic():
+            yield
+        return
+    with buf.buffer_lock:
+        buf.atomic_counter += 1
+    try:
+        yield
+    finally:
+        with buf.buffer_lock:
+            buf.atomic_counter -= 1
+            flush = buf.atomic_counter == 0
+        if flush:
+            buf.message_event.set()
+
+
+def _on_thread_of(loop: Any) -> bool:
+    try:
+        return asyncio.get_running_loop() is loop
+    except RuntimeError:
+        return False
+
+
+class _Wire:
+    """A pushed message's wire dict, as viser's ``Message.as_serializable_dict`` makes it.
+
+    viser walks every value against the message's type hints (12 µs for a uPlot frame of
+    seven arrays, 6 µs for a pose update, on the event loop that sends every client's
+    frames); the values of a push are arrays or tuples of arrays, placed here directly
+    (4 and 1.5 µs). Anything else goes through viser's own conversion. A test checks that
+    both give the same dict and buffers.
+    """
+
+    __slots__ = ("msg",)
+
+    def __init__(self, msg: Any) -> None:
+        self.msg = msg
+
+    def __call__(self, binary_buffers: list[memoryview] | None = None) -> dict[str, Any]:
+        msg = self.msg
+        if binary_buffers is None:  # arrays inlined: viser's path (not the live wire)
+            return type(msg).as_serializable_dict(msg, None)
+        name = type(msg).__name__
+        out: dict[str, Any] = {f: getattr(msg, f) for f in WIRE_FIELDS[name] if f != "updates"}
+        out["updates"] = {k: _wire_value(v, binary_buffers) for k, v in msg.updates.items()}
+        out["type"] = name
+        return out
+
+
+def _wire_value(v: Any, buffers: list[memoryview]) -> Any:
+    if type(v) is np.ndarray and v.flags.c_contiguous:
+        buffers.append(v.data)
+        return {"__binary_index": len(buffers) - 1, "dtype": v.dtype.str}
+    if type(v) is tuple:
+        return tuple(_wire_value(x, buffers) for x in v)
+    return _prepare_for_serialization(v, Any, buffers)
 
 
 # ---- share tunnel -----------------------------------------------------------------------
@@ -124,7 +220,7 @@ def disable_share_tunnel(server: viser.ViserServer) -> None:
 Validator = Callable[[Any], Any]  #: raw client value -> value to pass on; raises to refuse
 
 
-@dataclass
+@dataclasses.dataclass
 class _Transfer:
     client_id: int
     parts: int
@@ -353,6 +449,13 @@ def quiet_transport_logs(limiter: RateLimitedLog) -> None:
             lg.addFilter(_Bound())
 
 
+def event_loop(server: viser.ViserServer) -> Any:
+    """The asyncio loop on which viser serialises and sends every client's messages (None
+    before it runs): the lab's scheduler ticks on it, so building and sending frames never
+    hand the GIL to each other across threads."""
+    return server._websock_server._background_event_loop
+
+
 def bounded_loop_errors(server: viser.ViserServer, limiter: RateLimitedLog) -> None:
     """Make exceptions of viser's event-loop tasks one bounded line each (no traceback)."""
     loop = server._websock_server._background_event_loop
@@ -375,6 +478,8 @@ __all__ = [
     "bounded_loop_errors",
     "check_compatible",
     "disable_share_tunnel",
+    "event_loop",
+    "frame",
     "push",
     "quiet_transport_logs",
 ]
