@@ -146,12 +146,35 @@ def csv_columns(block: Block, K: float) -> dict[str, np.ndarray]:
 
 
 def csv_rows(block: Block, K: float) -> np.ndarray:
-    """The block as rows of ``CSV_COLUMNS`` (what a CSV file or the lab's history holds), shape (n, 21)."""
-    cols = csv_columns(block, K)
+    """The block as rows of ``CSV_COLUMNS`` (what a CSV file or the lab's history holds), shape (n, 21).
+
+    The same values as ``csv_columns``, written a few column sets at a time (the lab keeps
+    every session's steps this way, many times a second)."""
+    log, c = block.log, CSV_INDEX
     rows = np.empty((len(block.t), len(CSV_COLUMNS)))
-    for i, name in enumerate(CSV_COLUMNS):
-        rows[:, i] = cols[name]
+    rows[:, _FROM_LOG[0]] = log[:, _FROM_LOG[1]]
+    rows[:, c["t"]], rows[:, c["tau_ext"]] = block.t, block.tau_ext
+    rows[:, c["q_d"]], rows[:, c["dq_d"]] = block.r[:, 0], block.r[:, 1]
+    dq, dtheta = log[:, LOG_INDEX["dq"]], log[:, LOG_INDEX["dtheta"]]
+    tau = K * (log[:, LOG_INDEX["theta"]] - log[:, LOG_INDEX["q"]])
+    rows[:, c["tau"]] = tau
+    if block.meas is not None:
+        rows[:, _MEAS] = block.meas
+    else:  # the ideal measurement
+        rows[:, _MEAS[:4]] = log[:, _STATE]
+        rows[:, c["tau_meas"]], rows[:, c["dtau_meas"]] = tau, K * (dtheta - dq)
     return rows
+
+
+def _from_log() -> tuple[list[int], list[int]]:
+    """The CSV columns copied from the log as they are, and their log columns."""
+    derived = {"t", "q_d", "dq_d", "tau", "tau_ext", *(m.name for m in MEASURED)}
+    names = [n for n in CSV_COLUMNS if n not in derived]
+    return [CSV_INDEX[n] for n in names], [LOG_INDEX[n] for n in names]
+
+
+_FROM_LOG = _from_log()
+_MEAS = [CSV_INDEX[m.name] for m in MEASURED]  # q, q̇, θ, θ̇, τ, τ̇ as measured
 
 
 __all__ = [

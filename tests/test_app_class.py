@@ -330,14 +330,16 @@ def test_the_viser_internals_the_lab_relies_on_are_there(server: LabServer) -> N
 
 def test_pushed_frames_go_on_the_wire_as_viser_would_serialise_them() -> None:
     """``push``'s short-cut serialisation gives viser's own wire dict and binary buffers, for a
-    uPlot data tuple, a pose update and a value that is not an array."""
+    uPlot data tuple (one array a strided view), a pose update and values that are no arrays."""
     import numpy as np
     from viser import _messages
 
     from fjmpc_lab.app import viser_adapter
 
     rng = np.random.default_rng(3)
-    plot = _messages.GuiUpdateMessage("uuid-1", {"data": tuple(rng.random(200).astype(np.float32) for _ in range(4))})
+    column = rng.random((200, 3)).astype(np.float32)[:, 1]  # not contiguous: copied to be sent
+    series = tuple(rng.random(200).astype(np.float32) for _ in range(4))
+    plot = _messages.GuiUpdateMessage("uuid-1", {"data": (*series, column)})
     poses = _messages.SceneNodeUpdateMessage("/joint/parts", {
         "batched_wxyzs": rng.random((12, 4)).astype(np.float32), "batched_positions": rng.random((12, 3)),
         "visible": True, "label": "τ_m", "scale": np.float32(0.5)})  # fmt: skip

@@ -164,3 +164,17 @@ def test_no_garbage_collection_inside_the_steps() -> None:
         assert not gc.isenabled()  # a caller's own setting is kept
     finally:
         gc.enable()
+
+
+@pytest.mark.parametrize("measured", [False, True])
+def test_csv_rows_hold_the_csv_columns_of_a_block(measured: bool) -> None:
+    """The history's rows (``csv_rows``) are the CSV file's columns (``csv_columns``), exactly,
+    whether the controller measured ideally or through sensors."""
+    from fjmpc_lab.schema import CSV_COLUMNS, LOG_COLUMNS, Block, csv_columns, csv_rows
+
+    rng = np.random.default_rng(7)
+    meas = rng.random((17, 6)) if measured else None
+    block = Block(t=rng.random(17), r=rng.random((17, 2)), tau_ext=rng.random(17),
+                  log=rng.random((17, len(LOG_COLUMNS))), stop=None, meas=meas)  # fmt: skip
+    cols = csv_columns(block, 362.0)
+    assert np.array_equal(csv_rows(block, 362.0), np.column_stack([cols[n] for n in CSV_COLUMNS]))

@@ -138,6 +138,7 @@ class LivePlots:
         with compare_tab if compare_tab is not None else contextlib.nullcontext():
             self._add_compare_plots(gui, t, z, height)
         self.pushes = 0  # plot updates sent (for the benchmark's plot rate)
+        self._lines: tuple = ((),)  # (n, τ_max, deadline) and the constant lines for them (``_const``)
 
     def _rebuilt(self, tab: str, old: Any, make: Any) -> Any:
         """``make()`` in the tab ``tab`` at the place of the plot ``old`` (None: at the end)."""
@@ -272,6 +273,15 @@ class LivePlots:
         push(self.cmp_cmd, data=(t, *split) if self._compared_view == "components" else (t, *cmds, lim, -lim))
         self.ranking.content = ranking_table(rows)
 
+    def _const(self, n: int, tau_max: float, deadline_us: float) -> tuple[np.ndarray, ...]:
+        """The +τ_max, −τ_max and deadline lines of ``n`` points, made again only when one changes."""
+        key = (n, tau_max, deadline_us)
+        if self._lines[0] != key:
+            lines = (np.full(n, tau_max, dtype=np.float32), np.full(n, -tau_max, dtype=np.float32),
+                     np.full(n, deadline_us, dtype=np.float32))  # fmt: skip
+            self._lines = (key, *lines)
+        return self._lines[1:]
+
     def update(self, session: LabSession) -> bool:
         """Send the newest window of ``session``'s history; False if there is nothing new."""
         with session.lock:
@@ -287,11 +297,12 @@ class LivePlots:
             rows, solve = hist.window(n_win, stride, COL["qp_solve_s"], skip=max(skip, 0))
             K_true = session.runner.plant.params.K
         solve = solve.reshape(-1, stride).max(axis=1)
-        rows = rows.astype(np.float32)  # half the bytes on the wire; plenty for a plot
-        t = rows[:, COL["t"]]
-        q, qd = rows[:, COL["q"]], rows[:, COL["q_d"]]
-        lim = np.full(len(t), tau_max, dtype=np.float32)
-        tau_m, tau_cmd = rows[:, COL["tau_m"]], rows[:, COL["tau_m_cmd"]]
+        # each series one contiguous float32 row (half the bytes of float64 on the wire, plenty
+        # for a plot; a column of the rows would be copied once more to be sent)
+        c = np.ascontiguousarray(rows.T, dtype=np.float32)
+        t = c[COL["t"]]
+        q, qd = c[COL["q"]], c[COL["q_d"]]
+        lim, neg_lim, deadline = self._const(len(t), tau_max, Ts * 1e6)
         if session.torque_view != self._torque_view:  # the plot of this view, once per change
             self._torque_view = session.torque_view
             self.torque = self._torque_plot(self._torque_view, self.torque)
@@ -299,12 +310,13 @@ class LivePlots:
         solve_us[solve_us <= 0.0] = np.nan  # controllers without a QP
         push(self.position, data=(t, qd, q))
         push(self.error, data=(t, 1e3 * (qd - q)))
-        split = (t, rows[:, COL["tau_m_slow"]], rows[:, COL["tau_m_fast"]])
-        push(self.torque, data=split if self._torque_view == "components" else (*split, tau_m, tau_cmd, lim, -lim))
-        push(self.solve, data=(t, solve_us, np.full(len(t), Ts * 1e6, dtype=np.float32)))
+        split = (t, c[COL["tau_m_slow"]], c[COL["tau_m_fast"]])
+        push(self.torque, data=split if self._torque_view == "components" else
+             (*split, c[COL["tau_m"]], c[COL["tau_m_cmd"]], lim, neg_lim))  # fmt: skip
+        push(self.solve, data=(t, solve_us, deadline))
         self._update_compare(session, n_win, stride, max(skip, 0))
-        push(self.tau, data=(t, rows[:, COL["tau"]], rows[:, COL["tau_meas"]]))
-        dtau = K_true * (rows[:, COL["dtheta"]] - rows[:, COL["dq"]])
-        push(self.dtau, data=(t, dtau.astype(np.float32), rows[:, COL["dtau_meas"]]))
+        push(self.tau, data=(t, c[COL["tau"]], c[COL["tau_meas"]]))
+        dtau = K_true * (c[COL["dtheta"]] - c[COL["dq"]])
+        push(self.dtau, data=(t, dtau, c[COL["dtau_meas"]]))
         self.pushes += 1
         return True

@@ -40,6 +40,23 @@ _PARTS = (
 _INDEX = {name: i for i, (name, *_rest) in enumerate(_PARTS)}
 
 
+def _turning() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Weights of (θ_vis, q, q_d) in the angle of each part turning about z, its radius and height [m]."""
+    rows: list[tuple[str, tuple[float, float, float], float, float]] = [
+        ("rotor", (1, 0, 0), 0.0, Z_ROTOR), ("rotor_mark", (1, 0, 0), 0.11, Z_ROTOR + 0.01)]  # fmt: skip
+    for s in range(N_SPOKES):  # twisted from θ_vis at the rotor to q at the link
+        frac = (s + 1) / (N_SPOKES + 1)
+        rows.append((f"spoke{s}", (1 - frac, frac, 0), 0.055, Z_ROTOR + frac * (Z_LINK - Z_ROTOR)))
+    rows += [("link", (0, 1, 0), 0.5 * L_LINK, Z_LINK), ("load", (0, 1, 0), L_LINK, Z_LINK),
+             ("ghost", (0, 0, 1), 0.5 * L_LINK, Z_LINK), ("ghost_load", (0, 0, 1), L_LINK, Z_LINK)]  # fmt: skip
+    assert [_INDEX[name] for name, *_ in rows] == list(range(len(rows)))  # they come first in _PARTS
+    return tuple(np.array([row[i] for row in rows], dtype=float) for i in (1, 2, 3))  # type: ignore[return-value]
+
+
+_TURN_W, _TURN_R, _TURN_Z = _turning()
+_N_TURN = len(_TURN_R)
+
+
 def _cube() -> tuple[np.ndarray, np.ndarray]:
     v = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], dtype=np.float32)
     f = np.array(
@@ -129,21 +146,11 @@ class JointScene:
         """Instance orientations (n, 4) and positions (n, 3) for the joint angles [rad]."""
         th_vis = q + exaggeration * (theta - q)
         wxyz, pos = self._wxyz.copy(), self._pos.copy()
-
-        def about_z(i: int, a: float, r: float, z: float) -> None:
-            wxyz[i] = (math.cos(0.5 * a), 0.0, 0.0, math.sin(0.5 * a))
-            pos[i] = (r * math.cos(a), r * math.sin(a), z)
-
-        about_z(_INDEX["rotor"], th_vis, 0.0, Z_ROTOR)
-        about_z(_INDEX["rotor_mark"], th_vis, 0.11, Z_ROTOR + 0.01)
-        for s in range(N_SPOKES):
-            frac = (s + 1) / (N_SPOKES + 1)  # 0 at the rotor, 1 at the link
-            z = Z_ROTOR + frac * (Z_LINK - Z_ROTOR)
-            about_z(_INDEX[f"spoke{s}"], th_vis + frac * (q - th_vis), 0.055, z)
-        about_z(_INDEX["link"], q, 0.5 * L_LINK, Z_LINK)
-        about_z(_INDEX["load"], q, L_LINK, Z_LINK)
-        about_z(_INDEX["ghost"], q_d, 0.5 * L_LINK, Z_LINK)
-        about_z(_INDEX["ghost_load"], q_d, L_LINK, Z_LINK)
+        # the parts turning about z, each at its angle a = w·(θ_vis, q, q_d), radius r, height z
+        a = _TURN_W @ np.array([th_vis, q, q_d])
+        wxyz[:_N_TURN, 0], wxyz[:_N_TURN, 3] = np.cos(0.5 * a), np.sin(0.5 * a)
+        pos[:_N_TURN, 0], pos[:_N_TURN, 1] = _TURN_R * np.cos(a), _TURN_R * np.sin(a)
+        pos[:_N_TURN, 2] = _TURN_Z
         # pendulum: rotation about x by −φ swings the bob towards −y
         c, s_ = math.cos(-0.5 * phi), math.sin(-0.5 * phi)
         down = np.array([0.0, -math.sin(phi), -math.cos(phi)])

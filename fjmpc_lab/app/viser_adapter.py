@@ -169,12 +169,16 @@ class _Wire:
 
 
 def _wire_value(v: Any, buffers: list[memoryview]) -> Any:
-    if type(v) is np.ndarray and v.flags.c_contiguous:
-        buffers.append(v.data)
-        return {"__binary_index": len(buffers) - 1, "dtype": v.dtype.str}
-    if type(v) is tuple:
-        return tuple(_wire_value(x, buffers) for x in v)
+    if type(v) is tuple:  # uPlot data: a tuple of arrays
+        return tuple([_wire_array(x, buffers) if type(x) is np.ndarray else _wire_value(x, buffers) for x in v])
+    if type(v) is np.ndarray:
+        return _wire_array(v, buffers)
     return _prepare_for_serialization(v, Any, buffers)
+
+
+def _wire_array(a: np.ndarray, buffers: list[memoryview]) -> dict[str, Any]:
+    buffers.append(a.data if a.flags.c_contiguous else a.copy().data)
+    return {"__binary_index": len(buffers) - 1, "dtype": a.dtype.str}
 
 
 # ---- share tunnel -----------------------------------------------------------------------
