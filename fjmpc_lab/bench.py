@@ -303,7 +303,8 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
 
     Returns:
         ``rtf`` (list, per session), ``rtf_min``, ``rtf_mean``, ``plot_hz_min`` and
-        ``scene_hz_min`` (UI updates per wall second of the slowest session),
+        ``scene_hz_min`` (UI updates per wall second of the slowest session; ``_mean``: of
+        all), ``ticks_hz`` (scheduler ticks per second; ``TICK_S`` asks for 60),
         ``dropped_s_max`` (most wall time a session could not catch up on, in the window),
         ``rtf_held_min`` (1 − backlog dropped / wall time, worst session: 1.0 = never fell
         more than ``MAX_LAG`` behind; ``rtf`` above 1 is catch-up after a stall),
@@ -353,7 +354,7 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
             return (time.perf_counter(), [lb.session.t for lb in labs], [lb.plots.pushes for lb in labs],
                     [lb.scene_pushes for lb in labs], sched.busy_s, sched.overruns,
                     resource.getrusage(resource.RUSAGE_SELF), dict(sched.cpu_s),
-                    [lb.session.dropped_s for lb in labs], sched.batched_steps)  # fmt: skip
+                    [lb.session.dropped_s for lb in labs], sched.batched_steps, sched.ticks)  # fmt: skip
 
         a = snap()
         time.sleep(seconds)
@@ -373,6 +374,9 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
             "rtf_mean": round(float(np.mean(rtf)), 4),
             "plot_hz_min": round(min(plot_hz), 1),
             "scene_hz_min": round(min(scene_hz), 1),
+            "plot_hz_mean": round(float(np.mean(plot_hz)), 1),
+            "scene_hz_mean": round(float(np.mean(scene_hz)), 1),
+            "ticks_hz": round((b[10] - a[10]) / wall, 1),
             "loop_busy": round((b[4] - a[4]) / wall, 3),
             "overruns": b[5] - a[5],
             "cpu_s": round(cpu, 2),

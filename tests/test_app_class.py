@@ -348,9 +348,10 @@ def test_pushed_frames_go_on_the_wire_as_viser_would_serialise_them() -> None:
         ref: list[memoryview] = []
         fast: list[memoryview] = []
         expected = type(msg).as_serializable_dict(msg, ref)
-        assert viser_adapter._Wire(msg)(fast) == expected
+        wire = viser_adapter._Wire(weakref.ref(msg))
+        assert wire(fast) == expected
         assert [bytes(b) for b in fast] == [bytes(b) for b in ref] and len(ref) >= 2
-        assert viser_adapter._Wire(msg)() == type(msg).as_serializable_dict(msg)  # arrays inlined
+        assert wire() == type(msg).as_serializable_dict(msg)  # arrays inlined
 
 
 def test_pushes_keep_viser_s_coalescing_key_per_handle() -> None:
@@ -374,6 +375,14 @@ def test_pushes_keep_viser_s_coalescing_key_per_handle() -> None:
         assert sent[-1].redundancy_key() == fresh.redundancy_key()
     assert sent[0].redundancy_key() == sent[1].redundancy_key() != sent[2].redundancy_key()
     assert impl.props.data is sent[-1].updates["data"]
+    gc.collect()
+    gc.disable()  # a pushed message is freed when the last reference goes: no cycle left for the collector
+    try:
+        last = weakref.ref(sent[-1])
+        sent.clear()
+        assert last() is None
+    finally:
+        gc.enable()
 
 
 def test_a_registered_controller_appears_in_the_lab_with_its_own_controls(server: LabServer) -> None:
