@@ -157,11 +157,11 @@ class _Wire:
 
     __slots__ = ("ref",)
 
-    def __init__(self, ref: weakref.ref) -> None:
+    def __init__(self, ref: weakref.ref[Any]) -> None:
         self.ref = ref
 
     def __call__(self, binary_buffers: list[memoryview] | None = None) -> dict[str, Any]:
-        msg = self.ref()
+        msg: Any = self.ref()  # alive: only the message itself refers to this
         if binary_buffers is None:  # arrays inlined: viser's path (not the live wire)
             return type(msg).as_serializable_dict(msg, None)
         name = type(msg).__name__
