@@ -408,3 +408,45 @@ def test_the_servers_heap_policy_frees_closed_tabs_cycles_and_restores_the_colle
     finally:
         heap.stop()
     assert gc.get_threshold() == before and gc.get_freeze_count() == 0
+
+
+def test_a_frame_on_the_event_loop_holds_the_sender_and_wakes_it_once() -> None:
+    """``frame`` on the loop's thread holds viser's sender (its atomic count) while the frame is
+    pushed and wakes it at the end, without the cross-thread call; elsewhere it is ``atomic()``."""
+    import asyncio
+    import contextlib
+    import threading
+    from types import SimpleNamespace
+
+    from fjmpc_lab.app.viser_adapter import frame
+
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    try:
+        buf = SimpleNamespace(event_loop=loop, buffer_lock=threading.Lock(), atomic_counter=0,
+                              message_event=asyncio.Event())  # fmt: skip
+        atomics: list[str] = []
+
+        @contextlib.contextmanager
+        def atomic():  # noqa: ANN202
+            atomics.append("in")
+            yield
+            atomics.append("out")
+
+        client = SimpleNamespace(_websock_connection=SimpleNamespace(get_message_buffer=lambda: buf), atomic=atomic)
+
+        async def on_loop() -> tuple[int, bool, int, bool]:
+            with frame(client):  # type: ignore[arg-type]
+                during = (buf.atomic_counter, buf.message_event.is_set())
+            return (*during, buf.atomic_counter, buf.message_event.is_set())
+
+        assert asyncio.run_coroutine_threadsafe(on_loop(), loop).result(5) == (1, False, 0, True)
+        assert atomics == []
+        with frame(client):  # type: ignore[arg-type]
+            assert atomics == ["in"] and buf.atomic_counter == 0
+        assert atomics == ["in", "out"]
+    finally:
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(5)
+        loop.close()

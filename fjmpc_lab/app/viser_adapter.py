@@ -21,14 +21,13 @@ these internals; the server calls it at start and a test calls it too.
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import dataclasses
 import logging
 import math
+import threading
 import time
 import weakref
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -112,35 +111,38 @@ def push(handle: Any, **props: Any) -> None:
         impl.api._queue_scene_message(msg)
 
 
-@contextlib.contextmanager
-def frame(client: viser.ClientHandle) -> Iterator[None]:
+class frame:  # noqa: N801 (a context manager used as a function: ``with frame(client):``)
     """``client.atomic()``: the messages pushed inside go to the browser in one window.
 
     On the event loop's own thread (where the scheduler ticks) without viser's cross-thread
     wake-up at its end (a write to the loop's self-pipe, a system call per frame): the
     loop's sender cannot run before the tick returns, and is woken directly."""
-    buf = client._websock_connection.get_message_buffer()
-    if not _on_thread_of(buf.event_loop):
-        with client.atomic():
-            yield
-        return
-    with buf.buffer_lock:
-        buf.atomic_counter += 1
-    try:
-        yield
-    finally:
+
+    __slots__ = ("_buf", "_atomic")
+
+    def __init__(self, client: viser.ClientHandle) -> None:
+        self._buf = client._websock_connection.get_message_buffer()
+        # (asyncio's loop records the thread running it; elsewhere viser's own atomic block)
+        on_loop = getattr(self._buf.event_loop, "_thread_id", None) == threading.get_ident()
+        self._atomic = None if on_loop else client.atomic()
+
+    def __enter__(self) -> None:
+        if self._atomic is not None:
+            self._atomic.__enter__()
+            return
+        with self._buf.buffer_lock:
+            self._buf.atomic_counter += 1
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._atomic is not None:
+            self._atomic.__exit__(*exc)
+            return
+        buf = self._buf
         with buf.buffer_lock:
             buf.atomic_counter -= 1
             flush = buf.atomic_counter == 0
         if flush:
             buf.message_event.set()
-
-
-def _on_thread_of(loop: Any) -> bool:
-    try:
-        return asyncio.get_running_loop() is loop
-    except RuntimeError:
-        return False
 
 
 class _Wire:
