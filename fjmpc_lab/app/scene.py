@@ -23,6 +23,7 @@ Z_ROTOR, Z_LINK = 0.20, 0.56  # heights of the rotor bar and the link [m]
 L_LINK = 0.8  # drawn link length [m]
 L_PEND = 0.42  # drawn pendulum arm [m]
 N_SPOKES = 4
+ARROW_STEP = 5e-4  # smallest change of the torque arrow's length that is drawn [m] (half a pixel or less)
 _PIVOT = np.array([L_LINK, -0.11, Z_LINK + L_PEND])  # pendulum pivot, bob touches the link end at q = 0
 
 # instance: (scale x, y, z), colour, opacity
@@ -139,6 +140,7 @@ class JointScene:
         )  # fmt: skip
         self._compared = False
         self._saturated = False
+        self._arrow_length = 0.0  # drawn length of the torque arrow [m] (the arrow starts empty)
         client.camera.position = (1.05, 1.3, 0.9)
         client.camera.look_at = (0.38, -0.05, 0.42)
 
@@ -166,8 +168,10 @@ class JointScene:
         push(self.parts, batched_wxyzs=wxyz, batched_positions=pos)
         frac = max(-1.0, min(1.0, tau_m / tau_max)) if tau_max > 0 else 0.0
         length = 0.35 * frac if abs(frac) > 0.02 else 0.007 * (1 if frac >= 0 else -1)
-        pts = np.array([[[0.17, 0.0, Z_ROTOR], [0.17, length, Z_ROTOR]]], dtype=np.float32)
-        push(self.arrow, points=pts)
+        if abs(length - self._arrow_length) >= ARROW_STEP:  # (a hold does not resend the same arrow)
+            self._arrow_length = length
+            pts = np.array([[[0.17, 0.0, Z_ROTOR], [0.17, length, Z_ROTOR]]], dtype=np.float32)
+            push(self.arrow, points=pts)
         saturated = abs(tau_m) >= tau_max * (1 - 1e-9)
         if saturated != self._saturated:
             self._saturated = saturated
