@@ -350,17 +350,19 @@ def cmd_bench(a: argparse.Namespace) -> int:
 
         what = "each comparing all five controllers in lockstep" if a.compare else "MPC-fast, N_P=50, N_C=5"
         print(f"\nLab sessions in one server ({what}, 1 kHz at 1x, plots and scene streaming):")
-        print(f"  {'sessions':>8} {'RTF min':>8} {'RTF mean':>9} {'plots Hz':>9} {'scene Hz':>9} {'loop busy':>10}"
-              f" {'stepping':>9} {'frames':>7} {'batched':>8}")  # fmt: skip
+        print(f"  {'sessions':>8} {'RTF min':>8} {'RTF mean':>9} {'plots Hz':>9} {'scene Hz':>9} {'ticks':>6}"
+              f" {'server':>7} {'stepping':>9} {'frames':>7} {'batched':>8}")  # fmt: skip
         for n in a.sessions:
             r = bench_sessions(n, a.session_seconds, compare=a.compare)
-            per_s = 1.0 / r["seconds"]  # the loop thread's CPU seconds per wall second
+            per_s = 1.0 / r["seconds"]  # CPU seconds per wall second
             print(
                 f"  {n:>8} {r['rtf_min']:>8.3f} {r['rtf_mean']:>9.3f} {r['plot_hz_min']:>9.1f}"
-                f" {r['scene_hz_min']:>9.1f} {r['loop_busy'] * 100:>9.0f}%"
+                f" {r['scene_hz_min']:>9.1f} {r['loop_busy'] * 100:>5.0f}% {r['cpu_s'] * per_s:>7.2f}"
                 f" {r['loop_cpu_sim_s'] * per_s:>9.2f} {r['loop_cpu_ui_s'] * per_s:>7.2f} {r['batched'] * 100:>7.0f}%"
             )
-        print("  (stepping, frames: CPU seconds of the loop thread per second; batched: steps taken in batches)")
+        print("  (plots, scene: the slowest session's rates, at most 24 and 36 Hz; ticks: share of the time the loop's"
+              " ticks took, the event loop sends the frames in the rest; server: the process's cores; stepping,"
+              " frames: CPU seconds per second of the ticks; batched: steps taken in batches)")  # fmt: skip
     return 0
 
 
