@@ -310,10 +310,10 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
         more than ``MAX_LAG`` behind; ``rtf`` above 1 is catch-up after a stall),
         ``lag_end_max_s`` (how far behind real time the worst session ended),
         ``machine_us_per_step`` (one bare MPC-fast step here, to compare machines),
-        ``loop_busy`` (fraction of wall time the scheduler thread worked), ``overruns``
+        ``loop_busy`` (fraction of wall time the scheduler's ticks took), ``overruns``
         (ticks that took longer than their period), ``cpu_s`` (server process CPU time in
-        the window), ``loop_cpu_sim_s`` and ``loop_cpu_ui_s`` (the loop thread's CPU time
-        stepping and sending frames), ``batched`` (the fraction of session steps taken in
+        the window), ``loop_cpu_sim_s`` and ``loop_cpu_ui_s`` (the ticks' CPU time
+        stepping and building frames), ``batched`` (the fraction of session steps taken in
         batches), ``safety_stops`` and ``deadline_misses`` (QP solves > Ts).
     """
     from fjmpc_lab.app.server import LabServer

@@ -1,10 +1,10 @@
 """One browser tab's lab: its session, control panel, scene, plots and analysis.
 
-``ClientLab.tick`` is called by the scheduler thread after the session's steps: it sends
-UI frames at ``FRAME_HZ`` (36 Hz): scene poses every frame, plots on 2 of 3 (24 Hz),
-the status line on 1 of 6,
-(never per 1 ms step), raises the safety-stop notification, and hands parameter changes
-to the tab's work queue (eigenvalues, Analysis tab), throttled and off the loop.
+``ClientLab.tick`` is called by the scheduler (on viser's event loop) after the session's
+steps: it sends UI frames at ``FRAME_HZ`` (36 Hz): scene poses every frame, plots on 2 of 3
+(24 Hz), the status line on 1 of 6 (never per 1 ms step), raises the safety-stop
+notification, and hands parameter changes to the tab's work queue (eigenvalues, Analysis
+tab), throttled and off the loop.
 
 Building a lab takes a while (hundreds of GUI elements); ``cancelled`` is polled between
 its parts so a tab closed meanwhile stops the build (``BuildCancelled``) and leaves
@@ -133,7 +133,7 @@ class ClientLab:
     def _changed(self) -> None:
         """A parameter may have changed (``session.version`` tells the next tick)."""
 
-    # ---- called by the scheduler thread --------------------------------------------------
+    # ---- called by the scheduler's tick -----------------------------------------------------
 
     def _due(self, key: str, hz: float, now: float) -> bool:
         """True once per period of ``hz``, on this lab's phase (missed slots are dropped)."""

@@ -86,9 +86,8 @@ class LabServer:
                  lecturer_code: str | None = None) -> None:  # fmt: skip
         self.classroom = Classroom(lecturer_code)  # a bad --lecturer-code is refused before anything starts
         _check_port_free(host, port)
-        # the loop thread and viser's event loop share the GIL; hand it over every 1 ms
-        # instead of 5 ms so neither waits long for the other (measured: +2 Hz scene rate
-        # and real time held with 30 sessions)
+        # the event loop (ticks and frames) and the workers (builds, analysis jobs) share the
+        # GIL; hand it over every 1 ms instead of 5 ms so a tick never waits long for a build
         sys.setswitchinterval(min(sys.getswitchinterval(), 0.001))
         self.server = viser.ViserServer(host=host, port=port, label="fjmpc-lab", verbose=False)
         if port and self.server.get_port() != port:  # viser moves on to the next port when one is busy

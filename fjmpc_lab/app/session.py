@@ -2,7 +2,7 @@
 
 A ``LabSession`` owns a ``Runner`` (plant + controller + reference), a ring buffer of the
 logged steps (the columns of ``fjmpc-lab run``'s CSV) and the real-time pacing. The
-scheduler thread calls ``run_due``; GUI callbacks call ``set_value`` and friends from
+scheduler's tick calls ``run_due``; GUI callbacks call ``set_value`` and friends from
 viser's thread pool. Two locks keep them apart:
 
 - ``lock`` guards the runner and the history; ``run_due`` holds it while it advances a
