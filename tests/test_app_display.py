@@ -198,4 +198,10 @@ def test_the_compare_tab_overlays_the_runs_and_shows_each_split_on_demand(lab) -
     labels = [s["label"] for s in lab.plots.cmp_cmd._impl.props.series[1:]]
     assert labels == ["mpc-fast slow", "mpc-fast fast", "sp slow", "sp fast"]
     lab.session.set_compare(())
-    _wait(lambda: lab.plots.cmp_q is None and "Tick controllers" in lab.plots.ranking.content)
+    pushes = lab.plots.pushes
+    try:
+        _wait(lambda: lab.plots.cmp_q is None and "Tick controllers" in lab.plots.ranking.content)
+    except AssertionError:  # (seen once in CI: say what the lab was doing)
+        raise AssertionError(f"compare plots kept: failed={lab.failed!r} t={lab.session.t:.3f} paused="
+                             f"{lab.session.paused} plot pushes {pushes} -> {lab.plots.pushes}, compared="
+                             f"{lab.plots._compared}, session compare={lab.session.compare is not None}") from None
