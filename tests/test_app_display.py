@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from _util import wait
@@ -181,6 +183,22 @@ def test_the_eigen_view_adds_the_controller_on_the_true_plant(lab) -> None:  # n
     assert np.allclose(shown, expected, rtol=1e-6, atol=1e-6)
 
 
+def test_showing_the_compared_runs_in_their_boxes_does_not_restart_them(lab) -> None:  # noqa: ANN001
+    """Compare mode set from code (a lesson, a loaded setup) ticks its boxes on the next panel
+    refresh; that tick is no student's click: it neither restarts the runs nor brings compare
+    back after it was ended (it did, in a race, when the queued click ran last)."""
+    rc, lab = lab
+    lab.session.set_compare(("sp",))
+    runs = lab.session.compare
+    lab.panel.refresh()
+    assert lab.panel.compare_boxes["sp"].value and lab.panel.compare_boxes["mpc-fast"].value
+    time.sleep(1.0)  # a queued click would have run by now
+    assert lab.session.compare is runs
+    lab.session.set_compare(())
+    time.sleep(1.0)
+    assert lab.session.compare is None
+
+
 def test_the_compare_tab_overlays_the_runs_and_shows_each_split_on_demand(lab) -> None:  # noqa: ANN001
     """Compare mode builds the Compare tab's plots with one curve per run (registry colours), q_d
     and ±τ_max beside them; the components view swaps the command plot for each run's slow
@@ -202,6 +220,7 @@ def test_the_compare_tab_overlays_the_runs_and_shows_each_split_on_demand(lab) -
     try:
         _wait(lambda: lab.plots.cmp_q is None and "Tick controllers" in lab.plots.ranking.content)
     except AssertionError:  # (seen once in CI: say what the lab was doing)
-        raise AssertionError(f"compare plots kept: failed={lab.failed!r} t={lab.session.t:.3f} paused="
-                             f"{lab.session.paused} plot pushes {pushes} -> {lab.plots.pushes}, compared="
-                             f"{lab.plots._compared}, session compare={lab.session.compare is not None}") from None
+        state = (f"closed={lab.closed} failed={lab.failed!r} t={lab.session.t:.3f} paused={lab.session.paused} "
+                 f"plot pushes {pushes} -> {lab.plots.pushes}, compared={lab.plots._compared}, "
+                 f"session compare={lab.session.compare is not None}")
+        raise AssertionError("compare plots kept: " + state) from None

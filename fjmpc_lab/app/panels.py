@@ -177,7 +177,9 @@ class ControlPanel:
         self._names[uuid] = f"compare {name}"
         self.validators[uuid] = lambda raw: bool(check_value("compare", raw))
 
-        async def on_update(_event: Any) -> None:
+        async def on_update(event: viser.GuiEvent) -> None:
+            if event.client is None:  # set from code (``refresh``): the session has it already
+                return
             self._queue("compare", self._on_compare)
 
         h.on_update(on_update)
