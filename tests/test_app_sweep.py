@@ -158,3 +158,44 @@ def test_the_sweep_worker_is_one_lowered_process_that_stop_ends() -> None:
     assert maps.waiting() == 0 and calls == []
     with pytest.raises(RuntimeError):
         maps.submit("sweep", os.getpid)
+
+
+def test_a_worker_process_ends_when_its_server_is_killed(tmp_path) -> None:  # noqa: ANN001
+    """A server killed outright (SIGKILL: no ``stop``) leaves no worker process behind: the
+    worker sees its parent gone and exits (they waited on their queue for ever, as orphans)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "server.py"
+    script.write_text(
+        "import os, time\n"
+        "from fjmpc_lab.app.maps import AnalysisMaps\n"
+        "if __name__ == '__main__':\n"
+        "    maps = AnalysisMaps()\n"
+        "    print(maps.submit('sweep', os.getpid).result(120), flush=True)\n"
+        "    time.sleep(600)\n"
+    )
+    server = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        worker = int(server.stdout.readline())
+        assert worker != server.pid and _alive(worker)
+        server.send_signal(signal.SIGKILL)
+        server.wait(10)
+        end = time.monotonic() + 20.0
+        while _alive(worker) and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not _alive(worker), "the worker outlived its killed server"
+    finally:
+        server.kill()
+        server.wait(10)
+
+
+def _alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie waiting to be reaped counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

@@ -17,6 +17,7 @@ import itertools
 import multiprocessing
 import os
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ from fjmpc_lab.params import Gains, JointParams
 
 MAX_CACHED = 32  #: rendered maps kept (oldest dropped first)
 NICE = {"sweep": 10}  #: niceness added to a kind's worker process (the live loops come first)
+ORPHAN_CHECK_S = 1.0  #: how often a worker process checks that its server is still there [s]
 
 Compute = Callable[[tuple, JointParams, Gains], ValidityMap | FeasibilityMap]
 
@@ -67,8 +69,9 @@ class AnalysisMaps:
             pool = None
             if self._processes:
                 try:
+                    start = (NICE.get(kind, 0), os.getpid())  # (its niceness, and the server it ends with)
                     pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                               initializer=_lower_priority, initargs=(NICE.get(kind, 0),))  # fmt: skip
+                                               initializer=_worker_start, initargs=start)  # fmt: skip
                 except (OSError, ValueError):  # no process support here
                     pool = None
             if pool is None:
@@ -182,13 +185,22 @@ class AnalysisMaps:
                 proc.join(timeout=5)
 
 
-def _lower_priority(nice: int) -> None:
-    """A worker process's initializer: run ``nice`` steps below the lab (POSIX; else nothing)."""
+def _worker_start(nice: int, server: int) -> None:
+    """A worker process's initializer: run ``nice`` steps below the lab (POSIX; else nothing),
+    and end when the server process ``server`` is gone (killed, not stopped: a pool worker
+    waits on its queue for ever, and two orphans hold each other's pipe ends open)."""
     if nice:
         try:
             os.nice(nice)
         except (AttributeError, OSError):
             pass
+    threading.Thread(target=_exit_with, args=(server,), name="fjmpc-orphan-watch", daemon=True).start()
+
+
+def _exit_with(server: int, period: float = ORPHAN_CHECK_S) -> None:
+    while os.getppid() == server:
+        time.sleep(period)
+    os._exit(0)
 
 
 def placeholder(shape: tuple[int, int] = (120, 460)) -> np.ndarray:
