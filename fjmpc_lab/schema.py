@@ -121,37 +121,28 @@ class Block(NamedTuple):
 
 
 def csv_columns(block: Block, K: float) -> dict[str, np.ndarray]:
-    """Every column of ``CSV_COLUMNS`` for ``block``, by name, in file order.
+    """Every column of ``CSV_COLUMNS`` for ``block``, by name, in file order (``csv_rows``' columns).
 
     Args:
         block: the logged steps.
         K: joint stiffness of the (true) plant [N·m/rad], for τ = K(θ − q).
     """
-    log = block.column
-    tau = K * (log("theta") - log("q"))
-    derived = {
-        "t": block.t,
-        "q_d": block.r[:, 0],
-        "dq_d": block.r[:, 1],
-        "tau": tau,
-        "tau_ext": block.tau_ext,
-    }
-    if block.meas is not None:
-        derived.update({c.name: block.meas[:, i] for i, c in enumerate(MEASURED)})
-    else:  # the ideal measurement
-        derived.update({"q_meas": log("q"), "dq_meas": log("dq"), "theta_meas": log("theta"),
-                        "dtheta_meas": log("dtheta"), "tau_meas": tau,
-                        "dtau_meas": K * (log("dtheta") - log("dq"))})  # fmt: skip
-    return {name: derived[name] if name in derived else log(name) for name in CSV_COLUMNS}
+    rows = csv_rows(block, K, order="F")  # column-major: each column a contiguous view
+    return {name: rows[:, i] for i, name in enumerate(CSV_COLUMNS)}
 
 
-def csv_rows(block: Block, K: float) -> np.ndarray:
+def csv_rows(block: Block, K: float, *, order: str = "C") -> np.ndarray:
     """The block as rows of ``CSV_COLUMNS`` (what a CSV file or the lab's history holds), shape (n, 21).
 
-    The same values as ``csv_columns``, written a few column sets at a time (the lab keeps
-    every session's steps this way, many times a second)."""
+    Written a few column sets at a time (the lab keeps every session's steps this way, many
+    times a second). ``order``: numpy's memory order of the array ("F" for ``csv_columns``).
+
+    Args:
+        block: the logged steps.
+        K: joint stiffness of the (true) plant [N·m/rad], for τ = K(θ − q).
+    """
     log, c = block.log, CSV_INDEX
-    rows = np.empty((len(block.t), len(CSV_COLUMNS)))
+    rows = np.empty((len(block.t), len(CSV_COLUMNS)), order=order)  # type: ignore[call-overload]
     rows[:, _FROM_LOG[0]] = log[:, _FROM_LOG[1]]
     rows[:, c["t"]], rows[:, c["tau_ext"]] = block.t, block.tau_ext
     rows[:, c["q_d"]], rows[:, c["dq_d"]] = block.r[:, 0], block.r[:, 1]

@@ -168,13 +168,25 @@ def test_no_garbage_collection_inside_the_steps() -> None:
 
 @pytest.mark.parametrize("measured", [False, True])
 def test_csv_rows_hold_the_csv_columns_of_a_block(measured: bool) -> None:
-    """The history's rows (``csv_rows``) are the CSV file's columns (``csv_columns``), exactly,
-    whether the controller measured ideally or through sensors."""
-    from fjmpc_lab.schema import CSV_COLUMNS, LOG_COLUMNS, Block, csv_columns, csv_rows
+    """The history's rows (``csv_rows``) and the CSV file's columns (``csv_columns``) hold each
+    column as the schema defines it: the log's own, q_d and q̇_d from the reference, τ = K(θ − q),
+    and the measurement as measured or, ideally, the state with τ and τ̇ = K(θ̇ − q̇)."""
+    from fjmpc_lab.schema import CSV_COLUMNS, LOG_COLUMNS, MEASURED, Block, csv_columns, csv_rows
 
     rng = np.random.default_rng(7)
     meas = rng.random((17, 6)) if measured else None
     block = Block(t=rng.random(17), r=rng.random((17, 2)), tau_ext=rng.random(17),
                   log=rng.random((17, len(LOG_COLUMNS))), stop=None, meas=meas)  # fmt: skip
-    cols = csv_columns(block, 362.0)
-    assert np.array_equal(csv_rows(block, 362.0), np.column_stack([cols[n] for n in CSV_COLUMNS]))
+    K = 362.0
+    log = {name: block.log[:, i] for i, name in enumerate(LOG_COLUMNS)}
+    tau = K * (log["theta"] - log["q"])
+    want = {**log, "t": block.t, "q_d": block.r[:, 0], "dq_d": block.r[:, 1], "tau": tau, "tau_ext": block.tau_ext}
+    if measured:
+        want |= {c.name: block.meas[:, i] for i, c in enumerate(MEASURED)}
+    else:
+        want |= {"q_meas": log["q"], "dq_meas": log["dq"], "theta_meas": log["theta"], "dtheta_meas": log["dtheta"],
+                 "tau_meas": tau, "dtau_meas": K * (log["dtheta"] - log["dq"])}  # fmt: skip
+    rows, cols = csv_rows(block, K), csv_columns(block, K)
+    assert list(cols) == list(CSV_COLUMNS)
+    for i, name in enumerate(CSV_COLUMNS):
+        assert np.array_equal(rows[:, i], want[name]) and np.array_equal(cols[name], want[name]), name
