@@ -66,7 +66,8 @@ def compact_axes(x_label: str, y_label: str, **y: Any) -> tuple[U.Axis, U.Axis]:
     "0" labelled on a 140 px plot). ``y`` adds or overrides y-axis options (e.g. ``splits``).
     """
     x_axis = U.Axis(label=x_label, size=24, labelSize=16, gap=3, ticks=_TICKS)
-    return x_axis, U.Axis(label=y_label, size=50, labelSize=20, gap=3, ticks=_TICKS, **({"space": 16} | y))
+    options: Any = {"space": 16} | y  # (checked by uPlot's own keys; mypy cannot see into the union)
+    return x_axis, U.Axis(label=y_label, size=50, labelSize=20, gap=3, ticks=_TICKS, **options)
 
 
 def _axes(y_label: str, **y: Any) -> tuple[U.Axis, U.Axis]:
