@@ -206,7 +206,10 @@ class ClientLab:
         elif s.paused:
             state = "**paused**"
         else:
-            state = "running " + ("flat out" if s.max_speed else f"at {s.speed:g}×")
+            state = "running " + ("flat out" if s.flat_out else f"at {s.speed:g}×")
+            if s.held_back and not s.flat_out and self.rtf is not None and self.rtf < 0.95 * s.speed:
+                state += (" · <span style='color:#c60'>**falling behind**: this setup's steps cost more than its "
+                          "share of the server (a slower solver or longer horizons)</span>")  # fmt: skip
         if s.deadline_misses != self._shown_misses:
             self._shown_misses = s.deadline_misses
             # (a text below the plot: changing a uPlot's title freezes its data in the browser)

@@ -31,7 +31,7 @@ from fjmpc_lab.app.session import LabSession
 from fjmpc_lab.app.specs import check_click, one_of
 from fjmpc_lab.app.workers import Mailbox
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
-from fjmpc_lab.lessons import Lesson, Step, lab_lessons, measure, run, setup, verdict
+from fjmpc_lab.lessons import Lesson, Step, lab_lessons, measure, setup, verdict
 
 NUMBER_LIMIT = 1e9  #: largest |prediction| accepted for a number step
 PROGRESS_FORMAT = "fjmpc-lab-progress-1"
@@ -206,12 +206,22 @@ class LessonsTab:
         self.on_change()
 
     def run(self) -> None:
-        """Run the step's seconds at full speed from where the session is, then pause there."""
+        """Run the step's seconds at full speed from where the session is, then pause there.
+
+        The scheduler steps the run in slices of this tab's share of the server (as it steps a
+        flat-out session), so a slow setup's run holds no worker and delays no other tab."""
         step = self.current_step()
-        run(self.session, step)
-        self.session.set_value("paused", True)
-        self.verdict.content = f"*Ran to t = {self.session.t:.2f} s and paused: now Check.*"
-        self.on_change()
+        self.session.start_script(step.duration, step.release, self._ran)
+        self.verdict.content = "*Running the step at full speed …*"
+
+    def _ran(self, completed: bool) -> None:
+        """The run ended (the scheduler's thread, the session locked): the tab's queue says so."""
+        def job() -> None:
+            self.verdict.content = (f"*Ran to t = {self.session.t:.2f} s and paused: now Check.*" if completed
+                                    else "*The run was stopped by a reset: Set up, then Run again.*")  # fmt: skip
+            self.on_change()
+
+        self.mailbox.put("lesson:ran", job)
 
     def answer(self) -> str | float:
         """The student's prediction: a choice's key, or the number."""

@@ -60,6 +60,7 @@ class AnalysisMaps:
         self._pools: dict[str, Executor] = {}
         self._waiters: dict[tuple, dict[int, Callable[..., None]]] = {}  # key -> owner -> done
         self._failures: dict[tuple, int] = {}  # a map whose computation keeps failing is not retried forever
+        self._asked: dict[tuple[int, str], tuple] = {}  # (owner, kind) -> the map it asked for last, while pending
         self._jobs = itertools.count()
         self._stopped = False
 
@@ -125,6 +126,10 @@ class AnalysisMaps:
                 return self._cache[key]
             if self._stopped or self._failures.get(key, 0) >= 2:
                 return None
+            last = self._asked.get((owner, key[0]))
+            if last is not None and last != key:  # a newer request replaces the owner's queued one
+                self._withdraw(owner, last)
+            self._asked[(owner, key[0])] = key
             if key not in self._pending:
                 fut = self._run(key[0], self._compute, key, joint, gains)
                 self._pending[key] = fut
@@ -133,14 +138,34 @@ class AnalysisMaps:
                 self._waiters.setdefault(key, {})[owner] = done
         return None
 
+    def _withdraw(self, owner: int, key: tuple) -> None:
+        """``owner`` no longer waits for ``key``; a map nobody waits for that has not started is
+        dropped from the queue (the caller holds the lock). So a tab that asks for map after map
+        (a slider dragged across ω_n) has at most one queued and one computing, and another tab's
+        map waits for those, not for all it asked for."""
+        waiters = self._waiters.get(key)
+        if waiters is not None:
+            waiters.pop(owner, None)
+        if self._asked.get((owner, key[0])) == key:
+            del self._asked[(owner, key[0])]
+        if not waiters and key in self._pending and key not in self._asked.values():
+            if self._pending[key].cancel():  # (False once it runs: then it is cached when done)
+                del self._pending[key]
+                self._waiters.pop(key, None)
+
     def _store(self, key: tuple, fut: Future) -> None:
+        if fut.cancelled():  # withdrawn before it started (``_withdraw``): not a failure
+            return
         rendered = None
-        if not fut.cancelled() and fut.exception() is None:
+        if fut.exception() is None:
             rendered = render(fut.result())
         with self._lock:
             if rendered is None:
                 self._failures[key] = self._failures.get(key, 0) + 1
-            self._pending.pop(key, None)
+            if self._pending.get(key) is fut:
+                del self._pending[key]
+            for asker in [a for a, k in self._asked.items() if k == key]:
+                del self._asked[asker]
             waiters = list(self._waiters.pop(key, {}).values())
             if rendered is not None:
                 self._cache[key] = rendered
@@ -160,6 +185,8 @@ class AnalysisMaps:
     def release(self, owner: int) -> None:
         """Drop every waiter of ``owner`` (its tab closed): nothing keeps the tab reachable."""
         with self._lock:
+            for asker in [a for a in self._asked if a[0] == owner]:
+                self._withdraw(owner, self._asked[asker])
             for waiters in self._waiters.values():
                 waiters.pop(owner, None)
 
@@ -176,6 +203,7 @@ class AnalysisMaps:
             self._pools.clear()
             self._pending.clear()
             self._waiters.clear()
+            self._asked.clear()
         for pool in pools:
             procs = list((getattr(pool, "_processes", None) or {}).values())  # a running map blocks shutdown
             pool.shutdown(wait=False, cancel_futures=True)

@@ -12,10 +12,15 @@ and sending it take turns in one thread: with two threads the GIL went back and 
 between them thousands of times a second, on two cores, and with 100 sessions the plots
 reached 9.6 Hz against 17.5 Hz in one thread (``fjmpc-lab bench --sessions 100``).
 
-Sessions that share a controller structure (``LabSession.batch_key``: the flat loop, not
-flat out, no compare mode) take their due steps as one batch (``RunnerBatch``: each step
-for all of them at once, every session's log as its own loop gives it), which costs a
-fraction of stepping them one by one; the others step alone.
+Every tick the sessions' steps share a budget of wall time (``budget.StepBudget``, half
+the tick): each session gets its due steps if they cost less than a fair share, else as
+many as its share pays for, so a tab whose setup is slow (a slow solver, long horizons, a
+lesson run flat out) falls behind on its own and its status says so, while every other tab
+keeps real time and its frames. Sessions that share a controller structure
+(``LabSession.batch_key``: the flat loop, not flat out, no compare mode) take their allowed
+steps as one batch (``RunnerBatch``: each step for all of them at once, every session's log
+as its own loop gives it), which costs a fraction of stepping them one by one; the others
+step alone.
 """
 
 from __future__ import annotations
@@ -29,12 +34,13 @@ import time
 from collections.abc import Callable, Hashable
 from typing import Protocol
 
-from fjmpc_lab.app.session import LabSession
+from fjmpc_lab.app.budget import SIM_SHARE, StepBudget
+from fjmpc_lab.app.session import MAX_CHUNK, LabSession
 from fjmpc_lab.app.viser_adapter import is_wakeup_race
 from fjmpc_lab.runner_batch import RunnerBatch
 
 TICK_S = 1.0 / 60.0  # period of the scheduler loop [s]; a parameter change waits at most this long
-FLAT_OUT_SHARE = 0.5  # fraction of each tick's spare time given to "as fast as possible" sessions
+FLAT_OUT_MAX = 5000  # most steps a flat-out session (or a lesson run) asks for in one tick [steps]
 BATCH_MIN = 2  # sessions of one structure stepped as a batch from this many on
 
 log = logging.getLogger("fjmpc_lab.app")
@@ -64,6 +70,8 @@ class Scheduler:
         self._every = every
         self.batch = batch
         self._runner_batch = RunnerBatch()
+        self.budget = StepBudget()  # each session's cost per step and fair share of a tick
+        self.budget_s = SIM_SHARE * TICK_S  # the sessions' steps together, per tick [s]
         self.batched_steps = 0  # session-steps taken in batches so far
         self.frames_cut = 0  # UI frames cut short by viser's wake-up race (``is_wakeup_race``)
         self._labs: dict[int, Tickable] = {}
@@ -143,10 +151,9 @@ class Scheduler:
             pass
 
     def run_once(self, now: float | None = None) -> None:
-        """One tick: advance every due session, then their UI; for tests and benchmarks."""
+        """One tick: advance every due session within the tick's budget, then their UI; for tests and benchmarks."""
         now = time.perf_counter() if now is None else now
         labs = self.labs()
-        flat_out = []
         c0 = time.thread_time()
         # no garbage collection inside the steps: one started by an allocation there (by any
         # thread) stretched single steps to 10-60 ms with tens of tabs' objects alive; it
@@ -154,15 +161,7 @@ class Scheduler:
         collect = gc.isenabled()
         gc.disable()
         try:
-            for lab in self._step_batches(labs, now) if self.batch else labs:
-                if lab.failed:
-                    continue
-                try:
-                    lab.session.run_due(now)
-                    if lab.session.max_speed:
-                        flat_out.append(lab)
-                except Exception as exc:
-                    self._fail(lab, exc)
+            self._step(labs, now)
         finally:
             if collect:
                 gc.enable()
@@ -180,46 +179,76 @@ class Scheduler:
         c2 = time.thread_time()
         self.cpu_s["sim"] += c1 - c0
         self.cpu_s["ui"] += c2 - c1
-        if flat_out:  # spend part of what is left of this tick on the flat-out sessions
-            deadline = now + FLAT_OUT_SHARE * TICK_S
-            while time.perf_counter() < deadline:
-                for lab in flat_out:
-                    try:
-                        lab.session.run_due(budget_steps=20)
-                    except Exception as exc:
-                        self._fail(lab, exc)
-                        flat_out.remove(lab)
-                        break
-                if not flat_out:
-                    break
 
-    def _step_batches(self, labs: list[Tickable], now: float) -> list[Tickable]:
-        """Step the due steps of the sessions that share a batch key together; returns the others."""
+    def _step(self, labs: list[Tickable], now: float) -> None:
+        """Every session's due steps, as many as its fair share of ``budget_s`` pays for (``StepBudget``)."""
+        asks, due_labs, keys = [], [], []
+        for lab in labs:
+            if lab.failed:
+                continue
+            s = lab.session
+            with s.lock:
+                flat = s.flat_out
+                due = s.due_steps(now, FLAT_OUT_MAX if flat else MAX_CHUNK)
+                if due <= 0:
+                    continue
+                key = s.batch_key() if self.batch else None
+                asks.append((id(lab), id(s.runner.controller), due, flat))
+            due_labs.append(lab)
+            keys.append(key)
+        self.budget.forget({id(lab) for lab in labs})
+        if not asks:
+            return
+        allowed = dict(zip(map(id, due_labs), self.budget.plan(asks, self.budget_s), strict=True))
+        for lab in due_labs:  # (read by the tab's status line)
+            lab.session.held_back = id(lab) in self.budget.capped
         groups: dict[Hashable, list[Tickable]] = {}
         alone: list[Tickable] = []
-        for lab in labs:
-            key = None if lab.failed else lab.session.batch_key()  # (a hint: checked again under the locks)
+        for lab, key in zip(due_labs, keys, strict=True):
             (alone if key is None else groups.setdefault(key, [])).append(lab)
         for key, group in groups.items():
             if len(group) < BATCH_MIN:
                 alone.extend(group)
+            else:
+                alone.extend(self._step_batch(key, group, allowed, now))
+        for lab in alone:
+            t0 = time.perf_counter()
+            try:
+                taken = lab.session.run_steps(allowed[id(lab)], now)
+            except Exception as exc:
+                self._fail(lab, exc)
                 continue
-            with contextlib.ExitStack() as held:
-                for lab in group:  # one lock at a time elsewhere: no order to deadlock on
-                    held.enter_context(lab.session.lock)
-                members = [lab for lab in group if lab.session.batch_key() == key]
-                alone.extend(lab for lab in group if lab not in members)
-                steps = [lab.session.due_steps(now) for lab in members]
-                try:
-                    blocks = self._runner_batch.advance([lab.session.runner for lab in members], steps)
-                except Exception:  # nothing was changed: each steps alone this tick
-                    log.exception("batch step failed; stepping its sessions alone")
-                    alone.extend(members)
-                    continue
-                for lab, block in zip(members, blocks, strict=True):
-                    lab.session.take(block)
-                    self.batched_steps += len(block.t)
-        return alone
+            self.budget.spent(id(lab), taken, time.perf_counter() - t0)
+
+    def _step_batch(self, key: Hashable, group: list[Tickable], allowed: dict[int, int], now: float) -> list[Tickable]:
+        """Step the sessions of one batch key together, each its allowed steps; returns those left to step alone."""
+        with contextlib.ExitStack() as held:
+            for lab in group:  # one lock at a time elsewhere: no order to deadlock on
+                held.enter_context(lab.session.lock)
+            members = [lab for lab in group if lab.session.batch_key() == key]  # (checked again under the locks)
+            left = [lab for lab in group if lab not in members]
+            steps = [min(allowed[id(lab)], lab.session.due_steps(now)) for lab in members]
+            if not any(steps):
+                for lab in members:
+                    self.budget.spent(id(lab), 0, 0.0)
+                return left
+            t0 = time.perf_counter()
+            try:
+                blocks = self._runner_batch.advance([lab.session.runner for lab in members], steps)
+            except Exception:  # nothing was changed: each steps alone this tick
+                log.exception("batch step failed; stepping its sessions alone")
+                return left + members
+            seconds = time.perf_counter() - t0
+            for lab, block in zip(members, blocks, strict=True):
+                lab.session.take(block)
+                self.batched_steps += len(block.t)
+            # each member's cost: its own QP time (a solver other than the batch's runs alone) and
+            # an equal part per step of the rest, so a slow solver in a batch is charged to its session
+            own = [float(block.column("qp_solve_s").sum()) for block in blocks]
+            rest = max(seconds - sum(own), 0.0) / max(sum(len(b.t) for b in blocks), 1)
+            for lab, block, mine in zip(members, blocks, own, strict=True):
+                self.budget.spent(id(lab), len(block.t), mine + rest * len(block.t))
+        return left
 
     def _run(self) -> None:
         next_t = time.perf_counter()

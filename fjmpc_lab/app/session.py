@@ -2,7 +2,7 @@
 
 A ``LabSession`` owns a ``Runner`` (plant + controller + reference), a ring buffer of the
 logged steps (the columns of ``fjmpc-lab run``'s CSV) and the real-time pacing. The
-scheduler's tick calls ``run_due``; GUI callbacks call ``set_value`` and friends from
+scheduler's tick calls ``run_steps`` with its share of the tick; GUI callbacks call ``set_value`` and friends from
 viser's thread pool. Two locks keep them apart:
 
 - ``lock`` guards the runner and the history; ``run_due`` holds it while it advances a
@@ -17,7 +17,8 @@ import dataclasses
 import json
 import threading
 import time
-from collections.abc import Hashable
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass
 from typing import Any, cast
 
 import numpy as np
@@ -47,6 +48,24 @@ SUB_CHUNK = 50  # steps per Runner.advance call within run_due [steps]
 MAX_LAG = 1.0  # behind real time by more than this [s of wall time]: drop the backlog, do not catch up
 SWING_TIME = 0.35  # pendulum release to impact, about a quarter period of a 0.5 m pendulum [s]
 JSON_FORMAT = "fjmpc-lab/session-parameters/1"
+
+
+@dataclass(frozen=True)
+class Script:
+    """A run to a set end, flat out, that the scheduler pays for in slices (a lesson step's Run).
+
+    Attributes:
+        k_end: the clock's step to stop at (then the session pauses) [steps].
+        t_release: when to release the pendulum [s], or None.
+        done: called once when the run ends (``True``: it reached its end or a safety stop;
+            ``False``: a reset cancelled it), under the session's lock: it must only hand work off.
+    """
+
+    k_end: int
+    t_release: float | None
+    done: Callable[[bool], None]
+
+
 #: the lab's model errors [%]: the true plant's K, B, M relative to the model's (``error.K`` …)
 ERRORS = ("K", "B", "M")
 #: the realism entries the lab sets directly (registry names); plant.K/B/M come from ``ERRORS``
@@ -90,10 +109,12 @@ class LabSession:
         self.deadline_misses = 0
         self.steps_total = 0
         self.dropped_s = 0.0  # wall time the loop could not catch up on (overload) [s]
+        self.held_back = False  # the scheduler gave it fewer steps than due: its steps cost more than its share
         self.stop_event: SafetyStop | None = None  # set when the safety stop trips; read by the GUI
         self.version = 0  # bumped on every accepted change (the GUI refreshes its controls)
         self.compare_with: tuple[str, ...] = ()  # controllers run beside the selected one (compare mode)
         self.compare: CompareRuns | None = None
+        self.script: Script | None = None  # a run to a set end (a lesson's Run), stepped flat out
         self.runner = self._new_runner(self._build(self.joint, self.gains))
         self._rebase()
 
@@ -339,6 +360,7 @@ class LabSession:
     def _restart(self, controller: Controller) -> None:
         """``reset`` with ``controller`` built (the caller holds ``_config_lock``)."""
         with self.lock:
+            self._end_script(completed=False)
             self.runner = self._new_runner(controller)
             self.compare = self._new_compare()
             self.history.clear()
@@ -401,7 +423,7 @@ class LabSession:
     def lag_s(self) -> float:
         """How far the loop is behind real-time pacing now [s of wall time] (0 when paused)."""
         with self.lock:
-            if not self.running or self.max_speed:
+            if not self.running or self.flat_out:
                 return 0.0
             Ts = self.runner.plant.params.Ts
             due = (time.perf_counter() - self._wall0) * self.speed / Ts - (self.clock() - self._k0)
@@ -438,7 +460,7 @@ class LabSession:
         not running); a backlog beyond ``MAX_LAG`` is dropped here. The caller holds ``lock``."""
         if not self.running:
             return 0
-        if self.max_speed:
+        if self.flat_out:
             return budget_steps
         now = time.perf_counter() if now is None else now
         Ts = self.runner.plant.params.Ts
@@ -455,9 +477,68 @@ class LabSession:
         """The key of the sessions whose steps the scheduler may take as one batch with this one's
         (``runner_batch.batchable``), or None: flat out, compare mode, or the measured loop
         step alone. The caller holds ``lock``."""
-        if self.max_speed or self.compare is not None or not self.running:
+        if self.flat_out or self.compare is not None or not self.running:
             return None
         return batchable(self.runner)
+
+    @property
+    def flat_out(self) -> bool:
+        """Stepping as fast as the scheduler allows: "as fast as possible", or a scripted run."""
+        return self.max_speed or self.script is not None
+
+    def start_script(self, t_end: float, t_release: float | None, done: Callable[[bool], None]) -> None:
+        """Run flat out from where the session is to ``t_end`` [s], releasing the pendulum at
+        ``t_release`` [s] (at once if that has passed), then pause; ``done`` as ``Script`` says.
+        The scheduler steps it in slices of its fair share (``run_steps``), as the headless
+        ``lessons.advance`` would in one go; a reset cancels it."""
+        with self.lock:
+            self._end_script(completed=False)
+            self.script = Script(round(t_end / self.joint.Ts), t_release, done)
+            self.paused = False
+            self._rebase()
+            self.version += 1
+            if self.clock() >= self.script.k_end:
+                self._end_script(completed=True)
+
+    def _end_script(self, *, completed: bool) -> None:
+        """End the scripted run, if any (``lock`` held): paused at its end, its owner told."""
+        script, self.script = self.script, None
+        if script is None:
+            return
+        if completed:
+            self.paused = True
+            self._rebase()
+            self.version += 1
+        script.done(completed)
+
+    def run_steps(self, n: int, now: float | None = None) -> int:
+        """Advance at most ``n`` of the steps due now (the scheduler's share for this session), in
+        sub-chunks of ``SUB_CHUNK``; a scripted run releases its pendulum and ends at its marks.
+        Returns the steps taken."""
+        with self.lock:
+            n = self.due_steps(now, n)
+            done = 0
+            while done < n and self.running:
+                chunk = min(SUB_CHUNK, n - done)
+                script = self.script
+                if script is not None:  # the marks of ``lessons.advance``, so both take the same steps
+                    Ts = self.joint.Ts
+                    if script.t_release is not None and self.pendulum_release_t is None:
+                        if self.t >= script.t_release - Ts / 2:
+                            self.release_pendulum()
+                        else:
+                            chunk = min(chunk, max(1, round(script.t_release / Ts) - self.clock()))
+                    chunk = min(chunk, script.k_end - self.clock())
+                    if chunk <= 0:
+                        break
+                taken = self.step(chunk)
+                if taken == 0:
+                    break
+                done += taken
+            script = self.script
+            if script is not None and (self.clock() >= script.k_end or not (self.running or self.paused)):
+                self._end_script(completed=True)
+            return done
 
     def take(self, block: Block) -> None:
         """Keep the log of steps the scheduler took for this session's runner in a batch (``lock`` held)."""

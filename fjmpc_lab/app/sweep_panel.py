@@ -9,7 +9,9 @@ hatched grey. Model parameters (K, B, M, …) move the controllers' model; the t
 follows unless the session sets it apart (a model error, ``plant.*``).
 
 The runs compute in the server's single "sweep" worker process (``AnalysisMaps.submit``,
-lowered priority), rendered there too, so the lab's GIL and its 1 kHz loops are untouched;
+lowered priority), rendered there too, so the lab's GIL and its 1 kHz loops are untouched.
+A sweep goes there in slices of ``SLICE`` runs, the next queued when the last ends, so the
+sweeps of several tabs take turns and a small one waits for slices, not for whole sweeps;
 one sweep per tab at a time, at most ``MAX_COUNT`` values an axis, ``MAX_RUNS`` runs,
 ``MAX_DURATION`` seconds each. Inputs are checked raw at the server's gate (``validators``)
 and again when Run is pressed (an axis changed after its bounds).
@@ -23,7 +25,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 from typing import TYPE_CHECKING, Any
 
@@ -49,6 +51,7 @@ if TYPE_CHECKING:
 MAX_COUNT = 12  #: values of one axis
 MAX_RUNS = 144  #: runs of one sweep
 MAX_DURATION = 20.0  #: simulated time of one run [s]
+SLICE = 12  #: runs per job on the sweep worker (the tabs' sweeps take turns by slices)
 #: the numeric parameters a sweep may vary (Ts and the pendulum's: no live counterpart)
 AXES = tuple(n for n in SWEEPABLE if SPECS[n].kind in ("float", "int")
              and n not in ("Ts", "t_impact", "release_angle", "m_p", "contact_stiffness"))  # fmt: skip
@@ -140,9 +143,19 @@ def compute(spec: SweepSpec, now: dict[str, Any]) -> SweepOutcome:
 
     Runs in the sweep worker process (module-level: it pickles).
     """
+    rows, seconds = run_slice(spec, list(range(len(spec))))
+    return finish(spec, rows, now, seconds)
+
+
+def run_slice(spec: SweepSpec, ids: list[int]) -> tuple[dict[str, list[Any]], float]:
+    """The runs ``ids`` of ``spec`` (a slice of a sweep) and their compute time [s]; in the worker."""
     t0 = time.perf_counter()
-    rows = run_chunk(spec, list(range(len(spec))))
-    seconds = time.perf_counter() - t0
+    rows = run_chunk(spec, ids)
+    return rows, time.perf_counter() - t0
+
+
+def finish(spec: SweepSpec, rows: dict[str, list[Any]], now: dict[str, Any], seconds: float) -> SweepOutcome:
+    """A sweep's outcome from all its rows (in run order), rendered; in the worker."""
     metric = spec.metrics[0]
     shape = tuple(len(v) for v in spec.grid.values()) + ((1,) if len(spec.grid) == 1 else ())
     values = np.asarray(rows[metric], dtype=float).reshape(shape)
@@ -209,7 +222,11 @@ def figure(spec: SweepSpec, values: np.ndarray, status: list[str], now: dict[str
 class _Pending:
     t0: float  #: when Run was pressed (time.monotonic) [s]
     runs: int
-    future: Future | None = None
+    future: Future | None = None  #: the job on the worker now (a slice, or the rendering)
+    spec: SweepSpec | None = None
+    now: dict[str, Any] = field(default_factory=dict)
+    rows: dict[str, list[Any]] = field(default_factory=dict)  #: the finished slices' rows, in run order
+    seconds: float = 0.0  #: compute time of the finished slices [s]
 
 
 class SweepPanel:
@@ -369,15 +386,52 @@ class SweepPanel:
         self.status.content = text
         if spec is None:
             return text
+        pending.spec, pending.now = spec, now
+        self._next(pending)
+        return text
+
+    def _next(self, pending: _Pending) -> None:
+        """Queue the sweep's next slice of ``SLICE`` runs, or its rendering once every run is done.
+
+        One job at a time per tab: the next is queued only when the last has ended, behind the
+        other tabs' jobs, so the tabs' sweeps take turns slice by slice on the one worker."""
+        spec = pending.spec
+        assert spec is not None
+        done = len(pending.rows.get("run_id", ()))
         try:
-            pending.future = self._maps.submit("sweep", compute, spec, now, owner=self._owner, done=self._finished)
+            if done < len(spec):
+                ids = list(range(done, min(done + SLICE, len(spec))))
+                fut = self._maps.submit("sweep", run_slice, spec, ids, owner=self._owner, done=self._slice_done)
+            else:
+                fut = self._maps.submit("sweep", finish, spec, pending.rows, pending.now, pending.seconds,
+                                        owner=self._owner, done=self._finished)  # fmt: skip
         except RuntimeError as exc:  # the server is stopping
             with self._lock:
                 self._pending = None
-            self.status.content = text = f"⚠️ {exc}"
+            self.status.content = f"⚠️ {exc}"
+            return
+        with self._lock:
+            pending.future = fut
         if self._closed:  # closed meanwhile: as close() does
             self.close()
-        return text
+
+    def _slice_done(self, fut: Future) -> None:
+        """A slice ended (a pool thread): keep its rows and queue the next job."""
+        with self._lock:
+            pending = self._pending
+            if self._closed or pending is None or pending.future is not fut:
+                return
+        if fut.cancelled() or fut.exception() is not None:
+            self._finished(fut)  # ``show`` reports it
+            return
+        rows, seconds = fut.result()
+        for c, v in rows.items():
+            pending.rows.setdefault(c, []).extend(v)
+        pending.seconds += seconds
+        spec = pending.spec
+        assert spec is not None
+        self.status.content = f"⏳ {len(pending.rows['run_id'])} of {len(spec)} runs done …"
+        self._next(pending)
 
     def _finished(self, fut: Future) -> None:
         """The sweep ended (a pool thread): the tab's refresh shows it."""

@@ -109,15 +109,48 @@ def _churn(port: int, n: int, seconds: float, page_bytes: int = 20_000) -> int:
     return opened
 
 
+def _watch(port: int, seconds: float) -> dict[str, Any]:
+    """A bystander tab: the gaps between the frames it receives over ``seconds`` [s]. A line
+    "UUID AT" on standard input makes it click the button UUID at AT s after it connected;
+    ``clicked_at`` tells when (monotonic clock, shared by the processes of this machine)."""
+    import sys
+    import time
+
+    order: list[str] = []
+    threading.Thread(target=lambda: order.append(sys.stdin.readline()), daemon=True).start()
+    stamps: list[float] = []
+    c = RawClient(port)
+    count = c.received_messages
+    t0 = time.monotonic()
+    clicked = None
+    while (now := time.monotonic()) - t0 < seconds:
+        if c.received_messages != count:
+            count = c.received_messages
+            stamps.append(now)
+        if order and clicked is None and order[0].strip() and now - t0 >= float(order[0].split()[1]):
+            c.send_gui_value(order[0].split()[0], True)
+            clicked = time.monotonic()
+        time.sleep(0.001)
+    c.close()
+    gaps = sorted(b - a for a, b in zip(stamps[1:], stamps[2:], strict=False)) or [seconds]  # from the 2nd frame
+    return {"frames": len(stamps), "max_gap_s": gaps[-1], "p99_gap_s": gaps[int(0.99 * (len(gaps) - 1))],
+            "clicked_at": clicked}  # fmt: skip
+
+
 def _main(argv: list[str] | None = None) -> None:
     """``python -m fjmpc_lab.devtools.rawclient PORT N SECONDS``: N idle clients for the benchmark;
-    ``... churn PORT N SECONDS``: N clients opened and closed in a loop (prints the count)."""
+    ``... churn PORT N SECONDS``: N clients opened and closed in a loop (prints the count);
+    ``... watch PORT SECONDS``: a bystander's frame gaps as JSON (``_watch``)."""
+    import json
     import sys
     import time
 
     args = sys.argv[1:] if argv is None else argv
     if args[0] == "churn":
         print(_churn(int(args[1]), int(args[2]), float(args[3])), flush=True)
+        return
+    if args[0] == "watch":
+        print(json.dumps(_watch(int(args[1]), float(args[2]))), flush=True)
         return
     port, n, seconds = int(args[0]), int(args[1]), float(args[2])
     clients = [RawClient(port) for _ in range(n)]
