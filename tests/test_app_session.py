@@ -273,6 +273,8 @@ def test_the_scheduler_steps_sessions_of_one_structure_as_a_batch_with_their_own
 
     batched, alone = sessions(), sessions()
     schedulers = (Scheduler(batch=True), Scheduler(batch=False))
+    for sched in schedulers:
+        sched.budget_s = math.inf  # every due step, however busy the machine (the budget is tested on its own)
     t0 = time.perf_counter()
     for group, sched in zip((batched, alone), schedulers, strict=True):
         for i, s in enumerate(group):

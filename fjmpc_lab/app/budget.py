@@ -70,7 +70,9 @@ class StepBudget:
         steps, self.capped = [], set()
         for a, share, (key, _, due, flat) in zip(accounts, shares, asks, strict=True):
             a.share = share
-            if a.cost is None:
+            if share == math.inf:  # no budget (tests, benchmarks of the steps alone)
+                n = due
+            elif a.cost is None:
                 n = min(due, PROBE)
             else:
                 n = min(due, int((share + max(a.credit, 0.0)) / a.cost)) if a.cost > 0 else due

@@ -1,0 +1,234 @@
+"""One tab's slow work never stalls another: the tick's step budget, lesson runs, map and sweep queues.
+
+The figures a person sees (frame gaps, Reset delays) are measured by ``fjmpc-lab bench
+--fairness``; these tests check the mechanisms, with deadlines sized for a busy machine.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import threading
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from _util import pick, wait
+
+from fjmpc_lab.app.budget import StepBudget, fair_shares
+from fjmpc_lab.app.maps import AnalysisMaps
+from fjmpc_lab.app.scheduler import Scheduler
+from fjmpc_lab.app.session import LabSession
+from fjmpc_lab.lessons import lab_lessons, run_step, setup
+from fjmpc_lab.schema import CSV_COLUMNS
+
+pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
+
+
+def _level(demands: list[float], budget: float) -> float:
+    """The water level of a max-min fair split, by bisection (an independent reference)."""
+    if sum(min(d, 1e30) for d in demands) <= budget:
+        return math.inf
+    lo, hi = 0.0, budget
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if sum(min(d, mid) for d in demands) < budget else (lo, mid)
+    return hi
+
+
+def test_the_tick_is_split_max_min_fairly() -> None:
+    """Each share is min(demand, level) with the level of a bisection; cheap asks are met in full."""
+    assert fair_shares([1.0, 2.0, 10.0, math.inf], 9.0) == [1.0, 2.0, 3.0, 3.0]
+    rng = random.Random(3)
+    for _ in range(200):
+        demands = [rng.choice([math.inf, rng.uniform(0, 5)]) for _ in range(rng.randint(1, 12))]
+        budget = rng.uniform(0, 20)
+        shares = fair_shares(demands, budget)
+        level = _level(demands, budget)
+        assert sum(shares) <= budget * (1 + 1e-12)
+        for d, s in zip(demands, shares, strict=True):
+            assert s == pytest.approx(min(d, level), abs=1e-9)
+
+
+def test_a_step_dearer_than_its_share_is_paid_from_credit() -> None:
+    """A session whose one step costs 5 shares takes a step every 5th tick; a cheap one takes all it is due."""
+    budget = StepBudget()
+    asks = [("slow", "c1", 17, False), ("cheap", "c2", 17, False)]
+    budget.plan(asks, 0.002)  # first tick: both unknown, one probe step each
+    budget.spent("slow", 1, 0.005)
+    budget.spent("cheap", 1, 1e-5)
+    taken = []
+    for _ in range(50):
+        slow, cheap = budget.plan(asks, 0.002 + 17e-5)  # the slow one's share: 2 ms a tick
+        assert cheap == 17 and "cheap" not in budget.capped and "slow" in budget.capped
+        budget.spent("slow", slow, 0.005 * slow)
+        budget.spent("cheap", cheap, 17e-5)
+        taken.append(slow)
+    assert sum(taken) == pytest.approx(50 * 0.002 / 0.005, abs=1.5) and max(taken) <= 1
+    # a new controller is measured again: one probe step
+    assert budget.plan([("slow", "c3", 17, False), ("cheap", "c2", 17, False)], 0.01)[0] == 1
+
+
+def _labs(n_slow: int) -> tuple[Scheduler, list[SimpleNamespace]]:
+    sched = Scheduler()
+    labs = []
+    for i in range(n_slow + 1):
+        s = LabSession()
+        if i < n_slow:
+            s.set_value("solver", "qpsolvers:osqp")  # set up at every step: about 1 ms a step here
+        lab = SimpleNamespace(session=s, failed=None, tick=lambda now: None, client=None)
+        sched.add(i, lab)
+        labs.append(lab)
+    return sched, labs
+
+
+def test_slow_solver_tabs_fall_behind_alone() -> None:
+    """Three sessions on qpsolvers:osqp (about 50 ms of steps due per tick together) beside one on
+    the default: the three are held back and fall behind; the bystander keeps real time."""
+    sched, labs = _labs(3)
+    sched.start()
+    try:
+        wait(lambda: all(lb.session.t > 0 for lb in labs), timeout=30.0)
+        time.sleep(1.0)
+        t0, w0 = [lb.session.t for lb in labs], time.perf_counter()
+        wait(lambda: time.perf_counter() - w0 > 4.0, timeout=30.0)
+        wall = time.perf_counter() - w0
+        rtf = [(lb.session.t - t) / wall for lb, t in zip(labs, t0, strict=True)]
+    finally:
+        sched.stop()
+    *slow, bystander = rtf
+    assert bystander > 0.8, rtf  # (a stall of the whole machine would show here: before, 0.3)
+    assert max(slow) < 0.6, rtf
+    assert all(lb.session.held_back for lb in labs[:3]) and not labs[3].session.held_back
+    assert all(lb.failed is None and lb.session.stop_event is None for lb in labs)
+
+
+def _impact_step():  # noqa: ANN202
+    lesson = next(les for les in lab_lessons() if les.id == "impact")
+    return next(st for st in lesson.steps if st.release is not None)
+
+
+def test_a_lesson_run_stepped_by_the_scheduler_equals_the_headless_run() -> None:
+    """The impact lesson's step (a pendulum strike), run by the scheduler in slices as a tab's Run
+    is, logs what the headless run logs, to 1e-9; then the session pauses at the step's end."""
+    step = _impact_step()
+    headless = LabSession()
+    run_step(headless, step)
+    s = LabSession()
+    setup(s, step)
+    ended: list[bool] = []
+    s.start_script(step.duration, step.release, ended.append)
+    sched = Scheduler()
+    sched.add(0, SimpleNamespace(session=s, failed=None, tick=lambda now: None, client=None))
+    end = time.monotonic() + 120.0
+    while not ended and time.monotonic() < end:
+        sched.run_once()
+    assert ended == [True] and s.paused and s.script is None
+    assert s.pendulum_release_t == headless.pendulum_release_t
+    keep = [i for i, c in enumerate(CSV_COLUMNS) if c != "qp_solve_s"]
+    a, b = s.history.last(), headless.history.last()
+    assert a.shape == b.shape and np.allclose(a[:, keep], b[:, keep], rtol=1e-9, atol=1e-9)
+    s.reset()
+    assert ended == [True]  # told once
+
+
+def test_a_reset_cancels_a_scripted_run_and_says_so() -> None:
+    s = LabSession()
+    ended: list[bool] = []
+    s.start_script(20.0, None, ended.append)
+    s.run_steps(100)
+    assert s.flat_out and s.batch_key() is None and s.t == pytest.approx(0.1)
+    s.reset()
+    assert ended == [False] and s.script is None and not s.flat_out
+
+
+def test_a_lesson_run_holds_no_worker_and_delays_no_other_tab(lab_server) -> None:  # noqa: ANN001
+    """Three tabs run a 20 s lesson step on qpsolvers:osqp (once 155 s of all three workers); meanwhile
+    a fourth tab's K applies at once, while the runs are still going."""
+    from fjmpc_lab.devtools.rawclient import RawClient
+
+    before = set(lab_server.labs)
+    clients = [RawClient(lab_server.port) for _ in range(4)]
+    try:
+        wait(lambda: len(set(lab_server.labs) - before) == 4, timeout=60.0)
+        *runners, other = (lab_server.labs[c] for c in sorted(set(lab_server.labs) - before))
+        step = next(st for les in runners[0].lessons.lessons for st in les.steps if st.duration >= 10.0)
+        for lb in runners:
+            lb.session.set_value("solver", "qpsolvers:osqp")  # (kept: the step does not set a solver)
+            setup(lb.session, step)
+            lb.lessons.mailbox.put("lesson:run", lambda lb=lb: lb.session.start_script(step.duration, step.release,
+                                                                                     lb.lessons._ran))  # fmt: skip
+        wait(lambda: all(lb.session.script is not None for lb in runners), timeout=30.0)
+        pick(clients[3], other.panel.inputs["K"], 1234.0)
+        wait(lambda: other.session.joint.K == 1234.0, timeout=10.0)
+        assert any(lb.session.script is not None for lb in runners)  # the runs go on meanwhile
+    finally:
+        for c in clients:
+            c.close()
+
+
+def _fake_map(key, joint, gains):  # noqa: ANN001, ANN202
+    """A small real validity map that takes a while (a thread here, not a process)."""
+    from fjmpc_lab.analysis import live, validity
+
+    time.sleep(0.05)
+    return validity.validity_map(live.LIVE_K[::12], live.LIVE_GAMMA[::12], (key[1],), duration=0.05)
+
+
+def test_a_tab_asking_for_map_after_map_delays_another_by_two_maps_at_most() -> None:
+    """100 ω_n values from one tab: its queued map is replaced each time (at most one queued, one
+    computing); another tab's map is among the first three computed, and 3 maps are computed in all."""
+    from fjmpc_lab.params import PRESETS, JointParams
+
+    computed: list[tuple] = []
+
+    def compute(key, joint, gains):  # noqa: ANN001, ANN202
+        computed.append(key)
+        return _fake_map(key, joint, gains)
+
+    maps = AnalysisMaps(compute, processes=False)
+    joint, gains = JointParams(), PRESETS["sp"]
+    done = threading.Event()
+    try:
+        for i in range(100):
+            maps.get_map(("validity", 5.0 + 0.25 * i), joint, gains, owner=1, done=lambda: None)
+        maps.get_map(("validity", 99.0), joint, gains, owner=2, done=done.set)
+        assert done.wait(60.0)
+        wait(lambda: ("validity", 5.0 + 0.25 * 99) in computed and not maps._pending, timeout=60.0)
+        assert computed.index(("validity", 99.0)) <= 2, computed
+        assert len(computed) == 3 and maps.waiting() == 0, computed
+        assert maps.get_map(("validity", 5.0 + 0.25 * 99), joint, gains) is not None  # the newest is cached
+    finally:
+        maps.stop()
+
+
+def test_a_small_sweep_waits_for_slices_of_a_big_one_not_for_all_of_it(lab_server) -> None:  # noqa: ANN001
+    """Tab A starts 48 runs (4 slices), then tab B 1 run: B's result is shown while A's is still running."""
+    from fjmpc_lab.devtools.rawclient import RawClient
+
+    before = set(lab_server.labs)
+    clients = [RawClient(lab_server.port) for _ in range(2)]
+    try:
+        wait(lambda: len(set(lab_server.labs) - before) == 2, timeout=60.0)
+        a, b = (lab_server.labs[c] for c in sorted(set(lab_server.labs) - before))
+        for rc, lb, count in ((clients[0], a, 12), (clients[1], b, 1)):
+            panel = lb.analysis.sweep
+            pick(rc, panel.axis[0], "K")
+            pick(rc, panel.axis[1], "omega_n")
+            wait(lambda panel=panel: panel.axis[1].value == "omega_n")
+            pick(rc, panel.count[0], count)
+            pick(rc, panel.count[1], 4 if count > 1 else 1)
+            pick(rc, panel.duration, 1.0)
+            wait(lambda panel=panel, count=count: panel.count[0].value == count and panel.duration.value == 1.0)
+        pick(clients[0], a.analysis.sweep.run, True)
+        wait(lambda: a.analysis.sweep._pending is not None, timeout=30.0)
+        pick(clients[1], b.analysis.sweep.run, True)
+        wait(lambda: b.analysis.sweep.result is not None, timeout=300.0)
+        assert len(b.analysis.sweep.result.status) == 1
+        assert a.analysis.sweep.result is None and a.analysis.sweep._pending is not None  # A still runs
+        wait(lambda: a.analysis.sweep.result is not None, timeout=300.0)
+        assert len(a.analysis.sweep.result.status) == 48
+    finally:
+        for c in clients:
+            c.close()
