@@ -19,7 +19,9 @@ from typing import Any
 
 from fjmpc_lab.devtools.rawclient import RawClient
 
-CASES = ("osqp3", "mpc-full2", "lessons3", "maps100", "sweeps4")
+FLOOD_INPUT = {"slider": "K", "dropdown": "solver", "text": "Q_y", "checkbox": "safety", "camera": "K",
+               "garbage": "K"}  #: the input each kind of flood sends values for (``rawclient._flood``)
+CASES = ("osqp3", "mpc-full2", "lessons3", "maps100", "sweeps4", *(f"flood-{k}" for k in FLOOD_INPUT))
 #: what each case does, for the table
 WHAT = {
     "none": "no other tab (the baseline)",
@@ -28,6 +30,7 @@ WHAT = {
     "lessons3": "3 tabs with qpsolvers:osqp run a 20 s lesson step",
     "maps100": "1 tab asks for 100 validity maps (a new omega_n every 0.2 s)",
     "sweeps4": "4 tabs start a 144-run sweep each",
+    **{f"flood-{k}": f"1 tab sends 10,000 {k} messages at once" for k in FLOOD_INPUT},
 }
 
 
@@ -85,17 +88,31 @@ def bench_fairness(case: str = "none", seconds: float = 20.0, *, heavy_tabs: int
 
     from fjmpc_lab.app.server import LabServer
 
+    flood = case[6:] if case.startswith("flood-") else None
     n = heavy_tabs if heavy_tabs is not None else {"osqp3": 3, "mpc-full2": 2, "lessons3": 3, "maps100": 1,
-                                                   "sweeps4": 4, "none": 0}[case]  # fmt: skip
+                                                   "sweeps4": 4, "none": 0}.get(case, 1)  # fmt: skip
     lab = LabServer("127.0.0.1", 0)
-    heavy = [RawClient(lab.port) for _ in range(n)]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    flooder = None
+    if flood:  # (a process of its own, as a hostile tab would be)
+        flooder = subprocess.Popen([sys.executable, "-m", "fjmpc_lab.devtools.rawclient", "flood", str(lab.port),
+                                    flood, "10000"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                   env=env)  # fmt: skip
+    heavy = [] if flood else [RawClient(lab.port) for _ in range(n)]
     watcher = None
     try:
         labs = lab.wait_for_labs(n, timeout=60.0)
         act = _heavy(case, labs)
+        if flooder is not None:
+
+            def act() -> None:
+                assert flooder.stdin is not None
+                flooder.stdin.write(labs[0].panel.inputs[FLOOD_INPUT[str(flood)]]._impl.uuid + "\n")
+                flooder.stdin.flush()
+
         watcher = subprocess.Popen([sys.executable, "-m", "fjmpc_lab.devtools.rawclient", "watch", str(lab.port),
                                     str(seconds + 3.0)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                                   env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+                                   env=env)  # fmt: skip
         (bystander,) = lab.wait_for_labs(n + 1, timeout=60.0)[n:]
         time.sleep(3.0)  # its page has arrived; the window starts
         assert watcher.stdin is not None
@@ -127,8 +144,9 @@ def bench_fairness(case: str = "none", seconds: float = 20.0, *, heavy_tabs: int
                                / max(n, 1) / wall, 3),  # fmt: skip
         }
     finally:
-        if watcher is not None and watcher.poll() is None:
-            watcher.kill()
+        for proc in (watcher, flooder):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
         for c in heavy:
             c.close()
         lab.stop()

@@ -13,7 +13,12 @@ The lab needs four things viser's public API does not give:
   every client (kept in its persistent buffer), and assembles uploads whole. The gate sees
   each raw message first and passes, rewrites or drops it (see ``MessageGate`` for the
   policy per message type);
-- **the event loop** (``event_loop``) that sends the frames, for the scheduler to tick on.
+- **the event loop** (``event_loop``) that sends the frames, for the scheduler to tick on;
+- **paced reads** (``pace_reads``): viser's reader handles every message a connection has
+  buffered without giving the event loop back, so one tab's flood of 10,000 messages held
+  the ticks and frames of every tab for seconds. The paced reader hands the loop back after
+  each message and reads at most ``READ_RATE`` messages a second per connection; meanwhile
+  websockets stops reading that socket once its queue is full, and TCP holds the sender.
 
 ``check_compatible()`` fails loudly (``ViserIncompatible``) if a new viser moved any of
 these internals; the server calls it at start and a test calls it too.
@@ -21,6 +26,7 @@ these internals; the server calls it at start and a test calls it too.
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 import logging
 import math
@@ -33,12 +39,15 @@ from typing import Any
 import numpy as np
 import viser
 from viser import _messages, infra
+from viser.infra import _infra
 from viser.infra._async_message_buffer import AsyncMessageBuffer
 from viser.infra._messages import _prepare_for_serialization, wire_field_names
 
 TESTED_MINOR = ("1.1",)  #: viser minor versions whose internals this module was checked against
 MAX_FRAME = 1 << 20  #: largest websocket message a client may send [B] (an upload part is 512 KiB)
 UPLOAD_PART = 512 * 1024  #: viser's upload part size [B]
+READ_RATE = 500.0  #: messages one connection may have handled per second, sustained (a browser sends ≲ 120) [1/s]
+READ_BURST = 200  #: messages one connection may have handled at once, before ``READ_RATE`` holds it
 
 log = logging.getLogger("fjmpc_lab.app")
 
@@ -56,6 +65,8 @@ def check_compatible(server: viser.ViserServer | None = None) -> None:
                                         "get_message_buffer"),
         infra.WebsockServer: ("_handle_incoming_message", "on_client_connect", "unregister_handler"),
     }
+    if not callable(getattr(_infra, "_message_consumer", None)):  # (``pace_reads`` replaces it)
+        problems.append("viser.infra._infra._message_consumer")
     for cls, attrs in need.items():
         problems += [f"{cls.__name__}.{a}" for a in attrs if not hasattr(cls, a) and a not in cls.__dict__]
     for name in ("GuiUpdateMessage", "SceneNodeUpdateMessage", "ShareUrlRequest", "FileTransferStartUpload",
@@ -302,6 +313,7 @@ class MessageGate:
         self.passed = 0
         self.dropped: dict[str, int] = {}
         self.warn = RateLimitedLog()
+        pace_reads()
         ws = server._websock_server
         ws._handle_incoming_message = self._server_level  # type: ignore[method-assign]
         ws.on_client_connect(self._on_connection)
@@ -492,3 +504,43 @@ __all__ = [
     "push",
     "quiet_transport_logs",
 ]
+
+
+# ---- paced reads ----------------------------------------------------------------------
+
+#: undecodable client messages dropped so far (every server of this process)
+undecodable = 0
+_read_log = RateLimitedLog()
+
+
+def pace_reads() -> None:
+    """Read every connection with ``_paced_consumer`` instead of viser's own (idempotent)."""
+    _infra._message_consumer = _paced_consumer  # type: ignore[assignment]
+
+
+async def _paced_consumer(websocket: Any, handle_message: Callable[[Any], None], message_class: Any) -> None:
+    """viser's ``_message_consumer``, paced: the event loop is handed back after each message,
+    and past a burst of ``READ_BURST`` a connection is read at ``READ_RATE`` messages a second;
+    an undecodable message is dropped (viser's own reader ended the connection with a traceback)."""
+    global undecodable
+    tokens, last = float(READ_BURST), time.monotonic()
+    while True:
+        raw = await websocket.recv()
+        now = time.monotonic()
+        tokens = min(float(READ_BURST), tokens + (now - last) * READ_RATE)
+        last = now
+        if tokens < 1.0:  # this connection's unread messages wait (and then its socket)
+            await asyncio.sleep((1.0 - tokens) / READ_RATE)
+            now = time.monotonic()
+            tokens, last = tokens + (now - last) * READ_RATE, now
+        tokens -= 1.0
+        try:
+            message = message_class.deserialize(raw) if isinstance(raw, bytes) else None
+        except Exception:
+            message = None
+        if message is None:
+            undecodable += 1
+            _read_log("undecodable", "client message dropped: not a viser message (%d so far)", undecodable)
+        else:
+            handle_message(message)
+        await asyncio.sleep(0)  # the other connections, the ticks and the frames, between two of its messages

@@ -7,18 +7,28 @@ key) costs one application, its last value. A mailbox holds at most ``max_jobs``
 is run by at most one worker at a time; after each batch it goes to the back of the
 line. So with ``n`` workers a flooding tab holds at most one of them, and every other
 tab's change waits at most one job of each flooding tab.
+
+A tab's jobs also take at most ``DUTY`` of the wall time: after a batch that took d
+seconds, its next batch waits d·(1/DUTY − 1). A flood of values whose every job rebuilds
+the controller (a K slider sent 500 times a second) otherwise kept one worker busy for
+as long as it lasted, holding the GIL from the event loop that ticks every tab.
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import logging
 import queue
 import threading
+import time
 from collections.abc import Callable
 
 log = logging.getLogger("fjmpc_lab.app")
 
 Job = Callable[[], object]
+DUTY = 0.25  #: most of the wall time one tab's jobs may take, averaged over a batch and its rest
+REST_MIN_S = 0.002  #: batches shorter than this rest not at all [s]
 
 
 class Workers:
@@ -33,8 +43,13 @@ class Workers:
         self._threads = [threading.Thread(target=self._run, name=f"{name}-{i}", daemon=True) for i in range(n)]
         self.jobs_run = 0
         self._stopped = False
+        self._resting: list[tuple[float, int, Mailbox]] = []  # (when it may run again, tie, mailbox)
+        self._order = itertools.count()
+        self._wake = threading.Condition()
+        self._timer = threading.Thread(target=self._rest_timer, name=f"{name}-rest", daemon=True)
         for t in self._threads:
             t.start()
+        self._timer.start()
 
     def mailbox(self, max_jobs: int = 64) -> Mailbox:
         """A new, empty work queue for one session."""
@@ -50,8 +65,25 @@ class Workers:
         self._stopped = True
         for _ in self._threads:
             self._ready.put(None)
-        for t in self._threads:
+        with self._wake:
+            self._resting.clear()
+            self._wake.notify()
+        for t in (*self._threads, self._timer):
             t.join(timeout)
+
+    def _rest(self, mailbox: Mailbox, seconds: float) -> None:
+        """Put ``mailbox`` back in line after ``seconds`` [s]."""
+        with self._wake:
+            heapq.heappush(self._resting, (time.monotonic() + seconds, next(self._order), mailbox))
+            self._wake.notify()
+
+    def _rest_timer(self) -> None:
+        with self._wake:
+            while not self._stopped:
+                now = time.monotonic()
+                while self._resting and self._resting[0][0] <= now:
+                    self._ready.put(heapq.heappop(self._resting)[2])
+                self._wake.wait(None if not self._resting else self._resting[0][0] - now)
 
     def _run(self) -> None:
         while True:
@@ -116,14 +148,19 @@ class Mailbox:
     def _drain(self) -> None:
         with self._lock:
             batch, self._pending = self._pending, {}
+        t0 = time.monotonic()
         for job in batch.values():
             if self.closed:
                 break
             _run_job(job)
             self._workers.jobs_run += 1
+        took = time.monotonic() - t0
         with self._lock:
             if self._pending and not self.closed:
-                self._workers._ready.put(self)  # to the back of the line: others go first
+                if took >= REST_MIN_S:  # a costly batch: rest, so the tab takes at most DUTY of the time
+                    self._workers._rest(self, took * (1.0 / DUTY - 1.0))
+                else:
+                    self._workers._ready.put(self)  # to the back of the line: others go first
             else:
                 self._scheduled = False
                 self._pending.clear()

@@ -137,10 +137,42 @@ def _watch(port: int, seconds: float) -> dict[str, Any]:
             "clicked_at": clicked}  # fmt: skip
 
 
+def _flood(port: int, kind: str, count: int) -> dict[str, Any]:
+    """A hostile tab: after a line "UUID" on standard input, ``count`` messages of ``kind`` as fast
+    as the socket takes them (``FLOODS``: a value for UUID, a camera move, or undecodable bytes)."""
+    import sys
+    import time
+
+    c = RawClient(port)
+    uuid = sys.stdin.readline().strip()
+    t0 = time.monotonic()
+    for i in range(count):
+        if kind == "garbage":
+            c._ws.send(b"\xc1\xff" + i.to_bytes(4, "little"))  # (0xc1 is never used in msgpack)
+        elif kind == "camera":
+            c.send("ViewerCameraMessage", wxyz=(1.0, 0.0, 0.0, 0.0), position=(2.0 + i % 7 * 0.01, 2.0, 1.5), fov=1.0,
+                   near=0.01, far=100.0, image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.3),
+                   up_direction=(0.0, 0.0, 1.0))  # fmt: skip
+        else:
+            c.send_gui_value(uuid, FLOODS[kind](i))
+    sent = time.monotonic() - t0
+    time.sleep(1.0)
+    c.close()
+    return {"sent_s": sent}
+
+
+#: what a flood of each kind sends as the value (``_flood``)
+FLOODS: dict[str, Any] = {
+    "slider": lambda i: 100.0 + i % 2000, "dropdown": lambda i: ("daqp", "osqp")[i % 2],
+    "text": lambda i: f"x{i}", "checkbox": lambda i: bool(i % 2), "camera": None, "garbage": None,
+}
+
+
 def _main(argv: list[str] | None = None) -> None:
     """``python -m fjmpc_lab.devtools.rawclient PORT N SECONDS``: N idle clients for the benchmark;
     ``... churn PORT N SECONDS``: N clients opened and closed in a loop (prints the count);
-    ``... watch PORT SECONDS``: a bystander's frame gaps as JSON (``_watch``)."""
+    ``... watch PORT SECONDS``: a bystander's frame gaps as JSON (``_watch``);
+    ``... flood PORT KIND COUNT``: a flood of one message kind (``_flood``)."""
     import json
     import sys
     import time
@@ -148,6 +180,9 @@ def _main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else argv
     if args[0] == "churn":
         print(_churn(int(args[1]), int(args[2]), float(args[3])), flush=True)
+        return
+    if args[0] == "flood":
+        print(json.dumps(_flood(int(args[1]), args[2], int(args[3]))), flush=True)
         return
     if args[0] == "watch":
         print(json.dumps(_watch(int(args[1]), float(args[2]))), flush=True)
