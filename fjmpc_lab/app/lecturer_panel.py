@@ -18,6 +18,7 @@ from fjmpc_lab.app.classroom import MAX_CODE, Classroom
 from fjmpc_lab.app.specs import check_click
 from fjmpc_lab.app.workers import Mailbox
 from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.lessons import markdown_text  # lesson titles and answer keys: their raw HTML as text
 
 if TYPE_CHECKING:
     from fjmpc_lab.app.lessons_tab import LessonsTab
@@ -91,7 +92,8 @@ class LecturerPanel:
     def _on_push_step(self) -> None:
         lesson, step = self.tab.current_lesson(), self.tab.current_step()
         n = self.classroom.push_step(self.cid, lesson.id, step.number)
-        self.status.content = f"<small>{lesson.title}, step {step.number}, pushed to {n} following tabs.</small>"
+        self.status.content = f"<small>{markdown_text(lesson.title)}, step {step.number}, pushed to {n} following " \
+                              "tabs.</small>"  # fmt: skip
 
     def show_counts(self) -> None:
         """Redraw the class's counts (students, followers, answers to the pushed step)."""
@@ -102,8 +104,8 @@ class LecturerPanel:
         if c.step is None:
             lines.append("No lesson step pushed yet.")
         else:
-            titles = {les.id: les.title for les in self.tab.lessons}
-            how = " · ".join(f"*{a}*: {n}" for a, n in sorted(c.answers.items()))
+            titles = {les.id: markdown_text(les.title) for les in self.tab.lessons}
+            how = " · ".join(f"*{markdown_text(a)}*: {n}" for a, n in sorted(c.answers.items()))
             lines.append(f"**Pushed:** {titles.get(c.step[0], c.step[0])}, step {c.step[1]}: "
                          f"**{c.answered} answered**" + (f" ({how}); {c.held} held" if c.answered else ""))  # fmt: skip
         self.counts.content = "  \n".join(lines)

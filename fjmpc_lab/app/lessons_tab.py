@@ -32,6 +32,7 @@ from fjmpc_lab.app.specs import check_click, one_of
 from fjmpc_lab.app.workers import Mailbox
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
 from fjmpc_lab.lessons import Lesson, Step, lab_lessons, measure, run, setup, verdict
+from fjmpc_lab.lessons import markdown_text as md  # every lesson string put into markdown: its raw HTML as text
 
 NUMBER_LIMIT = 1e9  #: largest |prediction| accepted for a number step
 PROGRESS_FORMAT = "fjmpc-lab-progress-1"
@@ -138,15 +139,15 @@ class LessonsTab:
     def _show(self) -> None:
         lesson, step = self.current_lesson(), self.current_step()
         p = step.prediction
-        lines = [f"**{lesson.title}** · step {step.number} of {len(lesson.steps)} · compare with the paper's "
-                 f"{lesson.paper}", step.text, f"**Predict:** {p.question}"]  # fmt: skip
+        lines = [f"**{md(lesson.title)}** · step {step.number} of {len(lesson.steps)} · compare with the paper's "
+                 f"{md(lesson.paper)}", md(step.text), f"**Predict:** {md(p.question)}"]  # fmt: skip
         if p.kind == "choice":
-            lines.append("  \n".join(f"*{k}*: {text}" for k, text in p.choices))
-            options = tuple(f"{k}: {text}"[:80] for k, text in p.choices)
+            lines.append("  \n".join(f"*{md(k)}*: {md(text)}" for k, text in p.choices))
+            options = tuple(f"{k}: {text}"[:80] for k, text in p.choices)  # a dropdown shows its options as text
             self.choice.options = options
             self.choice.value = options[0]
         else:
-            lines.append(f"(a number{', in ' + p.unit if p.unit else ''})")
+            lines.append(f"(a number{', in ' + md(p.unit) if p.unit else ''})")
         self.choice.visible = p.kind == "choice"
         self.number.visible = p.kind == "number"
         self.text.content = "\n\n".join(lines)
@@ -228,9 +229,9 @@ class LessonsTab:
         self.progress[(lesson.id, step.number)] = Answered(
             lesson.id, step.number, step.prediction.question, answer, v.right_answer, v.measured, v.correct,
             round(self.session.t, 6), self.session.controller_name)  # fmt: skip
-        right = v.right_answer if isinstance(v.right_answer, str) else f"{v.right_answer:.3g}"
+        right = md(v.right_answer) if isinstance(v.right_answer, str) else f"{v.right_answer:.3g}"
         head = "✔ **Your prediction held.**" if v.correct else f"✘ **It did not:** the run shows *{right}*."
-        self.verdict.content = f"{head} {v.explanation}\n\nCompare with the paper's {lesson.paper}."
+        self.verdict.content = f"{head} {md(v.explanation)}\n\nCompare with the paper's {md(lesson.paper)}."
         self._show_progress()
         if self._classroom is not None:
             self._classroom.changed()
@@ -240,8 +241,8 @@ class LessonsTab:
     def _show_progress(self) -> None:
         titles = {les.id: les.title for les in self.lessons}
         held = sum(a.held for a in self.progress.values())
-        rows = [f"{'✔' if a.held else '✘'} {titles.get(a.lesson, a.lesson)}, step {a.step}: answered "
-                f"*{a.answer if isinstance(a.answer, str) else f'{a.answer:g}'}*"
+        rows = [f"{'✔' if a.held else '✘'} {md(titles.get(a.lesson, a.lesson))}, step {a.step}: answered "
+                f"*{md(a.answer) if isinstance(a.answer, str) else f'{a.answer:g}'}*"
                 for a in sorted(self.progress.values(), key=lambda a: (a.lesson, a.step))]  # fmt: skip
         self.progress_md.content = f"**{len(self.progress)} steps checked, {held} held.**  \n" + "  \n".join(rows)
 

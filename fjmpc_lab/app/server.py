@@ -44,6 +44,7 @@ from fjmpc_lab.app.viser_adapter import (
 )
 from fjmpc_lab.app.workers import Workers
 from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.lessons import lab_lessons
 
 log = logging.getLogger("fjmpc_lab.app")
 # a frame may be pushed while its tab is closing; viser then warns once per client
@@ -85,6 +86,7 @@ class LabServer:
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, *, maps: AnalysisMaps | None = None,
                  lecturer_code: str | None = None) -> None:  # fmt: skip
         self.classroom = Classroom(lecturer_code)  # a bad --lecturer-code is refused before anything starts
+        lab_lessons()  # the lessons are read now, once (``serve --lessons`` read its DIR before): no tab reads a file
         _check_port_free(host, port)
         # the event loop (ticks and frames) and the workers (builds, analysis jobs) share the
         # GIL; hand it over every 1 ms instead of 5 ms so a tick never waits long for a build

@@ -42,6 +42,14 @@ Fields of a step:
   c``; COND is ``x OP NUMBER`` with OP one of < <= > >= for a numeric measure, ``x`` or
   ``not x`` for a yes/no one (safety_stop, eigen_separated).
 
+Text (``title``, ``paper``, ``summary``, ``text``, ``question``, the choices, ``unit``,
+``explain``) is plain Markdown: raw HTML is shown as text, not rendered (``markdown_text``;
+a ``<`` that could open a tag is sent as ``&lt;``, also inside a code span, where it then
+reads ``&lt;``). A file is read bounded (``fjmpc_lab.textfile``: a regular file of at most
+``MAX_FILE_BYTES``, UTF-8 with or without a BOM, TOML nested at most ``MAX_DEPTH`` deep), a
+directory holds at most ``MAX_LESSONS`` lesson files, and a misspelled field is named with
+the nearest valid one.
+
 The lesson's ``answer`` is what the simulation shows at the step's setup; the tests run
 every shipped lesson and check that its checks give exactly that. Every error names the
 file, the step (1-based) and the field: ``02-sp-validity.toml: step 3: setup.K: parameter
@@ -50,25 +58,22 @@ file, the step (1-based) and the field: ``02-sp-validity.toml: step 3: setup.K: 
 
 from __future__ import annotations
 
+import difflib
 import math
+import os
 import re
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
 from fjmpc_lab.lessons.measures import MEASURES
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10: tomli, the same parser, if installed
-    try:
-        import tomli as tomllib
-    except ModuleNotFoundError:
-        tomllib = None
+from fjmpc_lab.textfile import TextFileError, load_toml
 
 MAX_RUN = 30.0  #: longest step run: the lab keeps 30 s of history [s]
+MAX_LESSONS = 200  #: most lesson files in one directory: every tab lists them all
+MAX_FILE_BYTES = 1_000_000  #: largest lesson file [bytes]
+MAX_DEPTH = 32  #: deepest nesting of tables and arrays in a lesson file (a lesson needs 4)
 ID_PATTERN = re.compile(r"[a-z0-9][a-z0-9-]{0,62}")
 LESSON_KEYS = {"id", "title", "paper", "summary", "step"}
 STEP_KEYS = {"text", "setup", "run", "release", "measure", "prediction", "check", "explain"}
@@ -184,10 +189,18 @@ def _number(where: str, v: Any, field: str, lo: float, hi: float, *, lo_open: bo
     return float(v)
 
 
-def _unknown(where: str, doc: dict[str, Any], allowed: set[str], what: str) -> None:
+def _did_you_mean(name: str, valid: set[str] | tuple[str, ...]) -> str:
+    near = difflib.get_close_matches(name, list(valid), n=1)
+    return f", did you mean '{near[0]}'?" if near else ""
+
+
+def _unknown(where: str, doc: dict[str, Any], allowed: set[str], what: str, near: set[str] | None = None) -> None:
+    """Refuse a field not in ``allowed``, naming the nearest of ``near`` (default ``allowed``)."""
     extra = sorted(set(doc) - allowed)
     if extra:
-        raise LessonError(where, f"unknown field '{extra[0]}' in {what} (allowed: {', '.join(sorted(allowed))})")
+        key = extra[0][:60] if extra[0].isprintable() else repr(extra[0][:60])[1:-1]  # one line, always
+        raise LessonError(where, f"unknown field '{key}' in {what}{_did_you_mean(key, near or allowed)} "
+                                 f"(allowed: {', '.join(sorted(allowed))})")  # fmt: skip
 
 
 def _setup(where: str, doc: Any) -> tuple[tuple[str, Any], ...]:
@@ -200,7 +213,9 @@ def _setup(where: str, doc: Any) -> tuple[tuple[str, Any], ...]:
         if name in NOT_SETUP:
             raise LessonError(f"{where}: setup.{name}", "not a lesson setting (the lab's pacing and view)")
         if name not in CONTROLS:
-            raise LessonError(f"{where}: setup.{name}"[:200], "unknown parameter (one of " + ", ".join(CONTROLS) + ")")
+            name = name if name.isprintable() else repr(name)[1:-1]
+            near = _did_you_mean(name, tuple(CONTROLS))
+            raise LessonError(f"{where}: setup.{name}"[:200], f"unknown parameter{near} (one of {', '.join(CONTROLS)})")
         try:
             out.append((name, check_value(name, value)))
         except ParameterError as exc:
@@ -226,18 +241,19 @@ def _prediction(where: str, doc: Any) -> Prediction:
     if not isinstance(doc, dict):
         raise LessonError(where, "missing field 'prediction' (a table: question with choices or a number)")
     w = f"{where}: prediction"
+    choice = "choices" in doc
+    _unknown(w, doc, CHOICE_KEYS if choice else NUMBER_KEYS, "a multiple-choice prediction" if choice
+             else "a number prediction", CHOICE_KEYS | NUMBER_KEYS)  # fmt: skip
     question = _str(w, doc, "question")
     if "answer" not in doc:
         raise LessonError(w, "missing field 'answer'")
-    if "choices" in doc:
-        _unknown(w, doc, CHOICE_KEYS, "a multiple-choice prediction")
+    if choice:
         ch = doc["choices"]
         if not isinstance(ch, dict) or len(ch) < 2 or not all(isinstance(t, str) and t.strip() for t in ch.values()):
             raise LessonError(w, "field 'choices' must be a table of at least two key = \"text\"")
         if doc["answer"] not in ch:
             raise LessonError(w, f"field 'answer' must be one of {', '.join(ch)}, got {doc['answer']!r}"[:200])
         return Prediction(question, doc["answer"], tuple((k, t.strip()) for k, t in ch.items()))
-    _unknown(w, doc, NUMBER_KEYS, "a number prediction")
     if "tolerance" not in doc:
         raise LessonError(w, "missing field 'tolerance' (a number prediction) or 'choices' (multiple choice)")
     answer = _number(w, doc["answer"], "answer", -1e12, 1e12)
@@ -315,17 +331,11 @@ def _step(where: str, doc: Any, number: int) -> Step:
 def load_lesson(path: str | Path) -> Lesson:
     """One lesson file, checked; ``LessonError`` naming the file, step and field if not valid."""
     p = Path(path)
-    name = p.name
-    if tomllib is None:  # pragma: no cover - Python 3.10 without tomli
-        raise LessonError(name, "reading lessons needs Python 3.11 or the tomli package (pip install tomli)")
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise LessonError(name, f"cannot read: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise LessonError(name, "not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise LessonError(name, f"not valid TOML: {str(exc).splitlines()[0]}") from None
+    name = p.name[:100]
+    try:  # bounded before parsing: a FIFO, /dev/zero, a huge file or deep nesting is one line
+        doc = load_toml(p, "lesson", max_bytes=MAX_FILE_BYTES, max_depth=MAX_DEPTH)
+    except TextFileError as exc:
+        raise LessonError(name, exc.reason) from None
     _unknown(name, doc, LESSON_KEYS, "the lesson")
     lid = _str(name, doc, "id")
     if not ID_PATTERN.fullmatch(lid):
@@ -337,6 +347,20 @@ def load_lesson(path: str | Path) -> Lesson:
         raise LessonError(name, "missing field 'step' (at least one [[step]] table)")
     checked = tuple(_step(f"{name}: step {i}", s, i) for i, s in enumerate(steps, 1))
     return Lesson(lid, title, paper, summary, checked, p)
+
+
+_TAG_START = re.compile(r"<(?=[A-Za-z/!?])")  # what could open raw HTML or an autolink in CommonMark
+
+
+def markdown_text(text: str) -> str:
+    """Lesson text as shown: Markdown, with raw HTML as literal text (``<style>`` reads ``<style>``).
+
+    In CommonMark a tag, comment, declaration, processing instruction or autolink only starts
+    at a ``<`` followed by a letter, ``/``, ``!`` or ``?``; that ``<`` becomes the entity
+    ``&lt;``, which viser's markdown shows as the character and never parses as a tag.
+    ``x < 1`` and ``x <= 1`` are left as they are.
+    """
+    return _TAG_START.sub("&lt;", text)
 
 
 SHIPPED = Path(__file__).parent  #: the lessons shipped in the package (``*.toml`` here)
@@ -352,10 +376,28 @@ def load_lessons(directory: str | Path | None = None) -> list[Lesson]:
     d = SHIPPED if directory is None else Path(directory)
     if not d.is_dir():
         raise LessonError(str(d)[:200], "not a directory of lesson files")
-    files = sorted(d.glob("*.toml"))
+    return unique([load_lesson(f) for f in lesson_files(d)])
+
+
+def lesson_files(d: Path) -> list[Path]:
+    """The ``*.toml`` files of the directory ``d``, sorted; ``LessonError`` past ``MAX_LESSONS``.
+
+    Counted as the directory is listed, so a directory of thousands is refused at once.
+    """
+    files = []
+    try:
+        with os.scandir(d) as it:
+            for entry in it:
+                if entry.name.endswith(".toml") and not entry.name.startswith("."):  # as glob("*.toml")
+                    files.append(d / entry.name)
+                    if len(files) > MAX_LESSONS:
+                        raise LessonError(str(d)[:200], f"more than {MAX_LESSONS} lesson files (*.toml); "
+                                                        f"a lesson directory holds at most {MAX_LESSONS}")  # fmt: skip
+    except OSError as exc:
+        raise LessonError(str(d)[:200], f"cannot list: {exc.strerror}") from None
     if not files:
         raise LessonError(str(d)[:200], "no lesson files (*.toml) in this directory")
-    return unique([load_lesson(f) for f in files])
+    return sorted(files)
 
 
 def unique(lessons: list[Lesson]) -> list[Lesson]:
