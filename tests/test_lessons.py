@@ -244,7 +244,29 @@ BROKEN = [
     ("unknown step field", ("run = 1.0\nmeasure", "run = 1.0\nduration = 3\nmeasure"),
      "bad.toml: step 1: unknown field 'duration'"),
     ("missing title", ('title = "A small lesson"\n', ""), "bad.toml: missing field 'title'"),
-    ("not TOML", ('id = "mini"', 'id = "mini'), "bad.toml: not valid TOML"),
+    ("not TOML", ('id = "mini"', 'id = "mini'), "bad.toml: must be valid TOML"),
+    ("misspelled question", ('question = "Within', 'questoin = "Within'),
+     "bad.toml: step 1: prediction: unknown field 'questoin' in a multiple-choice prediction, did you mean "
+     "'question'?"),
+    ("misspelled choices", ("choices = {", "chioces = {"), "unknown field 'chioces' in a number prediction, did you "
+     "mean 'choices'?"),
+    ("misspelled step field", ("release = 0.1", "relase = 0.1"), "bad.toml: step 2: unknown field 'relase' in a "
+     "step, did you mean 'release'?"),
+    ("misspelled prediction", ("[step.prediction]", "[step.predicton]"), "unknown field 'predicton' in a step, did "
+     "you mean 'prediction'?"),
+    ("misspelled lesson field", ('paper = "Fig. 8"', 'papr = "Fig. 8"'), "bad.toml: unknown field 'papr' in the "
+     "lesson, did you mean 'paper'?"),
+    ("misspelled measure field", ("from = 0.2", "form = 0.2"), "unknown field 'form' in measure, did you mean "
+     "'from'?"),
+    ("misspelled setup", ('controller = "sp", reference', 'contoller = "sp", reference'),
+     "bad.toml: step 1: setup.contoller: unknown parameter, did you mean 'controller'?"),
+    ("key with a line break", ('paper = "Fig. 8"', 'paper = "Fig. 8"\n"a\\nb" = 1'), r"unknown field 'a\nb'"),
+    ("deep nesting", ("run = 1.0\nrelease", "x = " + "[" * 5000 + "]" * 5000 + "\nrun = 1.0\nrelease"),
+     "bad.toml: must nest tables and arrays at most 32 deep"),
+    ("deep tables", ("run = 1.0\nrelease", "x = " + "{ a = " * 40 + "1" + " }" * 40 + "\nrun = 1.0\nrelease"),
+     "bad.toml: must nest tables and arrays at most 32 deep"),
+    ("oversize", ("tolerance = 0.05", "tolerance = 0.05\n# " + "x" * 1_000_000), "bad.toml: must be at most 1000000 "
+     "bytes"),
 ]  # fmt: skip
 
 
@@ -258,6 +280,40 @@ def test_broken_files_give_one_line_errors(tmp_path, what, edit, message):
     text = str(exc.value)
     assert message in text and "\n" not in text
     assert isinstance(exc.value, FjmpcLabError)
+
+
+def test_a_byte_order_mark_is_accepted(tmp_path):
+    """A file saved with a UTF-8 BOM (some Windows editors) loads like the same file without it."""
+    d = tmp_path / "bom"
+    d.mkdir()
+    (d / "bom.toml").write_bytes(b"\xef\xbb\xbf" + GOOD.encode())
+    (les,) = load_lessons(d)
+    assert les.id == "mini" and les.title == "A small lesson"
+
+
+def test_a_directory_of_too_many_files_is_refused_before_any_is_read(tmp_path):
+    """MAX_LESSONS + 1 files (none of them valid TOML): the count is refused, no file is parsed."""
+    d = tmp_path / "many"
+    d.mkdir()
+    for i in range(lessons.MAX_LESSONS + 1):
+        (d / f"{i:04d}.toml").write_text('id = "unterminated', encoding="utf-8")
+    with pytest.raises(LessonError, match=rf"more than {lessons.MAX_LESSONS} lesson files"):
+        load_lessons(d)
+    (d / "0000.toml").unlink()
+    (d / "0001.toml.swp").write_text("", encoding="utf-8")  # not *.toml: not counted
+    with pytest.raises(LessonError, match="0001.toml: must be valid TOML"):  # at the bound: read (and refused)
+        load_lessons(d)
+
+
+def test_markdown_text_escapes_what_could_open_raw_html():
+    """Every start of a tag, comment, declaration, processing instruction or autolink becomes &lt;;
+    comparisons stay as they are."""
+    from fjmpc_lab.lessons import markdown_text
+
+    raw = "<style>a</style> <IFRAME src=x> <img src=x onerror=y> </b> <!-- c --> <!DOCTYPE> <?php <http://x.org>"
+    shown = markdown_text(raw)
+    assert not re.search(r"<[A-Za-z/!?]", shown) and shown.count("&lt;") == raw.count("<")
+    assert markdown_text("x < 1, x <= 2, 3<4, `a if x < 0.26 else b`") == "x < 1, x <= 2, 3<4, `a if x < 0.26 else b`"
 
 
 def test_duplicate_ids_and_empty_directories(tmp_path):
@@ -330,3 +386,72 @@ def test_serve_lessons_is_checked_and_kept(tmp_path, capsys, monkeypatch):
         assert lessons.lessons_dir() == good  # a refused directory changes nothing
     finally:
         lessons.use_lessons_dir(None)
+
+
+def _bad_dir(tmp_path: Path, kind: str) -> Path:
+    """A lesson directory holding one file the lab must refuse, of ``kind``."""
+    import os
+
+    d = tmp_path / kind
+    d.mkdir()
+    f = d / "bad.toml"
+    if kind == "deep":  # tomllib recursed into this and died in a RecursionError
+        f.write_text(GOOD + "\nx = " + "[" * 5000 + "]" * 5000 + "\n", encoding="utf-8")
+    elif kind == "fifo":  # opening it would block for ever
+        os.mkfifo(f)
+    elif kind == "device":  # never ends
+        f.symlink_to("/dev/zero")
+    elif kind == "oversize":
+        f.write_text(GOOD + "\n# " + "x" * 1_000_000 + "\n", encoding="utf-8")
+    elif kind == "misspelled":
+        f.write_text(GOOD.replace("question = ", "questoin = ", 1), encoding="utf-8")
+    elif kind == "many":
+        for i in range(lessons.MAX_LESSONS + 1):
+            (d / f"{i:04d}.toml").write_text(GOOD.replace('"mini"', f'"m{i}"'), encoding="utf-8")
+    return d
+
+
+REFUSED = [
+    ("deep", "bad.toml: must nest tables and arrays at most 32 deep"),
+    ("fifo", "bad.toml: must be a regular file, this is a pipe"),
+    ("device", "bad.toml: must be a regular file, this is a character device"),
+    ("oversize", "bad.toml: must be at most 1000000 bytes"),
+    ("misspelled", "bad.toml: step 1: prediction: unknown field 'questoin' in a multiple-choice prediction, did you "
+     "mean 'question'?"),
+    ("many", f"more than {lessons.MAX_LESSONS} lesson files (*.toml)"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("kind", "message"), REFUSED, ids=[r[0] for r in REFUSED])
+def test_lessons_list_refuses_a_bad_file_in_one_line(tmp_path, capsys, kind, message):
+    """``fjmpc-lab lessons list DIR`` and ``lessons check DIR``: exit 2, one line naming the file and the limit."""
+    d = _bad_dir(tmp_path, kind)
+    for action in ("list", "check"):
+        assert main(["lessons", action, str(d)]) == 2
+        out, err = capsys.readouterr()
+        assert out == "" and err.count("\n") == 1 and message in err and err.startswith("fjmpc-lab: error: ")
+
+
+@pytest.mark.parametrize(("kind", "message"), REFUSED, ids=[r[0] for r in REFUSED])
+def test_serve_refuses_bad_lessons_at_start_in_one_line(tmp_path, capsys, monkeypatch, kind, message):
+    """``fjmpc-lab serve --lessons DIR``: refused before the server starts, one line, exit 2, nothing kept."""
+    import fjmpc_lab.app.server as server
+
+    served = []
+    monkeypatch.setattr(server, "serve", lambda **kw: served.append(kw))
+    assert main(["serve", "--lessons", str(_bad_dir(tmp_path, kind)), "--port", "0"]) == 2
+    out, err = capsys.readouterr()
+    assert served == [] and lessons.lessons_dir() is None
+    assert out == "" and err.count("\n") == 1 and message in err
+
+
+def test_the_installed_command_refuses_a_deeply_nested_lesson_without_a_traceback(tmp_path):
+    """The reported failure, as a user ran it: a 3,002-line RecursionError traceback before."""
+    import subprocess
+    import sys
+
+    script = Path(sys.executable).with_name("fjmpc-lab")
+    p = subprocess.run([str(script), "lessons", "list", str(_bad_dir(tmp_path, "deep"))], capture_output=True,
+                       text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 2 and p.stdout == "" and "Traceback" not in p.stderr
+    assert p.stderr.count("\n") == 1 and "bad.toml: must nest tables and arrays at most 32 deep" in p.stderr
