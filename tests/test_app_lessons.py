@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import re
+
 import pytest
 from _util import pick, wait
+
+from fjmpc_lab import lessons
 
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
 
@@ -66,3 +71,96 @@ def test_a_number_prediction_is_judged_within_its_tolerance(lab) -> None:  # noq
     wait(lambda: "It did not" in tab.verdict.content)
     pick(rc, tab.number, float("nan"))
     wait(lambda: any("prediction" in m and "finite" in m for m in lab.panel.refused))
+
+
+TAGS = ("<style>body{background:red}</style> <iframe src=x></iframe> <img src=x onerror=alert(1)> "
+        "<script>alert(1)</script>")
+HTML_LESSON = f"""id = "html"
+title = "Raw HTML <style>body{{background:red}}</style>"
+paper = "Fig. 8 <img src=x>"
+
+[[step]]
+text = "{TAGS}, and x < 1 stays a comparison."
+setup = {{ controller = "sp", reference = "chirp" }}
+run = 0.2
+measure = "max_abs_tau_m_cmd"
+check = "a if x < 1e9 else b"
+explain = "{TAGS} peak {{measured}}"
+
+[step.prediction]
+question = "{TAGS}?"
+choices = {{ a = "{TAGS} yes", b = "{TAGS} no" }}
+answer = "a"
+"""
+RAW_TAG = re.compile(r"<[A-Za-z/!?]")  # what viser's markdown would render as HTML
+
+
+@contextlib.contextmanager
+def _new_tab(server):  # noqa: ANN001, ANN202
+    """A raw websocket client's tab opened now on ``server``: (the client, its ClientLab)."""
+    from fjmpc_lab.devtools.rawclient import RawClient
+
+    before = set(server.labs)
+    rc = RawClient(server.port)
+    try:
+        wait(lambda: set(server.labs) - before, timeout=60.0)
+        (cid,) = set(server.labs) - before
+        yield rc, server.labs[cid]
+    finally:
+        rc.close()
+
+
+@pytest.fixture
+def html_lessons(tmp_path):  # noqa: ANN001, ANN201
+    """The lab serves the shipped lessons and ``html.toml`` (as ``serve --lessons DIR``), then the shipped ones."""
+    d = tmp_path / "lessons"
+    d.mkdir()
+    (d / "html.toml").write_text(HTML_LESSON, encoding="utf-8")
+    lessons.use_lessons_dir(d)
+    try:
+        yield d
+    finally:
+        lessons.use_lessons_dir(None)
+
+
+def test_lesson_files_saved_while_serving_change_no_new_tab(lab_server, html_lessons) -> None:  # noqa: ANN001
+    """The lessons are read once: a half-saved new file, an edited and a removed lesson in the
+    served directory, and a FIFO, and new tabs still build, with the lessons as they were read."""
+    import os
+
+    served = [les.id for les in lessons.lab_lessons()]
+    assert served[-1] == "html"
+    (html_lessons / "zz-half.toml").write_text('id = "half', encoding="utf-8")  # an editor's save, half done
+    os.mkfifo(html_lessons / "pipe.toml")  # reading it would block the tab's build for ever
+    (html_lessons / "html.toml").write_text(HTML_LESSON.replace("Raw HTML", "Edited"), encoding="utf-8")
+    for _ in range(2):
+        with _new_tab(lab_server) as (_, lab):
+            assert [les.id for les in lab.lessons.lessons] == served
+            assert lab.lessons.lessons[-1].title.startswith("Raw HTML")
+    (html_lessons / "html.toml").unlink()
+    with _new_tab(lab_server) as (_, lab):
+        assert [les.id for les in lab.lessons.lessons] == served
+
+
+def test_raw_html_in_a_lesson_reaches_the_page_as_text(lab_server, html_lessons) -> None:  # noqa: ANN001
+    """<style>, <iframe>, <img> and <script> in the title, paper, text, question, choices and
+    explanation: what the tab's markdown elements get holds no raw tag, each shown as &lt;... text
+    (viser's markdown shows the entity as the character, never a tag); ``x < 1`` stays."""
+    with _new_tab(lab_server) as (rc, lab):
+        tab = lab.lessons
+        title = next(t for t in tab._titles() if "Raw HTML" in t)
+        pick(rc, tab.lesson, title)
+        wait(lambda: tab.current_lesson().id == "html" and "&lt;iframe" in tab.text.content)
+        shown = tab.text.content
+        assert not RAW_TAG.search(shown), shown
+        for tag in ("&lt;style>body{background:red}&lt;/style>", "&lt;iframe src=x>&lt;/iframe>",
+                    "&lt;img src=x onerror=alert(1)>", "&lt;script>alert(1)&lt;/script>"):  # fmt: skip
+            assert shown.count(tag) >= 4, tag  # the text, the question and both choices (the title too)
+        assert "x < 1 stays" in shown and "Fig. 8 &lt;img src=x>" in shown
+        pick(rc, tab.setup_button, True)
+        pick(rc, tab.run_button, True)
+        wait(lambda: lab.session.paused and "now Check" in tab.verdict.content, timeout=60.0)
+        pick(rc, tab.check_button, True)
+        wait(lambda: "Your prediction held" in tab.verdict.content)
+        assert not RAW_TAG.search(tab.verdict.content) and "&lt;script>alert(1)" in tab.verdict.content
+        assert not RAW_TAG.search(tab.progress_md.content) and "&lt;style>" in tab.progress_md.content
