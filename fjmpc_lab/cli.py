@@ -265,11 +265,12 @@ def cmd_serve(a: argparse.Namespace) -> int:
         from fjmpc_lab.app.classroom import check_code
 
         check_code(code)
-    if a.lessons is not None:  # checked before serving; kept for the lab (fjmpc_lab.lessons.lab_lessons)
+    if a.lessons is not None:  # read and checked once, before serving; every tab gets these (lab_lessons)
         from fjmpc_lab.lessons import use_lessons_dir
 
         n = len(use_lessons_dir(a.lessons))
-        print(f"fjmpc-lab: {n} lessons, the shipped ones and those in {a.lessons}")
+        print(f"fjmpc-lab: {n} lessons, the shipped ones and those in {a.lessons} (read now: a file changed later "
+              "takes effect at the next start)")  # fmt: skip
     from fjmpc_lab.app.server import serve
 
     serve(host=a.host, port=a.port, lecturer_code=code)
