@@ -232,3 +232,95 @@ def test_a_small_sweep_waits_for_slices_of_a_big_one_not_for_all_of_it(lab_serve
     finally:
         for c in clients:
             c.close()
+
+
+class _Buffered:
+    """A websocket whose messages are all buffered (``recv`` returns without waiting), as a flood's are."""
+
+    def __init__(self, frames: list[bytes | str]) -> None:
+        self.frames = frames
+
+    async def recv(self) -> bytes | str:
+        import asyncio
+
+        if not self.frames:
+            await asyncio.sleep(3600)
+        return self.frames.pop(0)
+
+
+def test_a_flood_is_read_one_message_per_loop_turn_within_its_share_of_the_loop() -> None:
+    """A connection with 2,000 buffered messages that cost 1 ms each (some undecodable) hands the
+    event loop back after each one, takes at most READ_SHARE of the loop past its burst, and
+    keeps its connection."""
+    import asyncio
+
+    import msgspec
+    from viser import _messages
+
+    from fjmpc_lab.app import viser_adapter as va
+
+    good = msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": "u", "updates": {"value": 1.0}})
+    frames: list[bytes | str] = [good if i % 10 else b"\xc1\xff garbage" for i in range(2000)]
+    frames[5] = "a text frame"
+    sent = list(frames)
+    handled = 0
+    turns = 0
+
+    def handle(message: object) -> None:
+        nonlocal handled
+        handled += 1
+        time.sleep(0.001)  # what the gate and viser's handlers take for a costly message
+
+    async def other() -> None:
+        nonlocal turns
+        while True:
+            turns += 1
+            await asyncio.sleep(0)
+
+    async def main() -> tuple[float, int]:
+        before = va.undecodable
+        t0 = time.perf_counter()
+        reader = asyncio.create_task(va._paced_consumer(_Buffered(frames), handle, _messages.Message))
+        ticker = asyncio.create_task(other())
+        await asyncio.sleep(1.0)
+        reader.cancel()
+        ticker.cancel()
+        return time.perf_counter() - t0, va.undecodable - before
+
+    wall, dropped = asyncio.run(main())
+    read = 2000 - len(frames)
+    assert 10 <= handled <= (va.READ_BURST_S + va.READ_SHARE * wall) / 0.001 + 2, (handled, wall)
+    # each undecodable one dropped, every other handled (the last one read may wait for its turn)
+    assert sum(f != good for f in sent[: read - 1]) <= dropped <= sum(f != good for f in sent[:read])
+    assert read - 1 <= handled + dropped <= read
+    assert turns >= read - 1  # the other task ran between every two messages
+
+
+def test_a_tab_whose_jobs_are_costly_rests_and_another_tab_is_served_meanwhile() -> None:
+    """A mailbox whose every job takes 20 ms and is queued again at once runs at most DUTY of the
+    time; another mailbox's job, queued meanwhile, runs before the costly one's rest is over."""
+    from fjmpc_lab.app.workers import DUTY, Workers
+
+    workers = Workers(1)
+    try:
+        costly, other = workers.mailbox(), workers.mailbox()
+        runs: list[float] = []
+        stop = time.monotonic() + 2.0
+
+        def job() -> None:
+            runs.append(time.monotonic())
+            time.sleep(0.02)
+            if time.monotonic() < stop:
+                costly.put("k", job)  # a flood: always one more value
+
+        costly.put("k", job)
+        wait(lambda: len(runs) >= 2, timeout=30.0)
+        done = threading.Event()
+        other.put("k", done.set)
+        assert done.wait(30.0)
+        wait(lambda: time.monotonic() > stop, timeout=30.0)
+        assert costly.wait_idle(30.0)
+        busy = 0.02 * len(runs)
+        assert busy <= DUTY * (runs[-1] - runs[0] + 0.02) * 1.05 + 0.02, (len(runs), runs[-1] - runs[0])
+    finally:
+        workers.stop()

@@ -17,8 +17,9 @@ The lab needs four things viser's public API does not give:
 - **paced reads** (``pace_reads``): viser's reader handles every message a connection has
   buffered without giving the event loop back, so one tab's flood of 10,000 messages held
   the ticks and frames of every tab for seconds. The paced reader hands the loop back after
-  each message and reads at most ``READ_RATE`` messages a second per connection; meanwhile
-  websockets stops reading that socket once its queue is full, and TCP holds the sender.
+  each message, and a connection's messages (decoding them, the gate, viser's handlers) may
+  take at most ``READ_SHARE`` of the loop's time; past that its next message waits, while
+  websockets stops reading that socket once its queue is full and TCP holds the sender.
 
 ``check_compatible()`` fails loudly (``ViserIncompatible``) if a new viser moved any of
 these internals; the server calls it at start and a test calls it too.
@@ -46,8 +47,8 @@ from viser.infra._messages import _prepare_for_serialization, wire_field_names
 TESTED_MINOR = ("1.1",)  #: viser minor versions whose internals this module was checked against
 MAX_FRAME = 1 << 20  #: largest websocket message a client may send [B] (an upload part is 512 KiB)
 UPLOAD_PART = 512 * 1024  #: viser's upload part size [B]
-READ_RATE = 500.0  #: messages one connection may have handled per second, sustained (a browser sends ≲ 120) [1/s]
-READ_BURST = 200  #: messages one connection may have handled at once, before ``READ_RATE`` holds it
+READ_SHARE = 0.1  #: of the event loop's time one connection's messages may take, sustained (a browser's: ~1 %)
+READ_BURST_S = 0.05  #: of the loop's time one connection's messages may take at once [s]
 
 log = logging.getLogger("fjmpc_lab.app")
 
@@ -344,12 +345,15 @@ class MessageGate:
         if connection is not None:  # websockets refuses bigger frames before they are buffered
             connection.protocol.max_message_size = MAX_FRAME
         inner = conn._handle_incoming_message
+        budget = read_budget(connection) if connection is not None else ReadBudget()
 
         async def gated(client_id: int, message: Any) -> None:
+            t0 = time.perf_counter()
             checked = self._check(client_id, message)
             if checked is not None:
                 await inner(client_id, checked)  # type: ignore[arg-type]
                 self.passed += 1  # counted once viser (and the lab's callback) handled it
+            budget.tokens -= time.perf_counter() - t0  # the connection pays for its messages' handling
 
         conn._handle_incoming_message = gated  # type: ignore[method-assign]
 
@@ -513,6 +517,34 @@ undecodable = 0
 _read_log = RateLimitedLog()
 
 
+class ReadBudget:
+    """The event loop's time one connection's messages may still take now [s] (a token bucket:
+    ``READ_SHARE`` seconds a second, at most ``READ_BURST_S``), charged by the reader and the gate."""
+
+    __slots__ = ("last", "tokens", "__weakref__")
+
+    def __init__(self) -> None:
+        self.tokens, self.last = READ_BURST_S, time.perf_counter()
+
+    def refill(self) -> float:
+        """The tokens now [s] (negative: in debt)."""
+        now = time.perf_counter()
+        self.tokens = min(READ_BURST_S, self.tokens + (now - self.last) * READ_SHARE)
+        self.last = now
+        return self.tokens
+
+
+_budgets: weakref.WeakKeyDictionary[Any, ReadBudget] = weakref.WeakKeyDictionary()
+
+
+def read_budget(websocket: Any) -> ReadBudget:
+    """The read budget of one websocket connection (made on first use, gone with it)."""
+    b = _budgets.get(websocket)
+    if b is None:
+        b = _budgets[websocket] = ReadBudget()
+    return b
+
+
 def pace_reads() -> None:
     """Read every connection with ``_paced_consumer`` instead of viser's own (idempotent)."""
     _infra._message_consumer = _paced_consumer  # type: ignore[assignment]
@@ -520,20 +552,16 @@ def pace_reads() -> None:
 
 async def _paced_consumer(websocket: Any, handle_message: Callable[[Any], None], message_class: Any) -> None:
     """viser's ``_message_consumer``, paced: the event loop is handed back after each message,
-    and past a burst of ``READ_BURST`` a connection is read at ``READ_RATE`` messages a second;
-    an undecodable message is dropped (viser's own reader ended the connection with a traceback)."""
+    and a connection in debt of its ``read_budget`` waits until it is paid (its decoding here,
+    its gate and handlers where they run); an undecodable message is dropped (viser's own
+    reader ended the connection with a traceback)."""
     global undecodable
-    tokens, last = float(READ_BURST), time.monotonic()
+    budget = read_budget(websocket)
     while True:
         raw = await websocket.recv()
-        now = time.monotonic()
-        tokens = min(float(READ_BURST), tokens + (now - last) * READ_RATE)
-        last = now
-        if tokens < 1.0:  # this connection's unread messages wait (and then its socket)
-            await asyncio.sleep((1.0 - tokens) / READ_RATE)
-            now = time.monotonic()
-            tokens, last = tokens + (now - last) * READ_RATE, now
-        tokens -= 1.0
+        if budget.refill() < 0.0:  # this connection's unread messages wait (and then its socket)
+            await asyncio.sleep(-budget.tokens / READ_SHARE)
+        t0 = time.perf_counter()
         try:
             message = message_class.deserialize(raw) if isinstance(raw, bytes) else None
         except Exception:
@@ -543,4 +571,5 @@ async def _paced_consumer(websocket: Any, handle_message: Callable[[Any], None],
             _read_log("undecodable", "client message dropped: not a viser message (%d so far)", undecodable)
         else:
             handle_message(message)
+        budget.tokens -= time.perf_counter() - t0
         await asyncio.sleep(0)  # the other connections, the ticks and the frames, between two of its messages
