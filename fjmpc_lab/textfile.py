@@ -36,8 +36,9 @@ class TextFileError(FjmpcLabError, ValueError):
 
 
 def _kind(mode: int) -> str:
-    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"),
-                       (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a pipe"), (stat.S_ISSOCK, "a socket")):  # fmt: skip
+    kinds = ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+             (stat.S_ISFIFO, "a pipe"), (stat.S_ISSOCK, "a socket"))  # fmt: skip
+    for test, name in kinds:
         if test(mode):
             return name
     return "not a regular file"
@@ -69,7 +70,7 @@ def read_text(path: str | Path, what: str, *, max_bytes: int = MAX_BYTES) -> str
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:
         raise TextFileError(what, path, f"must be UTF-8 text, byte {data[e.start]:#04x} at offset {e.start} "
-                            "is not")  # fmt: skip
+                            "is not") from None  # fmt: skip
     return text[1:] if text.startswith("\ufeff") else text
 
 
