@@ -119,14 +119,18 @@ def _data_depth(doc: Any) -> int:
 
 def load_toml(path: str | Path, what: str, *, max_bytes: int = MAX_BYTES, max_depth: int = MAX_DEPTH
               ) -> dict[str, Any]:  # fmt: skip
-    """The TOML document in ``path``, read by ``read_text`` and nested at most ``max_depth`` deep.
+    """The TOML document in ``path``, read by ``read_text`` and nested at most ``max_depth`` deep."""
+    return parse_toml(read_text(path, what, max_bytes=max_bytes), what, path, max_depth=max_depth)
+
+
+def parse_toml(text: str, what: str, path: str | Path, *, max_depth: int = MAX_DEPTH) -> dict[str, Any]:
+    """The TOML document ``text`` (read from ``path``, named in errors), nested at most ``max_depth`` deep.
 
     The depth of brackets is checked on the text before ``tomllib`` parses it (its recursion
     is one frame per level), that of the parsed tables after (dotted keys and ``[a.b.c]``
     headers nest without brackets).
     """
-    text = read_text(path, what, max_bytes=max_bytes)
-    too_deep = f"must nest tables and arrays at most {max_depth} deep"
+    too_deep = f"must nest tables and arrays at most {max_depth} deep (the limit)"
     if bracket_depth(text) > max_depth:
         raise TextFileError(what, path, too_deep)
     try:
@@ -140,4 +144,4 @@ def load_toml(path: str | Path, what: str, *, max_bytes: int = MAX_BYTES, max_de
     return doc
 
 
-__all__ = ["MAX_BYTES", "MAX_DEPTH", "TextFileError", "bracket_depth", "load_toml", "read_text"]
+__all__ = ["MAX_BYTES", "MAX_DEPTH", "TextFileError", "bracket_depth", "load_toml", "parse_toml", "read_text"]
