@@ -98,9 +98,8 @@ seed = 1
 
 def sweep_scaling(runs: int = 512, workers: tuple[int, ...] = (1, 2), chunks: int = 4) -> list[dict[str, Any]]:
     """The study through ``run_sweep`` on local clusters of each size in ``workers``: runs per second."""
-    from distributed import LocalCluster
-
     from fjmpc_lab.sweep import parse_spec, run_sweep
+    from fjmpc_lab.sweep_dask import local_cluster, quiet_dask
 
     try:
         import tomllib
@@ -110,8 +109,7 @@ def sweep_scaling(runs: int = 512, workers: tuple[int, ...] = (1, 2), chunks: in
     spec = parse_spec(tomllib.loads(text), text)
     rows = []
     for n in workers:
-        with tempfile.TemporaryDirectory() as tmp, LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                                                 dashboard_address=None) as cluster:  # fmt: skip
+        with tempfile.TemporaryDirectory() as tmp, quiet_dask(), local_cluster(n) as cluster:  # SweepError: one line
             t0 = time.perf_counter()
             res = run_sweep(spec, Path(tmp) / "out", scheduler=cluster.scheduler_address, chunk=-(-runs // chunks),
                             progress=False, figure=False)  # fmt: skip

@@ -322,7 +322,8 @@ def cmd_bench(a: argparse.Namespace) -> int:
 
         if not 16 <= a.batch <= 20_000:
             raise ParameterError("--batch", "an integer in [16, 20000]", a.batch)
-        print(format_batch([batch_speed(a.batch, spread=0.0), batch_speed(a.batch)], sweep_scaling(a.batch)))
+        scaling = sweep_scaling(a.batch)  # first: a local cluster that cannot start fails at once, in one line
+        print(format_batch([batch_speed(a.batch, spread=0.0), batch_speed(a.batch)], scaling))
         return 0
     if a.klass is not None:  # the class benchmark alone (it takes minutes)
         _bench_class(a)
@@ -394,20 +395,18 @@ def _bench_class(a: argparse.Namespace) -> None:
 
 
 def cmd_sweep(a: argparse.Namespace) -> int:
-    import re
-
-    from fjmpc_lab.sweep import load_spec, run_sweep
+    from fjmpc_lab.sweep import SweepInterrupted, check_dir, check_scheduler, load_spec, run_sweep
 
     spec = load_spec(a.spec)  # the whole spec checked before anything runs
-    if a.scheduler is not None and not re.fullmatch(r"(tcp|tls)://[^\s/]+:\d+", a.scheduler):
-        raise ParameterError("--scheduler", "tcp://HOST:PORT (or tls://HOST:PORT)", a.scheduler)
+    check_scheduler(a.scheduler)
+    check_dir(Path(a.out), spec)  # a folder of the user's is refused before anything is written into it
     out = _check_out(a.out, is_dir=True)
     assert out is not None
     try:
         r = run_sweep(spec, out, scheduler=a.scheduler, workers=a.workers, chunk=a.chunk, csv=a.csv,
                       progress=not a.quiet)  # fmt: skip
-    except KeyboardInterrupt:
-        print(f"fjmpc-lab: interrupted; finished chunks are kept in {out}, the same command resumes", file=sys.stderr)
+    except SweepInterrupted as e:
+        print(f"fjmpc-lab: {e}", file=sys.stderr)
         return 130
     print(f"{r.rows} runs ({r.computed} computed now) in {r.seconds:.1f} s: {r.path}")
     return 0
@@ -507,7 +506,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args))
     except FjmpcLabError as e:
         print(f"fjmpc-lab: error: {e}", file=sys.stderr)
-        return 2
+        return int(getattr(e, "exit_code", 2))  # 2: bad input; a sweep that could not go on says 1
     except OSError as e:  # e.g. the disk filled up while writing the output
         print(f"fjmpc-lab: error: cannot write {e.filename or 'the output'}: {e.strerror or e}", file=sys.stderr)
         return 2

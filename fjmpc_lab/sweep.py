@@ -36,13 +36,15 @@ worker died is written once (rows are keyed by run id).
 
 from __future__ import annotations
 
-import itertools
+import contextlib
+import difflib
+import hashlib
 import math
 import os
-import shutil
+import re
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,6 +61,7 @@ from fjmpc_lab.realism import REALISM, Realism, make_realism
 from fjmpc_lab.references import REFERENCES, Reference, make_reference
 from fjmpc_lab.safety import SAFETY_SPECS, SafetyEnvelope
 from fjmpc_lab.specs import SPECS, check, check_number
+from fjmpc_lab.textfile import parse_toml, read_text
 
 #: what a spec may set, vary or sample: the names of ``fjmpc-lab run --set``
 SWEEPABLE = (*sorted(JOINT_FIELDS), *sorted(GAIN_FIELDS), "amplitude", *SAFETY_SPECS, "safety", "t_impact",
@@ -66,10 +69,30 @@ SWEEPABLE = (*sorted(JOINT_FIELDS), *sorted(GAIN_FIELDS), "amplitude", *SAFETY_S
 _DISTURBANCE = ("t_impact", "release_angle", "m_p", "contact_stiffness")
 _TOP = ("controllers", "reference", "duration", "metrics", "realism", "disturbance", "set", "grid", "random")
 DEFAULT_METRICS = ("pos_rmse", "vel_rmse", "max_abs_tau_m_cmd", "saturated_fraction")
-MAX_RUNS = 10_000_000
+#: runs of one sweep: the merged results table is built in memory (about 100 bytes a run)
+MAX_RUNS = 1_000_000
 MAX_AXIS = 100_000  #: values of one grid axis or samples
 RESULTS = "results.parquet"
 PARTS = "parts"
+MARKER = ".fjmpc-sweep"  #: in a sweep's folder: the spec's hash; a folder without it is the user's
+#: what a sweep writes into its folder; nothing else there is ever removed or overwritten
+OWN_FILES = (MARKER, "spec.toml", RESULTS, "results.csv", "summary.png", PARTS)
+_PART = re.compile(r"runs-\d{8,}-\d{8,}\.parquet")
+_PART_TMP = re.compile(r"\.runs-\d{8,}-\d{8,}\.parquet\.\d+\.tmp")
+
+
+class SweepError(FjmpcLabError):
+    """A sweep could not go on (no cluster, a frozen one, a chunk that failed); one line, parts kept."""
+
+    exit_code = 1  #: not bad input (2): the command line was right, the cluster was not
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C: the finished chunks are kept in the folder's parts; the same command resumes."""
+
+    def __init__(self, kept: int, total: int, parts: Path) -> None:
+        self.kept, self.total, self.parts = kept, total, parts
+        super().__init__(f"interrupted: {kept} of {total} runs kept in {parts}; run the same command again to resume")
 
 
 @dataclass(frozen=True)
@@ -117,10 +140,18 @@ def _err(key: str, allowed: str, got: Any = None) -> ParameterError:
     return ParameterError(key, allowed, got)
 
 
+def _unknown(key: str, name: str, allowed: Iterable[str], what: str) -> ParameterError:
+    """An unknown name: the nearest known one first (a typo is the likely cause), then all of them."""
+    allowed = tuple(allowed)
+    near = difflib.get_close_matches(str(name), allowed, n=1)
+    hint = f" (did you mean {near[0]}?)" if near else ""
+    return _err(key, f"{what}{hint}, one of " + ", ".join(allowed), name)
+
+
 def _checked(key: str, name: str, value: Any) -> Any:
     """``value`` of registry name ``name``, errors naming the spec's ``key``."""
     if name not in SWEEPABLE:
-        raise _err(key, "a parameter one of " + ", ".join(SWEEPABLE), name)
+        raise _unknown(key, name, SWEEPABLE, "a sweepable parameter")
     try:
         if name == "solver":  # what is installed here (a cluster's workers should have the same)
             from fjmpc_lab.solvers import check_solver
@@ -132,6 +163,10 @@ def _checked(key: str, name: str, value: Any) -> Any:
 
 
 def _axis(key: str, name: str, value: Any) -> tuple[Any, ...]:
+    if name not in SWEEPABLE:  # before SPECS[name] below
+        raise _unknown(key, name, SWEEPABLE, "a sweepable parameter")
+    if isinstance(value, dict) and len(value) == 1 and next(iter(value)) not in ("linspace", "logspace"):
+        raise _unknown(key, next(iter(value)), ("linspace", "logspace"), "{ linspace = … } or { logspace = … }")
     if isinstance(value, list):
         values = value
     elif isinstance(value, dict) and len(value) == 1 and next(iter(value)) in ("linspace", "logspace"):
@@ -160,12 +195,14 @@ _DISTRIBUTIONS = {"uniform": "[low, high]", "normal": "[mean, std]", "loguniform
 
 def _distribution(key: str, name: str, value: Any) -> tuple[str, float, float]:
     if SPECS.get(name) is None or name not in SWEEPABLE:
-        raise _err(key, "a parameter one of " + ", ".join(SWEEPABLE), name)
+        raise _unknown(key, name, SWEEPABLE, "a sweepable parameter")
     if SPECS[name].kind != "float":
         raise _err(key, "a parameter with real values for a random axis (grid it instead)", name)
-    if not (isinstance(value, dict) and len(value) == 1 and next(iter(value)) in _DISTRIBUTIONS):
+    if not (isinstance(value, dict) and len(value) == 1):
         raise _err(key, "{ uniform = [low, high] }, { normal = [mean, std] } or { loguniform = [low, high] }", value)
     kind, arg = next(iter(value.items()))
+    if kind not in _DISTRIBUTIONS:
+        raise _unknown(key, kind, _DISTRIBUTIONS, "a distribution")
     form = f"{{ {kind} = {_DISTRIBUTIONS[kind]} }}"
     if not (isinstance(arg, list) and len(arg) == 2
             and all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in arg)):  # fmt: skip
@@ -201,7 +238,7 @@ def parse_spec(data: Mapping[str, Any], text: str = "") -> Spec:
     """The checked ``Spec`` of a parsed TOML document (ParameterError naming the first bad key)."""
     for key in data:
         if key not in _TOP:
-            raise _err(str(key), "a spec key, one of " + ", ".join(_TOP))
+            raise _unknown(str(key), str(key), _TOP, "a spec key")
     if "controllers" not in data:
         raise _err("controllers", "given: a list of controller names, e.g. [\"sp\", \"mpc-fast\"]")
     controllers = _names("controllers", data["controllers"], CONTROLLERS, "controllers")
@@ -252,26 +289,15 @@ def parse_spec(data: Mapping[str, Any], text: str = "") -> Spec:
     spec = Spec(controllers, reference, duration, metrics, realism, disturbance, fixed, grid, random, samples, seed,
                 sensor_seeds, text)  # fmt: skip
     if len(spec) > MAX_RUNS:
-        raise _err("grid", f"at most {MAX_RUNS:g} runs in all (controllers × grid points × samples)", len(spec))
+        raise _err("grid", f"at most {MAX_RUNS} runs in all (controllers × grid points × samples: the results are "
+                   "merged in memory)", len(spec))  # fmt: skip
     return spec
 
 
 def load_spec(path: str | Path) -> Spec:
-    """Read and check the TOML spec at ``path``."""
-    try:
-        import tomllib
-    except ImportError:  # Python 3.10
-        import tomli as tomllib  # type: ignore[no-redef]
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise _err("SPEC", "a readable TOML file", f"{path}: {getattr(e, 'strerror', None) or e}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise _err("SPEC", "valid TOML", f"{p.name}: {e}") from None
-    return parse_spec(data, text)
+    """Read and check the TOML spec at ``path`` (a regular file of at most 1 MB, nested at most 32 deep)."""
+    text = read_text(path, "spec")  # every bound checked before tomllib parses; TextFileError: one line
+    return parse_spec(parse_toml(text, "spec", path), text)
 
 
 # ---- the runs -------------------------------------------------------------------------------------
@@ -408,15 +434,22 @@ def _write(table: Any, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def _finished(out: Path) -> tuple[list[Any], set[int]]:
-    """The tables already on disk (results and parts) and the run ids they hold."""
+def _part_files(out: Path) -> list[Path]:
+    """The sweep's own part files in ``DIR/parts`` (by their name: anything else there is the user's)."""
+    parts = out / PARTS
+    if not parts.is_dir():
+        return []
+    return sorted(f for f in parts.iterdir() if _PART.fullmatch(f.name) and f.is_file())
+
+
+def _finished(out: Path, cols: list[str] | None = None) -> tuple[list[Any], set[int]]:
+    """The tables already on disk (results and parts; only the columns ``cols``) and the run ids they hold."""
     import pyarrow.parquet as pq
 
     tables, done = [], set()
-    files = [out / RESULTS] if (out / RESULTS).exists() else []
-    files += sorted((out / PARTS).glob("runs-*.parquet")) if (out / PARTS).is_dir() else []
-    for f in files:
-        t = pq.read_table(f)
+    files = [out / RESULTS] if (out / RESULTS).is_file() else []
+    for f in files + _part_files(out):
+        t = pq.read_table(f, columns=cols)
         tables.append(t)
         done.update(t.column("run_id").to_pylist())
     return tables, done
@@ -437,13 +470,58 @@ def _merge(tables: list[Any], out: Path, spec: Spec) -> Any:
     return table
 
 
-def _check_dir(out: Path, spec: Spec) -> None:
-    """A new directory, or one of a sweep with the same spec (then it resumes)."""
-    copy = out / "spec.toml"
-    if copy.exists() and copy.read_text(encoding="utf-8") != spec.text:
-        raise _err("--out", "a new directory or that of a sweep with the same spec (spec.toml differs)", str(out))
-    if not copy.exists() and (out / RESULTS).exists():
-        raise _err("--out", "a new directory or that of a sweep with the same spec (no spec.toml)", str(out))
+def _remove_parts(out: Path) -> None:
+    """Remove the sweep's own part files (and its stale temporaries); ``parts`` itself only if then empty."""
+    parts = out / PARTS
+    for f in _part_files(out):
+        f.unlink(missing_ok=True)
+    if parts.is_dir():
+        for f in parts.iterdir():
+            if _PART_TMP.fullmatch(f.name):
+                f.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # not empty: the user's files stay, and the folder with them
+            parts.rmdir()
+
+
+def spec_hash(spec: Spec) -> str:
+    """The SHA-256 of the spec's text: what a sweep folder's marker names."""
+    return hashlib.sha256(spec.text.encode("utf-8")).hexdigest()
+
+
+def _marker(spec: Spec) -> str:
+    return ("fjmpc-lab sweep folder: only the files it wrote are ever replaced or removed\n"
+            f"spec-sha256 = {spec_hash(spec)}\n")  # fmt: skip
+
+
+_REFUSE = "a new or empty directory, or the folder of an earlier sweep of the same spec"
+
+
+def check_dir(out: Path, spec: Spec) -> bool:
+    """Whether ``out`` is the folder of an earlier sweep of ``spec`` (resume) rather than new or empty.
+
+    Raises:
+        ParameterError: ``--out`` is a file, a sweep folder of another spec, or a non-empty folder
+            that is no sweep's (the sweep would mix its files with the user's): one line.
+    """
+    if not out.exists():
+        return False
+    if not out.is_dir():
+        raise _err("--out", _REFUSE + " (this is a file)", str(out))
+    marker = out / MARKER
+    if marker.is_file():
+        from fjmpc_lab.textfile import read_text
+
+        if f"spec-sha256 = {spec_hash(spec)}" in read_text(marker, "sweep marker", max_bytes=4096):
+            return True
+        raise _err("--out", _REFUSE + " (this is a sweep of another spec: see its spec.toml)", str(out))
+    names = {p.name for p in out.iterdir()}
+    if not names:
+        return False
+    copy = out / "spec.toml"  # a sweep from before the marker: its own files only, and the same spec
+    own = names <= set(OWN_FILES) and all(_PART.fullmatch(p.name) for p in (out / PARTS).glob("*"))
+    if own and copy.is_file() and copy.read_text(encoding="utf-8") == spec.text:
+        return True
+    raise _err("--out", _REFUSE + f" (it holds files of its own and no {MARKER} marker)", str(out))
 
 
 # ---- running ------------------------------------------------------------------------------------------
@@ -474,18 +552,39 @@ class Progress:
         self.stream.flush()
 
 
-def chunks(spec: Spec, ids: Iterable[int], size: int) -> list[list[int]]:
-    """Consecutive runs of one controller, at most ``size`` each."""
+def chunks(spec: Spec, done: set[int], size: int) -> Iterator[list[int]]:
+    """The runs not in ``done``, in order, as consecutive runs of one controller, at most ``size`` each.
+
+    Lazy: a chunk's ids are made when it is taken, so a sweep never holds all its settings at once.
+    """
     per_controller = spec.points * spec.samples
-    out: list[list[int]] = []
-    for _, group in itertools.groupby(sorted(ids), key=lambda i: i // per_controller):
-        g = list(group)
-        out += [g[i : i + size] for i in range(0, len(g), size)]
-    return out
+    for c in range(len(spec.controllers)):
+        ids: list[int] = []
+        for i in range(c * per_controller, (c + 1) * per_controller):
+            if i not in done:
+                ids.append(i)
+                if len(ids) == size:
+                    yield ids
+                    ids = []
+        if ids:
+            yield ids
 
 
 def _part_path(out: Path, ids: list[int]) -> Path:
     return out / PARTS / f"runs-{ids[0]:08d}-{ids[-1]:08d}.parquet"
+
+
+_SCHEDULER = re.compile(r"(?:tcp|tls)://(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):(\d{1,5})")
+
+
+def check_scheduler(address: str | None) -> str | None:
+    """``tcp://HOST:PORT`` (or ``tls://``) with PORT in [1, 65535], else ParameterError (one line)."""
+    if address is None:
+        return None
+    m = _SCHEDULER.fullmatch(address)
+    if m is None or not 1 <= int(m.group(1)) <= 65535:
+        raise _err("--scheduler", "tcp://HOST:PORT (or tls://HOST:PORT) with PORT in [1, 65535]", address)
+    return address
 
 
 @dataclass
@@ -509,8 +608,12 @@ def run_sweep(
     figure: bool = True,
     progress: bool = True,
     on_chunk: Callable[[list[int]], None] | None = None,
+    stall: float = 30.0,
 ) -> SweepResult:
     """Run the spec's missing runs, write ``DIR/results.parquet`` (and CSV, figure, spec copy).
+
+    ``out`` must be new, empty or the folder of an earlier sweep of the same spec (its
+    ``.fjmpc-sweep`` marker names the spec's hash): nothing else there is touched.
 
     Args:
         scheduler: ``tcp://HOST:PORT`` of a running ``dask.distributed`` scheduler; None for a
@@ -518,11 +621,19 @@ def run_sweep(
         workers: local worker processes; 0 computes in this process, without Dask.
         chunk: runs per chunk (one batch each).
         on_chunk: called with each chunk's run ids once its part is on disk (tests, the lab).
+        stall: on Dask, no chunk finished and no worker alive for this long [s] ends the sweep.
+
+    Raises:
+        SweepInterrupted: Ctrl-C (a KeyboardInterrupt); the finished chunks are kept.
+        SweepError: no cluster, a frozen one or a failed chunk (one line; the finished chunks are kept).
     """
     if not 1 <= chunk <= 100_000:
         raise _err("--chunk", "an integer in [1, 100000]", chunk)
     if workers is not None and not 0 <= workers <= 1024:
         raise _err("--workers", "an integer in [0, 1024]", workers)
+    if not 1.0 <= stall <= 3600.0:
+        raise _err("stall", "a number of seconds in [1, 3600]", stall)
+    check_scheduler(scheduler)
     import importlib.util
 
     needed = ("pyarrow",) if workers == 0 and scheduler is None else ("pyarrow", "dask", "distributed")
@@ -531,37 +642,54 @@ def run_sweep(
         raise _err("sweep", "run with its packages installed: pip install 'fjmpc-lab[sweep]' (missing "
                    + ", ".join(missing_pkgs) + ")")  # fmt: skip
     out = Path(out)
+    resume = check_dir(out, spec)
     out.mkdir(parents=True, exist_ok=True)
-    _check_dir(out, spec)
+    if not resume or not (out / MARKER).exists():  # claim the folder before writing anything else into it
+        (out / MARKER).write_text(_marker(spec), encoding="utf-8")
     (out / "spec.toml").write_text(spec.text, encoding="utf-8")
     (out / PARTS).mkdir(exist_ok=True)
     t0 = time.monotonic()
-    _, done = _finished(out)
-    missing = [i for i in range(len(spec)) if i not in done]
-    todo = chunks(spec, missing, chunk)
-    bar = Progress(len(spec), len(spec) - len(missing)) if progress else None
+    _, done = _finished(out, ["run_id"])
+    done = {i for i in done if 0 <= i < len(spec)}
+    missing = len(spec) - len(done)
+    kept = [len(done)]  # runs on disk, for the interrupted message
+    bar = Progress(len(spec), len(done)) if progress else None
 
     def store(ids: list[int], rows: dict[str, list[Any]]) -> None:
         _write(_table(rows), _part_path(out, ids))
+        kept[0] += len(ids)
         if bar is not None:
             bar.update(len(ids))
         if on_chunk is not None:
             on_chunk(ids)
 
+    def interrupted() -> SweepInterrupted:
+        return SweepInterrupted(min(kept[0], len(spec)), len(spec), out / PARTS)
+
+    todo = chunks(spec, done, chunk)
     try:
-        if not todo:
+        if not missing:
             pass
         elif workers == 0 and scheduler is None:
             for ids in todo:
                 store(ids, run_chunk(spec, ids))
         else:
-            _on_dask(spec, todo, store, scheduler, workers)
+            from fjmpc_lab.sweep_dask import run_on_dask
+
+            run_on_dask(spec, todo, store, scheduler, workers, stall=stall, interrupted=interrupted)
+    except SweepInterrupted:
+        raise
+    except KeyboardInterrupt:
+        raise interrupted() from None
+    except SweepError as e:
+        raise SweepError(f"{e}; {min(kept[0], len(spec))} of {len(spec)} runs kept in {out / PARTS}, "
+                         "the same command resumes") from None  # fmt: skip
     finally:
         if bar is not None:
             bar.close()
     tables, _ = _finished(out)
     table = _merge(tables, out, spec)
-    shutil.rmtree(out / PARTS, ignore_errors=True)
+    _remove_parts(out)
     if csv:
         import pyarrow.csv as pcsv
 
@@ -570,33 +698,9 @@ def run_sweep(
         from fjmpc_lab.sweep_figure import summary_figure
 
         summary_figure(spec, table, out / "summary.png")
-    return SweepResult(out / RESULTS, table.num_rows, len(missing), time.monotonic() - t0)
+    return SweepResult(out / RESULTS, table.num_rows, missing, time.monotonic() - t0)
 
 
-def _on_dask(spec: Spec, todo: list[list[int]], store: Callable[[list[int], dict[str, list[Any]]], None],
-             scheduler: str | None, workers: int | None) -> None:  # fmt: skip
-    """Submit every chunk, store each as it completes; a lost worker's chunks are rerun by Dask."""
-    from distributed import Client, LocalCluster, as_completed
-
-    cluster = None
-    if scheduler is None:
-        n = workers or os.cpu_count() or 1
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-    try:
-        with Client(cluster if cluster is not None else scheduler, timeout="30s") as client:
-            futures = {client.submit(run_chunk, spec, ids, pure=False, retries=2): ids for ids in todo}
-            try:
-                for fut in as_completed(futures):
-                    store(futures[fut], fut.result())
-            finally:
-                client.cancel(list(futures))
-    except OSError as e:  # no scheduler there
-        raise _err("--scheduler", "the address of a running dask scheduler (tcp://HOST:PORT)",
-                   f"{scheduler}: {e}") from None  # fmt: skip
-    finally:
-        if cluster is not None:
-            cluster.close()
-
-
-__all__ = ["SWEEPABLE", "Progress", "Spec", "SweepResult", "columns", "load_spec", "parse_spec", "run_chunk",
-           "run_settings", "run_sweep", "samples"]  # fmt: skip
+__all__ = ["MAX_RUNS", "SWEEPABLE", "Progress", "Spec", "SweepError", "SweepInterrupted", "SweepResult",
+           "check_dir", "check_scheduler", "columns", "load_spec", "parse_spec", "run_chunk", "run_settings",
+           "run_sweep", "samples"]  # fmt: skip
