@@ -143,7 +143,9 @@ def _err(key: str, allowed: str, got: Any = None) -> ParameterError:
 def _unknown(key: str, name: str, allowed: Iterable[str], what: str) -> ParameterError:
     """An unknown name: the nearest known one first (a typo is the likely cause), then all of them."""
     allowed = tuple(allowed)
-    near = difflib.get_close_matches(str(name), allowed, n=1)
+    folded = {a.casefold(): a for a in allowed}  # plant.k: plant.K, which difflib (case-blind) ranks below plant.M
+    near = [folded[str(name).casefold()]] if str(name).casefold() in folded else difflib.get_close_matches(
+        str(name), allowed, n=1)  # fmt: skip
     hint = f" (did you mean {near[0]}?)" if near else ""
     return _err(key, f"{what}{hint}, one of " + ", ".join(allowed), name)
 

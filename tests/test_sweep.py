@@ -31,6 +31,8 @@ if importlib.util.find_spec("distributed") is None or importlib.util.find_spec("
 
 import pyarrow.parquet as pq  # noqa: E402
 
+from fjmpc_lab.sweep import MAX_RUNS, SweepError, chunks, parse_spec  # noqa: E402
+
 EXAMPLE = """\
 controllers = ["sp", "mpc-fast"]
 reference = "step"
@@ -151,7 +153,6 @@ BAD = [
     ('controllers = ["sp"]\n[random]\n"plant.K" = { normal = [362.0, 10.0] }\n', "random.samples"),
     ('controllers = ["sp"]\n[random]\nsamples = 0\n', "random.samples"),
     ('controllers = ["sp"]\n[set]\nomega_n = 10.0\n[grid]\nomega_n = [10.0]\n', "grid.omega_n"),
-    ('controllers = ["sp"\n', "SPEC"),
 ]
 
 
@@ -167,11 +168,17 @@ def test_bad_specs_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture
 def test_bad_options_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     spec = str(_spec(tmp_path, SMALL))
     for args, key in ((["--scheduler", "localhost"], "--scheduler"), (["--chunk", "0"], "--chunk"),
+                      (["--scheduler", "tcp://127.0.0.1:99999"], "--scheduler"),
+                      (["--scheduler", "tcp://127.0.0.1:0"], "--scheduler"),
+                      (["--scheduler", "tcp://:8786"], "--scheduler"),
                       (["--workers", "-1"], "--workers")):  # fmt: skip
         assert main(["sweep", spec, "--out", str(tmp_path / "o"), *args]) == 2
         assert f"parameter '{key}'" in capsys.readouterr().err
     assert main(["sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")]) == 2
-    assert "parameter 'SPEC'" in capsys.readouterr().err
+    assert "missing.toml': cannot read" in capsys.readouterr().err
+    broken = _spec(tmp_path, 'controllers = ["sp"\n', "broken.toml")
+    assert main(["sweep", str(broken), "--out", str(tmp_path / "o")]) == 2
+    assert "broken.toml': must be valid TOML" in capsys.readouterr().err
 
 
 def test_interrupted_sweep_resumes_without_duplicates(tmp_path: Path) -> None:
@@ -309,3 +316,202 @@ def test_a_sweep_without_its_packages_says_what_to_install(tmp_path, monkeypatch
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "pip install" in err and "pyarrow" in err
     assert not (out / "spec.toml").exists()
+
+
+def _one_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err[-2000:]
+    return lines[0]
+
+
+def _stop_after(n: int):  # noqa: ANN202
+    """An on_chunk that raises KeyboardInterrupt once ``n`` chunks are on disk (Ctrl-C in the middle)."""
+    seen: list[list[int]] = []
+
+    def on_chunk(ids: list[int]) -> None:
+        seen.append(ids)
+        if len(seen) == n:
+            raise KeyboardInterrupt
+
+    return on_chunk
+
+
+def test_user_files_survive_a_sweep_and_its_resume(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A sweep writes only into its own marked folder and removes only its own part files: the user's
+    files beside --out, in it and in its parts/ survive an interrupted sweep and its resumption."""
+    spec_path = _spec(tmp_path, SMALL)
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(load_spec(spec_path), out, workers=0, chunk=3, progress=False, figure=False, on_chunk=_stop_after(1))
+    assert (out / ".fjmpc-sweep").is_file() and len(list((out / "parts").glob("runs-*.parquet"))) == 1
+    user = {tmp_path / "beside.txt": "mine", out / "notes.txt": "my notes", out / "parts" / "ch1.tex": "x",
+            out / "parts" / "runs-draft.parquet": "not a part"}  # fmt: skip
+    for f, text in user.items():
+        f.write_text(text)
+    assert main(["sweep", str(spec_path), "--out", str(out), "--workers", "0", "--quiet"]) == 0
+    assert f"{len(load_spec(spec_path))} runs" in capsys.readouterr().out
+    assert main(["sweep", str(spec_path), "--out", str(out), "--workers", "0", "--quiet"]) == 0  # complete: again
+    for f, text in user.items():
+        assert f.read_text() == text, f
+    assert sorted(p.name for p in (out / "parts").iterdir()) == ["ch1.tex", "runs-draft.parquet"]  # ours went
+    assert [r["run_id"] for r in _rows(out / "results.parquet")] == list(range(len(load_spec(spec_path))))
+
+
+def test_a_foreign_folder_is_refused_untouched(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A non-empty --out that is no sweep's (the issue: a thesis with parts/ch1.tex) is refused in one
+    line, exit 2, and nothing in it is written or removed."""
+    spec_path = _spec(tmp_path, SMALL)
+    thesis = tmp_path / "thesis"
+    (thesis / "parts").mkdir(parents=True)
+    (thesis / "parts" / "ch1.tex").write_text("x")
+    (thesis / "main.tex").write_text("y")
+    assert main(["sweep", str(spec_path), "--out", str(thesis), "--workers", "0"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert line.startswith("fjmpc-lab: error: parameter '--out' must be a new or empty directory") and "thesis" in line
+    assert sorted(str(p.relative_to(thesis)) for p in thesis.rglob("*")) == ["main.tex", "parts", "parts/ch1.tex"]
+    with pytest.raises(Exception, match="no .fjmpc-sweep marker"):  # the library refuses it too
+        run_sweep(load_spec(spec_path), thesis, workers=0, progress=False, figure=False)
+    assert (thesis / "parts" / "ch1.tex").read_text() == "x"
+
+
+TYPOS = [
+    ('controllers = ["sp"]\n[grid]\ngama_rf = [1, 2]\n', "grid.gama_rf", "gamma_rf"),
+    ('controlers = ["sp"]\n', "controlers", "controllers"),
+    ('controllers = ["sp"]\n[set]\nomga_n = 12.0\n', "set.omga_n", "omega_n"),
+    ('controllers = ["sp"]\n[random]\nsamples = 2\n"plant.k" = { uniform = [3, 4] }\n', "random.plant.k", "plant.K"),
+    ('controllers = ["sp"]\n[random]\nsamples = 2\n"plant.K" = { unifrom = [3, 4] }\n', "random.plant.K", "uniform"),
+    ('controllers = ["sp"]\n[grid]\nomega_n = { linspce = [10.0, 20.0, 3] }\n', "grid.omega_n", "linspace"),
+]
+
+
+@pytest.mark.parametrize(("text", "key", "near"), TYPOS)
+def test_a_misspelled_key_names_the_nearest(tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, key: str,
+                                            near: str) -> None:  # fmt: skip
+    """Any unknown key in a spec: one line naming it and the nearest valid one, exit 2 (was a KeyError traceback)."""
+    assert main(["sweep", str(_spec(tmp_path, text)), "--out", str(tmp_path / "out"), "--workers", "0"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert line.startswith(f"fjmpc-lab: error: parameter '{key}' must be") and f"did you mean {near}?" in line, line
+
+
+def _bad_files(tmp_path: Path) -> list[tuple[str, str]]:
+    deep = _spec(tmp_path, 'controllers = ["sp"]\nx = ' + "[" * 3000 + "]" * 3000 + "\n", "deep.toml")
+    inline = _spec(tmp_path, 'controllers = ["sp"]\nx = ' + "{a = " * 3000 + "1" + "}" * 3000 + "\n", "inline.toml")
+    dotted = _spec(tmp_path, 'controllers = ["sp"]\n[' + "a." * 3000 + "a]\n", "dotted.toml")
+    big = _spec(tmp_path, 'controllers = ["sp"]\n' + "#" * 1_000_001 + "\n", "big.toml")
+    folder = tmp_path / "folder.toml"
+    folder.mkdir()
+    return [(str(deep), "at most 32 deep"), (str(inline), "at most 32 deep"), (str(dotted), "at most 32 deep"),
+            (str(big), "at most 1000000 bytes"), (str(folder), "must be a regular file"),
+            ("/dev/zero", "must be a regular file")]  # fmt: skip
+
+
+def test_spec_files_are_bounded_before_parsing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Deep nesting, /dev/zero, an oversized file, a directory: one line naming the file and the limit, exit 2
+    (were a RecursionError's 3000 lines, a MemoryError, ...)."""
+    for path, limit in _bad_files(tmp_path):
+        if path == "/dev/zero" and not Path(path).exists():
+            continue
+        assert main(["sweep", path, "--out", str(tmp_path / "out"), "--workers", "0"]) == 2, path
+        line = _one_line(capsys.readouterr().err)
+        assert line.startswith(f"fjmpc-lab: error: spec {path!r}: ") and limit in line, line
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_huge_spec_is_refused_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The issue's 9,996,980 runs: refused at once, naming the limit; at the limit the chunks are made lazily."""
+    text = ('controllers = ["sp", "mpc-fast"]\n[grid]\nomega_n = { linspace = [10.0, 20.0, 49985] }\n'
+            '[random]\nsamples = 100\n"plant.K" = { uniform = [300.0, 400.0] }\n')  # fmt: skip
+    assert main(["sweep", str(_spec(tmp_path, text)), "--out", str(tmp_path / "out"), "--workers", "0"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert f"at most {MAX_RUNS} runs" in line and "got 9997000" in line
+    assert not (tmp_path / "out").exists()
+    at_limit = parse_spec({"controllers": ["sp"], "grid": {"omega_n": {"linspace": [10.0, 20.0, 10_000]}},
+                           "random": {"samples": 100, "plant.K": {"uniform": [300.0, 400.0]}}})  # fmt: skip
+    assert len(at_limit) == MAX_RUNS
+    todo = chunks(at_limit, {1, 2}, 4)
+    assert iter(todo) is todo  # an iterator: nothing made before it is asked for
+    assert next(todo) == [0, 3, 4, 5] and next(todo) == [6, 7, 8, 9]
+
+
+def test_ctrl_c_on_a_local_cluster_keeps_the_parts_in_one_line(tmp_path: Path) -> None:
+    """Ctrl-C at a terminal reaches the whole process group (the workers too): the sweep stops with one
+    line and no worker traceback, keeps its parts, and the same command resumes to the same table."""
+    text = SMALL.replace("samples = 3", "samples = 100")
+    spec_path = _spec(tmp_path, text)
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "fjmpc_lab.cli", "sweep", str(spec_path), "--out", str(out), "--workers", "2",
+            "--chunk", "2", "--quiet"]  # fmt: skip
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        while not list((out / "parts").glob("runs-*.parquet")):
+            assert p.poll() is None and time.monotonic() < deadline, p.stderr.read() if p.stderr else ""
+            time.sleep(0.05)
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    assert p.returncode == 130
+    line = _one_line(err)
+    kept = len(pq.read_table(out / "parts", columns=["run_id"]))
+    assert 0 < kept < 400
+    parts = out / "parts"
+    assert line == f"fjmpc-lab: interrupted: {kept} of 400 runs kept in {parts}; run the same command again to resume"
+    r = run_sweep(load_spec(spec_path), out, workers=0, progress=False, figure=False)
+    assert (r.rows, r.computed) == (400, 400 - kept)
+    ref = tmp_path / "ref"
+    run_sweep(load_spec(spec_path), ref, workers=0, chunk=50, progress=False, figure=False)
+    _same_tables(_rows(out / "results.parquet"), _rows(ref / "results.parquet"))
+
+
+def test_a_cluster_that_cannot_start_is_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """LocalCluster failing (e.g. an unprivileged user): one line for ``sweep`` and for ``bench --batch``."""
+    import distributed
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise PermissionError(13, "Permission denied: '/tmp/dask-scratch-space'")
+
+    monkeypatch.setattr(distributed, "LocalCluster", refuse)
+    assert main(["sweep", str(_spec(tmp_path, SMALL)), "--out", str(tmp_path / "out"), "--quiet"]) == 1
+    line = _one_line(capsys.readouterr().err)
+    assert "cannot start a local Dask cluster" in line and "Permission denied" in line and "--workers 0" in line
+    assert main(["bench", "--batch", "16"]) == 1
+    assert "cannot start a local Dask cluster" in _one_line(capsys.readouterr().err)
+
+
+def test_an_unreachable_scheduler_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A well-formed address where no scheduler listens: one line after the connect timeout (seconds, not 30)."""
+    import socket
+
+    with socket.socket() as s:  # a port that was free a moment ago: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    assert main(["sweep", str(_spec(tmp_path, SMALL)), "--out", str(tmp_path / "out"), "--scheduler", address]) == 1
+    line = _one_line(capsys.readouterr().err)
+    assert line.startswith(f"fjmpc-lab: error: no Dask scheduler answers at {address}")
+
+
+def test_a_frozen_cluster_is_reported_and_parts_kept(tmp_path: Path, cluster: _Cluster) -> None:
+    """Every worker killed in the middle (the issue: the bar froze at 550/1000 for minutes): after the stall
+    time without a live worker, one line, the parts kept; the same sweep then resumes in this process."""
+    spec_path = _spec(tmp_path, SMALL)
+
+    def kill_all(ids: list[int]) -> None:
+        for w in cluster.workers:
+            if w.poll() is None:
+                os.killpg(w.pid, signal.SIGKILL)
+                w.wait(timeout=20)
+
+    out = tmp_path / "out"
+    with pytest.raises(SweepError) as e:
+        run_sweep(load_spec(spec_path), out, scheduler=cluster.address, chunk=1, progress=False, figure=False,
+                  on_chunk=kill_all, stall=2.0)  # fmt: skip
+    msg = str(e.value)
+    assert "\n" not in msg and "no Dask worker alive" in msg and "the same command resumes" in msg, msg
+    assert list((out / "parts").glob("runs-*.parquet"))
+    r = run_sweep(load_spec(spec_path), out, workers=0, progress=False, figure=False)
+    assert r.rows == len(load_spec(spec_path)) and r.computed < r.rows
