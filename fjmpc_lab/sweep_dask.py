@@ -4,7 +4,10 @@
   are started with SIGINT ignored (they inherit it), so only this process handles it and no
   worker prints a traceback; their logging is silenced likewise.
 * Chunks are submitted a few at a time (``2 ×`` the workers' threads) from a lazy iterator:
-  a sweep of a million runs holds a handful of futures, not a million.
+  a sweep of a million runs holds a handful of futures, not a million. The spec goes to the
+  cluster once, as a task of its own the chunks depend on: inside every chunk's task (90 kB
+  for a 10,000-value axis) the scheduler's memory grew by 0.5 MB a chunk; as a task (not
+  scattered data) it is recomputed if the workers holding it die.
 * Ctrl-C sets a flag the loop reads every ``POLL`` seconds: the futures in flight are
   cancelled, the cluster closed, and ``interrupted()`` is raised; the parts on disk stay.
 * No chunk finished and no worker alive for ``stall`` seconds: ``SweepError``, one line.
@@ -71,7 +74,8 @@ def local_cluster(n: int) -> Any:
             return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                                 silence_logs=logging.CRITICAL)  # fmt: skip
     except Exception as e:  # noqa: BLE001 - whatever stops it (permissions, sockets, spawn), in one line
-        raise SweepError(f"cannot start a local Dask cluster of {n} worker processes ({_first_line(e)}); "
+        what = f"{n} worker process{'es' if n != 1 else ''}"
+        raise SweepError(f"cannot start a local Dask cluster of {what} ({_first_line(e)}); "
                          "--workers 0 computes in this process, --scheduler uses a running cluster"
                          ) from None  # fmt: skip
 
@@ -123,9 +127,14 @@ def _workers(client: Any) -> int | None:
         return None
 
 
+def _same(x: Any) -> Any:
+    return x
+
+
 def _drive(client: Any, spec: Spec, todo: Iterator[list[int]], store: Callable[[list[int], dict[str, list[Any]]], None],
            stop: threading.Event, stall: float, where: str) -> None:  # fmt: skip
     pending: dict[Any, list[int]] = {}
+    on_cluster = client.submit(_same, spec, pure=False)
     threads = _workers(client) or 1
     exhausted = False
     last_alive = last_asked = time.monotonic()
@@ -136,7 +145,7 @@ def _drive(client: Any, spec: Spec, todo: Iterator[list[int]], store: Callable[[
                 if ids is None:
                     exhausted = True
                 else:
-                    pending[client.submit(run_chunk, spec, ids, pure=False, retries=2)] = ids
+                    pending[client.submit(run_chunk, on_cluster, ids, pure=False, retries=2)] = ids
             if not pending:
                 return
             finished = [f for f in pending if f.done()]
@@ -160,9 +169,8 @@ def _drive(client: Any, spec: Spec, todo: Iterator[list[int]], store: Callable[[
             if not finished:
                 stop.wait(POLL)
     finally:
-        if pending:
-            with contextlib.suppress(Exception):
-                client.cancel(list(pending))
+        with contextlib.suppress(Exception):
+            client.cancel([*pending, on_cluster])
 
 
 __all__ = ["local_cluster", "quiet_dask", "run_on_dask"]

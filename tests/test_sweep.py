@@ -471,13 +471,13 @@ def test_a_cluster_that_cannot_start_is_one_line(tmp_path: Path, monkeypatch: py
     """LocalCluster failing (e.g. an unprivileged user): one line for ``sweep`` and for ``bench --batch``."""
     import distributed
 
-    def refuse(*args: object, **kwargs: object) -> None:
-        raise PermissionError(13, "Permission denied: '/tmp/dask-scratch-space'")
+    def refuse(*args: object, **kwargs: object) -> None:  # what distributed raises when its nannies cannot start
+        raise RuntimeError("Nanny failed to start.\nPermission denied: '/tmp/dask-scratch-space'")
 
     monkeypatch.setattr(distributed, "LocalCluster", refuse)
     assert main(["sweep", str(_spec(tmp_path, SMALL)), "--out", str(tmp_path / "out"), "--quiet"]) == 1
     line = _one_line(capsys.readouterr().err)
-    assert "cannot start a local Dask cluster" in line and "Permission denied" in line and "--workers 0" in line
+    assert "cannot start a local Dask cluster" in line and "Nanny failed to start" in line and "--workers 0" in line
     assert main(["bench", "--batch", "16"]) == 1
     assert "cannot start a local Dask cluster" in _one_line(capsys.readouterr().err)
 
