@@ -32,6 +32,12 @@ parts are merged into ``DIR/results.parquet`` (one row per run id, sorted) and r
 same command on the same ``DIR`` reads the rows already there and computes only the others,
 so an interrupted sweep (Ctrl-C, a lost machine) resumes, and a chunk Dask reruns after a
 worker died is written once (rows are keyed by run id).
+
+``DIR`` is the sweep's own: new or empty when it starts, it gets a ``.fjmpc-sweep`` marker
+naming the spec's SHA-256; a non-empty folder without it, or with another spec's, is
+refused. Only the files it wrote are ever replaced or removed (its part files by their name
+pattern; ``parts/`` itself only when that leaves it empty). Chunks are made lazily, at most
+``MAX_RUNS`` runs a sweep (the merged table is held in memory); on Dask see ``sweep_dask``.
 """
 
 from __future__ import annotations
