@@ -95,6 +95,7 @@ def run_on_dask(spec: Spec, todo: Iterator[list[int]], store: Callable[[list[int
     from distributed import Client
 
     stop = threading.Event()
+    complete = False
     with quiet_dask():
         cluster = local_cluster(workers or os.cpu_count() or 1) if scheduler is None else None
         client = None
@@ -106,7 +107,7 @@ def run_on_dask(spec: Spec, todo: Iterator[list[int]], store: Callable[[list[int
                 except (OSError, TimeoutError) as e:
                     raise SweepError(f"no Dask scheduler answers at {scheduler} within {CONNECT_TIMEOUT:g} s "
                                      f"({_first_line(e)})") from None  # fmt: skip
-                _drive(client, spec, todo, store, stop, stall, scheduler or "the local cluster")
+                complete = _drive(client, spec, todo, store, stop, stall, scheduler or "the local cluster")
         finally:
             with _sigint(signal.SIG_IGN):  # a second Ctrl-C while closing: no traceback from half-closed Dask
                 if client is not None:
@@ -115,7 +116,7 @@ def run_on_dask(spec: Spec, todo: Iterator[list[int]], store: Callable[[list[int
                 if cluster is not None:
                     with contextlib.suppress(Exception):
                         cluster.close(timeout=CLOSE_TIMEOUT)
-    if stop.is_set():
+    if not complete:  # Ctrl-C before the last chunk was stored
         raise interrupted()
 
 
@@ -132,7 +133,8 @@ def _same(x: Any) -> Any:
 
 
 def _drive(client: Any, spec: Spec, todo: Iterator[list[int]], store: Callable[[list[int], dict[str, list[Any]]], None],
-           stop: threading.Event, stall: float, where: str) -> None:  # fmt: skip
+           stop: threading.Event, stall: float, where: str) -> bool:  # fmt: skip
+    """Keep a few chunks in flight until all are stored (True) or Ctrl-C set ``stop`` (False)."""
     pending: dict[Any, list[int]] = {}
     on_cluster = client.submit(_same, spec, pure=False)
     threads = _workers(client) or 1
@@ -147,7 +149,7 @@ def _drive(client: Any, spec: Spec, todo: Iterator[list[int]], store: Callable[[
                 else:
                     pending[client.submit(run_chunk, on_cluster, ids, pure=False, retries=2)] = ids
             if not pending:
-                return
+                return True
             finished = [f for f in pending if f.done()]
             now = time.monotonic()
             if finished:
@@ -168,6 +170,7 @@ def _drive(client: Any, spec: Spec, todo: Iterator[list[int]], store: Callable[[
                 store(ids, f.result())
             if not finished:
                 stop.wait(POLL)
+        return False
     finally:
         with contextlib.suppress(Exception):
             client.cancel([*pending, on_cluster])
