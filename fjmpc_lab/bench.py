@@ -312,7 +312,7 @@ def bench_sessions(n_sessions: int, seconds: float, *, warmup: float = 3.0, brow
         ``machine_us_per_step`` (one bare MPC-fast step here, to compare machines),
         ``loop_busy`` (fraction of wall time the scheduler's ticks took), ``overruns``
         (ticks that took longer than their period), ``cpu_s`` (server process CPU time in
-        the window), ``loop_cpu_sim_s`` and ``loop_cpu_ui_s`` (the ticks' CPU time
+        the window), ``loop_cpu_sim_s`` and ``loop_cpu_ui_s`` (the ticks' wall time
         stepping and building frames), ``batched`` (the fraction of session steps taken in
         batches), ``safety_stops`` and ``deadline_misses`` (QP solves > Ts).
     """

@@ -84,7 +84,9 @@ class Scheduler:
         self.ticks = 0
         self.overruns = 0
         self.busy_s = 0.0
-        self.cpu_s = {"sim": 0.0, "ui": 0.0}  # CPU time of this thread per kind of work [s]
+        # wall time of the ticks per kind of work [s] (not CPU time: reading a thread's CPU clock is a
+        # system call, where a loaded machine descheduled the loop holding the GIL)
+        self.cpu_s = {"sim": 0.0, "ui": 0.0}
 
     def start(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
         """Start ticking: in a thread of its own, or as callbacks on the running event ``loop``."""
@@ -154,7 +156,7 @@ class Scheduler:
         """One tick: advance every due session within the tick's budget, then their UI; for tests and benchmarks."""
         now = time.perf_counter() if now is None else now
         labs = self.labs()
-        c0 = time.thread_time()
+        c0 = time.perf_counter()
         # no garbage collection inside the steps: one started by an allocation there (by any
         # thread) stretched single steps to 10-60 ms with tens of tabs' objects alive; it
         # runs after this phase instead (the phase lasts a few ms, the pacing catches up)
@@ -165,7 +167,7 @@ class Scheduler:
         finally:
             if collect:
                 gc.enable()
-        c1 = time.thread_time()
+        c1 = time.perf_counter()
         for lab in labs:
             if lab.failed:
                 continue
@@ -176,7 +178,7 @@ class Scheduler:
                     self.frames_cut += 1
                     continue
                 self._fail(lab, exc)
-        c2 = time.thread_time()
+        c2 = time.perf_counter()
         self.cpu_s["sim"] += c1 - c0
         self.cpu_s["ui"] += c2 - c1
 
