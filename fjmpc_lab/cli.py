@@ -326,6 +326,15 @@ def cmd_bench(a: argparse.Namespace) -> int:
         scaling = sweep_scaling(a.batch)  # first: a local cluster that cannot start fails at once, in one line
         print(format_batch([batch_speed(a.batch, spread=0.0), batch_speed(a.batch)], scaling))
         return 0
+    if a.fairness is not None:  # the bystander benchmark alone
+        from fjmpc_lab.bench_fairness import CASES, bench_fairness, format_fairness
+
+        cases = ["none", *CASES] if a.fairness == "all" else ["none", *a.fairness.split(",")]
+        for c in cases[1:]:
+            if c not in CASES:
+                raise ParameterError("--fairness", "all, or cases among " + ", ".join(CASES), c[:40])
+        print(format_fairness([bench_fairness(c, a.session_seconds) for c in cases]))
+        return 0
     if a.klass is not None:  # the class benchmark alone (it takes minutes)
         _bench_class(a)
         return 0
@@ -483,6 +492,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--batch", type=int, default=None, metavar="RUNS",
                    help="only the batch benchmark: RUNS 20 s MPC-fast chirps, single loop against one batch on one "
                         "core, and the sweep on 1 and 2 local Dask workers")  # fmt: skip
+    b.add_argument("--fairness", default=None, metavar="CASES",
+                   help="only the bystander benchmark: a tab's frame gaps, Reset delay and pace while other tabs "
+                        "run slow setups or flood the server (all, or a comma-separated list of osqp3, mpc-full2, "
+                        "lessons3, maps100, sweeps4, flood-KIND); --session-seconds per case")  # fmt: skip
     b.set_defaults(func=cmd_bench)
 
     sw = sub.add_parser("sweep", help="a parameter study from a TOML spec, in batches on Dask; results as parquet")

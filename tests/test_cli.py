@@ -40,6 +40,7 @@ BAD = [
     (["compare", "--set", "omega_n=0"], "'omega_n'"),
     (["bench", "--sessions", "0"], "--sessions"),
     (["bench", "--batch", "3"], "'--batch'"),
+    (["bench", "--fairness", "osqp3,bogus"], "'--fairness'"),
     (["sweep", "/dev/zero", "--out", "never-written"], "spec '/dev/zero': must be a regular file"),  # read no bound
     (["sweep", "/", "--out", "never-written"], "spec '/': must be a regular file, this is a directory"),
 ]
