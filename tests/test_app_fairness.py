@@ -324,3 +324,53 @@ def test_a_tab_whose_jobs_are_costly_rests_and_another_tab_is_served_meanwhile()
         assert busy <= DUTY * (runs[-1] - runs[0] + 0.02) * 1.05 + 0.02, (len(runs), runs[-1] - runs[0])
     finally:
         workers.stop()
+
+
+@pytest.mark.parametrize("kind", ["slider", "dropdown", "text", "checkbox", "camera", "garbage"])
+def test_a_flood_of_any_kind_leaves_another_tab_its_frames_and_changes(lab_server, kind: str) -> None:  # noqa: ANN001
+    """10,000 messages of one kind from a tab in a process of its own (values for one input, camera
+    moves, or bytes viser cannot decode): meanwhile another tab's frames keep coming and its K
+    applies; every message of the flood is read in the end (none ends the connection) and the
+    flooding tab's session is not failed. (The pace itself: the reader's test above, and
+    ``fjmpc-lab bench --fairness``.)"""
+    import subprocess
+    import sys
+
+    from fjmpc_lab.app import viser_adapter as va
+    from fjmpc_lab.bench_fairness import FLOOD_INPUT
+    from fjmpc_lab.devtools.rawclient import RawClient
+
+    gate = lab_server.gate
+
+    def read() -> int:  # client messages the server has read so far (passed, dropped, undecodable)
+        return gate.passed + sum(gate.dropped.values()) + va.undecodable
+
+    before = set(lab_server.labs)
+    command = [sys.executable, "-m", "fjmpc_lab.devtools.rawclient", "flood", str(lab_server.port), kind, "10000"]
+    flooder = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    other = None
+    try:
+        wait(lambda: len(set(lab_server.labs) - before) == 1, timeout=60.0)
+        (a,) = (lab_server.labs[c] for c in set(lab_server.labs) - before)
+        other = RawClient(lab_server.port)
+        wait(lambda: len(set(lab_server.labs) - before) == 2, timeout=60.0)
+        (b,) = (lab_server.labs[c] for c in set(lab_server.labs) - before - {a.client.client_id})
+        wait(lambda: b.session.t > 0.5, timeout=60.0)
+        n0 = read()
+        assert flooder.stdin is not None
+        flooder.stdin.write(a.panel.inputs[FLOOD_INPUT[kind]]._impl.uuid + "\n")
+        flooder.stdin.flush()
+        wait(lambda: read() - n0 > 200, timeout=60.0)
+        frames0, t0 = other.received_messages, b.session.t
+        pick(other, b.panel.inputs["K"], 1234.0)
+        wait(lambda: b.session.joint.K == 1234.0, timeout=60.0)
+        wait(lambda: other.received_messages - frames0 >= 10, timeout=60.0)
+        assert b.session.t > t0 and b.failed is None and a.failed is None
+        wait(lambda: read() - n0 >= 10_000, timeout=120.0)  # the flood is read in the end, none lost
+    finally:
+        if other is not None:
+            other.close()
+        if flooder.stdin is not None:
+            flooder.stdin.close()  # (it closes its connection)
+        flooder.kill()
+        flooder.wait(10)

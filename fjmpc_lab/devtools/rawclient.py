@@ -139,7 +139,8 @@ def _watch(port: int, seconds: float) -> dict[str, Any]:
 
 def _flood(port: int, kind: str, count: int) -> dict[str, Any]:
     """A hostile tab: after a line "UUID" on standard input, ``count`` messages of ``kind`` as fast
-    as the socket takes them (``FLOODS``: a value for UUID, a camera move, or undecodable bytes)."""
+    as the socket takes them (``FLOODS``: a value for UUID, a camera move, or undecodable bytes);
+    it closes after the next line (or the end of standard input)."""
     import sys
     import time
 
@@ -156,7 +157,7 @@ def _flood(port: int, kind: str, count: int) -> dict[str, Any]:
         else:
             c.send_gui_value(uuid, FLOODS[kind](i))
     sent = time.monotonic() - t0
-    time.sleep(1.0)
+    sys.stdin.readline()  # connected until told (or standard input closes): the server reads what it was sent
     c.close()
     return {"sent_s": sent}
 
