@@ -2,8 +2,15 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import socket
+import subprocess
+import sys
 import time
+import urllib.request
 from functools import partial
+from pathlib import Path
 
 import pytest
 from _util import wait
@@ -136,3 +143,78 @@ def test_a_new_connection_gets_a_fresh_session(lab_server: LabServer) -> None:
         assert lab2 is not lab and lab2.session.joint.K == 362.0 and lab2.session.t < 1.0
     finally:
         rc2.close()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _serve_process(port: int) -> subprocess.Popen[str]:
+    script = Path(sys.executable).with_name("fjmpc-lab")
+    return subprocess.Popen([str(script), "serve", "--port", str(port)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ})  # fmt: skip
+
+
+def _page_served(p: subprocess.Popen[str], port: int) -> bool:
+    if p.poll() is not None:
+        return True  # it exited: the caller's assert says why
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
+def _stop(p: subprocess.Popen[str]) -> None:
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(10)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_restart_on_the_same_port_comes_up_at_once(sig: signal.Signals) -> None:
+    """Stopped (SIGTERM, or Ctrl-C's SIGINT) while a tab was streaming, the server's
+    closed connections sit in TIME_WAIT for a minute; a new server on the same port
+    started right away comes up all the same (its free-port check uses SO_REUSEADDR)."""
+    port = _free_port()
+    old = _serve_process(port)
+    new = None
+    rc = None
+    try:
+        wait(lambda: _page_served(old, port), timeout=60)
+        assert old.poll() is None, old.stderr.read() if old.stderr else ""
+        rc = RawClient(port)
+        wait(lambda: rc.received_bytes > 50_000, timeout=60)  # the tab's page and frames are flowing
+        old.send_signal(sig)
+        assert old.wait(60) == 0
+        new = _serve_process(port)  # at once: the old connections are in TIME_WAIT now
+        wait(lambda: _page_served(new, port), timeout=60)
+        assert new.poll() is None, new.stderr.read() if new.stderr else ""
+    finally:
+        if rc is not None:
+            rc.close()
+        _stop(old)
+        if new is not None:
+            _stop(new)
+
+
+def test_a_port_a_running_lab_listens_on_is_still_refused(capsys) -> None:  # noqa: ANN001
+    """SO_REUSEADDR in the check does not let a second server onto a port a live one (which
+    binds with SO_REUSEADDR too) listens on: one line naming --port, exit 2."""
+    from fjmpc_lab.app.server import serve
+    from fjmpc_lab.cli import main
+
+    server = serve(port=0, block=False)
+    try:
+        capsys.readouterr()
+        assert main(["serve", "--port", str(server.port)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "parameter '--port'" in err and "in use" in err
+    finally:
+        server.stop()

@@ -58,9 +58,16 @@ __all__ = ["LabServer", "ShareRefused", "serve"]
 
 
 def _check_port_free(host: str, port: int) -> None:
+    """Refuse a port another process listens on (viser would move on to the next one).
+
+    With SO_REUSEADDR, as the server's own bind (asyncio's default on Unix): a restart is
+    not refused for the minute the last run's connections spend in TIME_WAIT, while on
+    Linux a port with a live listener still is (EADDRINUSE).
+    """
     if port == 0:
         return
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, port))
         except OSError as exc:
