@@ -260,11 +260,12 @@ def cmd_compare(a: argparse.Namespace) -> int:
 def cmd_serve(a: argparse.Namespace) -> int:
     if not 0 <= a.port <= 65535:
         raise ParameterError("--port", "an integer in [0, 65535]", a.port)
-    code = a.lecturer_code if a.lecturer_code is not None else os.environ.get(LECTURER_ENV) or None
+    from_env = a.lecturer_code is None
+    code = (os.environ.get(LECTURER_ENV) or None) if from_env else a.lecturer_code
     if code is not None:  # checked before anything starts
         from fjmpc_lab.app.classroom import check_code
 
-        check_code(code)
+        check_code(code, f"${LECTURER_ENV}" if from_env else "--lecturer-code")
     if a.lessons is not None:  # checked before serving; kept for the lab (fjmpc_lab.lessons.lab_lessons)
         from fjmpc_lab.lessons import use_lessons_dir
 
@@ -313,6 +314,9 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
 def cmd_bench(a: argparse.Namespace) -> int:
     from fjmpc_lab import bench
 
+    if a.compare and not a.sessions:  # it only says what each session of --sessions runs
+        raise ParameterError("--compare", "given with --sessions N,N,... (it makes each session compare "
+                             "all five controllers)")  # fmt: skip
     if not 1 <= a.repeats <= 100:
         raise ParameterError("--repeats", "an integer in [1, 100]", a.repeats)
     if not 1.0 <= a.session_seconds <= 600.0:
@@ -427,8 +431,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
     s.add_argument("--lessons", default=None, metavar="DIR", help="also offer the lessons in DIR (*.toml)")
     s.add_argument("--lecturer-code", default=None, metavar="CODE",
-                   help=f"the code that makes a tab the lecturer's (6-64 characters; default ${LECTURER_ENV}, "
-                        "else a random one, printed at start)")  # fmt: skip
+                   help=f"the code that makes a tab the lecturer's (8-64 characters, not all digits; default "
+                        f"${LECTURER_ENV}, else a random one, printed at start)")  # fmt: skip
     s.set_defaults(func=cmd_serve)
 
     ls = sub.add_parser("lessons", help="list or check guided lessons (the shipped ones, or those in DIR)")

@@ -73,11 +73,15 @@ def test_wrong_codes_are_slowed_per_connection_and_the_wait_refuses_even_the_rig
 
 
 def test_the_code_is_checked_never_shown_and_random_codes_differ() -> None:
-    """A lecturer's own code needs 6-64 characters (one line, the code not echoed); the
-    class's repr never holds the code; random codes are 8 unambiguous characters."""
-    with pytest.raises(ParameterError, match="--lecturer-code") as e:
-        check_code("ab-c")
-    assert "ab-c" not in str(e.value) and "\n" not in str(e.value)
+    """A lecturer's own code needs 8-64 characters, not all digits (one line, the code not
+    echoed); the class's repr never holds the code; random codes are 8 unambiguous characters."""
+    for weak in ("ab-c", "123456", "1234-5678-9012", "Abc-123"):
+        with pytest.raises(ParameterError, match="--lecturer-code") as e:
+            check_code(weak)
+        assert weak not in str(e.value) and "\n" not in str(e.value) and "not all digits" in str(e.value)
+        with pytest.raises(ParameterError):
+            Classroom(weak)  # serve(lecturer_code=...) is refused the same way
+    assert check_code("Abcd-1234") == "Abcd-1234" and check_code(new_code())
     room = Classroom("secret-words")
     assert "secret" not in repr(room).lower()
     codes = {new_code() for _ in range(50)}

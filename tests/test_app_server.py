@@ -44,6 +44,35 @@ def test_serve_binds_localhost_and_prints_url(capsys) -> None:  # noqa: ANN001
         server.stop()
 
 
+def test_a_wildcard_host_prints_addresses_a_student_can_open(monkeypatch, capsys) -> None:  # noqa: ANN001
+    """With --host 0.0.0.0 serve prints 127.0.0.1 and this machine's other addresses (from its
+    host name), or a placeholder when it has none; never http://0.0.0.0 (no test binds 0.0.0.0)."""
+    import types
+
+    from fjmpc_lab.app import server as srv
+
+    infos = [(socket.AF_INET, socket.SOCK_STREAM, 6, "", ("127.0.1.1", 0)),
+             (socket.AF_INET, socket.SOCK_STREAM, 6, "", ("192.0.2.7", 0)),
+             (socket.AF_INET6, socket.SOCK_STREAM, 6, "", ("2001:db8::7", 0, 0, 0))]  # fmt: skip
+    monkeypatch.setattr(srv.socket, "getaddrinfo", lambda *a, **k: infos)
+    assert srv.browser_addresses("0.0.0.0", 8080) == ("http://127.0.0.1:8080", ["http://192.0.2.7:8080"])
+    assert srv.browser_addresses("::", 8080)[1] == ["http://192.0.2.7:8080", "http://[2001:db8::7]:8080"]
+    assert srv.browser_addresses("127.0.0.1", 8080) == ("http://127.0.0.1:8080", [])
+
+    class FakeLab:  # serve's printing alone, without binding every interface
+        def __init__(self, host: str, port: int, lecturer_code: str | None = None) -> None:
+            self.host, self.port, self.classroom = host, port, types.SimpleNamespace(code="XXXX-XXXX")
+
+    monkeypatch.setattr(srv, "LabServer", FakeLab)
+    srv.serve("0.0.0.0", 8080, block=False)
+    out = capsys.readouterr().out
+    assert "http://127.0.0.1:8080" in out and "http://192.0.2.7:8080" in out and "0.0.0.0" not in out
+    monkeypatch.setattr(srv.socket, "getaddrinfo", lambda *a, **k: infos[:1])  # only a loopback address
+    srv.serve("0.0.0.0", 8080, block=False)
+    out = capsys.readouterr().out
+    assert "http://<this machine's address>:8080" in out and "0.0.0.0" not in out
+
+
 def test_out_of_range_values_over_the_wire_are_refused(lab_server: LabServer) -> None:
     """1e9, NaN and a wrong type sent as raw GUI updates are refused; the loop keeps running."""
     rc = RawClient(lab_server.port)

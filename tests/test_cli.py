@@ -37,14 +37,31 @@ BAD = [
     (["run", "--set", "K"], "'--set'"),
     (["serve", "--port", "70000"], "'--port'"),
     (["serve", "--port", "0", "--lecturer-code", "ab-c"], "'--lecturer-code'"),
+    (["serve", "--port", "0", "--lecturer-code", "123456"], "'--lecturer-code'"),
+    (["serve", "--port", "0", "--lecturer-code", "Front-42"], "'--lecturer-code'"),  # 7 characters once normalised
+    (["serve", "--port", "0", "--lecturer-code", "1234-5678-90"], "'--lecturer-code'"),  # long, but all digits
+    (["serve", "--port", "0", "--host", "999.1.1.1"], "'--host'"),
+    (["serve", "--port", "0", "--host", "203.0.113.250"], "'--host'"),  # an address (TEST-NET-3), not this machine's
+    (["bench", "--compare"], "'--compare'"),
     (["compare", "--set", "omega_n=0"], "'omega_n'"),
     (["bench", "--sessions", "0"], "--sessions"),
 ]
 
 
+def _never_start(monkeypatch) -> None:  # noqa: ANN001
+    """A bad input that got through fails the test at once instead of serving or benchmarking for ever."""
+
+    def started(*_args: object, **_kwargs: object) -> None:
+        raise AssertionError("started: the bad input was not refused first")
+
+    monkeypatch.setattr("viser.ViserServer", started)
+    monkeypatch.setattr("fjmpc_lab.bench.loop_speed", started)
+
+
 @pytest.mark.parametrize("argv,name", BAD, ids=[" ".join(a) for a, _ in BAD])
-def test_bad_input_is_refused_with_one_line_and_exit_2(argv, name, capsys):
+def test_bad_input_is_refused_with_one_line_and_exit_2(argv, name, capsys, monkeypatch):
     """A bad value stops before anything runs, with one line naming the parameter, exit status 2."""
+    _never_start(monkeypatch)
     with pytest.raises(SystemExit) as e:
         sys.exit(main(argv))
     assert e.value.code == 2
@@ -52,6 +69,25 @@ def test_bad_input_is_refused_with_one_line_and_exit_2(argv, name, capsys):
     assert out == ""
     lines = err.strip().splitlines()
     assert len(lines) == 1 and name in lines[0] and "Traceback" not in err
+
+
+def test_a_weak_lecturer_code_from_the_environment_is_refused_unechoed(monkeypatch, capsys):  # noqa: ANN001
+    """$FJMPC_LAB_LECTURER_CODE gets the same check as --lecturer-code: one line naming the
+    variable, exit 2, and the code itself in neither output."""
+    _never_start(monkeypatch)
+    monkeypatch.setenv("FJMPC_LAB_LECTURER_CODE", "987654")
+    assert main(["serve", "--port", "0"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and "FJMPC_LAB_LECTURER_CODE" in err and "8-64" in err
+    assert "987654" not in err
+
+
+def test_a_host_that_is_no_address_blames_host(capsys):  # noqa: ANN001
+    """A host that is no address blames --host (it used to blame --port), and says what a host may be."""
+    assert main(["serve", "--host", "999.1.1.1", "--port", "8080"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fjmpc-lab: error: parameter '--host' must be an IP address or host name of this machine")
+    assert "'--port'" not in err
 
 
 def test_no_traceback_from_the_installed_command():

@@ -30,7 +30,9 @@ from fjmpc_lab.errors import ParameterError
 
 ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"  #: no 0/O, 1/I/L to misread on a projector
 CODE_LENGTH = 8  #: characters of a random code (32**8 ≈ 1.1e12 codes)
-MIN_CODE, MAX_CODE = 6, 64  #: length of a lecturer's own code [characters]
+#: length of a lecturer's own code [characters]: 8 at least, as the random one (a 6-digit code
+#: falls in ~160 h at the 52 guesses a minute measured from 12 parallel connections)
+MIN_CODE, MAX_CODE = 8, 64
 FIRST_WAIT_S = 2.0  #: wait after the first wrong code [s]; doubled after each further one
 MAX_WAIT_S = 300.0  #: longest wait between attempts [s]
 
@@ -46,11 +48,19 @@ def normalized(code: str) -> str:
     return "".join(code.split()).replace("-", "").upper()
 
 
-def check_code(code: str) -> str:
-    """A lecturer's own code (``--lecturer-code``) checked: 6-64 printable ASCII characters."""
+def check_code(code: str, name: str = "--lecturer-code") -> str:
+    """A lecturer's own code checked: 8-64 printable ASCII characters, not all digits.
+
+    Args:
+        code: the code as given.
+        name: where it came from, for the error (the option or the environment variable).
+
+    Raises:
+        ParameterError: one line naming ``name``; the code itself is never in it.
+    """
     core = normalized(code)
-    if not (MIN_CODE <= len(core) <= MAX_CODE) or not core.isascii() or not core.isprintable():
-        raise ParameterError("--lecturer-code", f"{MIN_CODE}-{MAX_CODE} printable ASCII characters "
+    if not (MIN_CODE <= len(core) <= MAX_CODE) or not core.isascii() or not core.isprintable() or core.isdigit():
+        raise ParameterError(name, f"{MIN_CODE}-{MAX_CODE} printable ASCII characters, not all digits "
                              "(spaces, dashes and case are ignored)", "(hidden)")  # fmt: skip
     return code
 

@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import errno
 import itertools
 import logging
 import signal
@@ -57,21 +58,58 @@ TRIM_S = 10.0  #: at most one return of freed memory to the OS per this many sec
 __all__ = ["LabServer", "ShareRefused", "serve"]
 
 
-def _check_port_free(host: str, port: int) -> None:
-    """Refuse a port another process listens on (viser would move on to the next one).
+WILDCARD = ("0.0.0.0", "::", "")  #: hosts that bind every interface of this machine
+HOST_ALLOWED = "an IP address or host name of this machine (127.0.0.1: this machine only; 0.0.0.0: every interface)"
 
-    With SO_REUSEADDR, as the server's own bind (asyncio's default on Unix): a restart is
-    not refused for the minute the last run's connections spend in TIME_WAIT, while on
-    Linux a port with a live listener still is (EADDRINUSE).
+
+def _check_port_free(host: str, port: int) -> None:
+    """Refuse a host that is no address of this machine, and a port another process listens on.
+
+    The bind uses SO_REUSEADDR, as the server's own bind (asyncio's default on Unix): a
+    restart is not refused for the minute the last run's connections spend in TIME_WAIT,
+    while on Linux a port with a live listener still is (EADDRINUSE).
     """
-    if port == 0:
-        return
-    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind((host, port))
-        except OSError as exc:
-            raise ParameterError("--port", f"a free TCP port ({port} on {host}: {exc.strerror})", port) from None
+    try:
+        addrs = {(a[0], a[4]) for a in socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM,
+                                                          flags=socket.AI_PASSIVE)}  # fmt: skip
+    except (OSError, UnicodeError):  # gaierror: no such name or address (999.1.1.1)
+        raise ParameterError("--host", HOST_ALLOWED, host) from None
+    for family, sockaddr in sorted(addrs, key=str):
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(sockaddr)
+            except OSError as exc:
+                if exc.errno == errno.EADDRNOTAVAIL:  # an address, but not one of this machine's
+                    raise ParameterError("--host", HOST_ALLOWED, host) from None
+                raise ParameterError("--port", f"a free TCP port ({port} on {host}: {exc.strerror})", port) from None
+
+
+def browser_addresses(host: str, port: int) -> tuple[str, list[str]]:
+    """The page's address on this machine, and those other machines may use (wildcard host).
+
+    For 0.0.0.0 or :: the addresses are this machine's host name's, as resolved here
+    (loopback ones left out); none found gives a placeholder to fill in, never 0.0.0.0.
+    """
+    if host not in WILDCARD:
+        local = "127.0.0.1" if host == "localhost" else host
+        return f"http://{_bracketed(local)}:{port}", []
+    try:
+        infos = socket.getaddrinfo(socket.gethostname(), None, type=socket.SOCK_STREAM)
+    except OSError:
+        infos = []
+    family = None if host == "::" else socket.AF_INET  # 0.0.0.0 binds IPv4 only
+    seen = []
+    for fam, _, _, _, sockaddr in infos:
+        addr = str(sockaddr[0])
+        if (family is None or fam == family) and not addr.startswith(("127.", "::1", "fe80:")) and addr not in seen:
+            seen.append(addr)
+    others = [f"http://{_bracketed(a)}:{port}" for a in seen] or [f"http://<this machine's address>:{port}"]
+    return f"http://127.0.0.1:{port}", others
+
+
+def _bracketed(addr: str) -> str:
+    return f"[{addr}]" if ":" in addr else addr
 
 
 class LabServer:
@@ -132,8 +170,7 @@ class LabServer:
     @property
     def url(self) -> str:
         """The page's address."""
-        host = "127.0.0.1" if self.host in ("127.0.0.1", "localhost") else self.host
-        return f"http://{host}:{self.port}"
+        return browser_addresses(self.host, self.port)[0]
 
     # ---- sessions ----------------------------------------------------------------------
 
@@ -259,7 +296,12 @@ def serve(host: str = "127.0.0.1", port: int = 8080, *, block: bool = True,
         The ``LabServer``, with ``.port``, ``.url`` and ``.stop()``.
     """
     lab = LabServer(host, port, lecturer_code=lecturer_code)
-    print(f"fjmpc-lab: open {lab.url} in a browser (Ctrl-C to stop)", flush=True)
+    local, others = browser_addresses(lab.host, lab.port)
+    if others:  # every interface: 0.0.0.0 is no address a student's browser can open
+        print(f"fjmpc-lab: open {local} in a browser on this machine, {' or '.join(others)} from another "
+              "(Ctrl-C to stop)", flush=True)  # fmt: skip
+    else:
+        print(f"fjmpc-lab: open {local} in a browser (Ctrl-C to stop)", flush=True)
     print(f"fjmpc-lab: lecturer code {lab.classroom.code} (Lessons tab → Lecturer; keep it off the projector)",
           flush=True)  # fmt: skip
     if not block:
