@@ -29,7 +29,7 @@ from fjmpc_lab.app.panels import ControlPanel
 from fjmpc_lab.app.plots import LivePlots
 from fjmpc_lab.app.scene import JointScene, pendulum_angle
 from fjmpc_lab.app.session import COL, LabSession
-from fjmpc_lab.app.viser_adapter import frame
+from fjmpc_lab.app.viser_adapter import congested, frame
 from fjmpc_lab.app.workers import Mailbox
 from fjmpc_lab.controllers import SingularPerturbation
 
@@ -81,6 +81,7 @@ class ClientLab:
         self._rtf_mark = (time.perf_counter(), self.session.t, self.session.runner)
         self.rtf: float | None = None  # simulated s per wall s over the last second; None right after a reset
         self.scene_pushes = 0
+        self.frames_dropped = 0  #: frames skipped: the tab's socket was behind (viser_adapter.congested)
         gui = client.gui
         gui.configure_theme(show_share_button=False, control_width="large", dark_mode=False)
         gui.set_panel_label("fjmpc-lab: flexible joint, MPC at two time scales")
@@ -162,7 +163,10 @@ class ClientLab:
         elif s.stop_event is None and self._stop_notice is not None:  # Reset: the notice goes with the stop
             self._stop_notice.remove()
             self._stop_notice = None
-        if self._due("frame", FRAME_HZ, now):
+        due = self._due("frame", FRAME_HZ, now)
+        if due and congested(self.client):
+            self.frames_dropped += 1  # a slow tab's socket is behind: the next frame replaces this one
+        elif due:
             f = self._frame = self._frame + 1
             plot = f % PLOT_SKIP != PLOT_SKIP - 1  # 2 of 3 frames: 24 Hz
             with frame(self.client):  # one window of messages, one wake-up of the sender

@@ -32,6 +32,7 @@ from fjmpc_lab.app.specs import (
     one_of,
     options,
 )
+from fjmpc_lab.app.viser_adapter import download_busy, send_download
 from fjmpc_lab.app.workers import Mailbox
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
 from fjmpc_lab.params import GAIN_FIELDS
@@ -253,13 +254,13 @@ class ControlPanel:
 
         self.mailbox.put("refused:" + name, job)
 
-    def refuse(self, message: str, key: str = "") -> None:
-        """Tell this client a value was refused (the session carries on unchanged).
+    def refuse(self, message: str, key: str = "", title: str = "Value refused") -> None:
+        """Tell this client a value (or an action: ``title``) was refused (the session carries on unchanged).
 
         At most one notice per ``key`` per ``NOTICE_S``; the next one says how many more
         were refused in between.
         """
-        self.refused.append(message)
+        self.refused.append(message if title == "Value refused" else f"{title}: {message}")
         now = time.monotonic()
         last, count = self._notice.get(key, (-1e9, 0))
         if now - last < NOTICE_S:
@@ -267,7 +268,7 @@ class ControlPanel:
             return
         self._notice[key] = (now, 0)
         more = f" ({count} more refused)" if count else ""
-        self.client.add_notification("Value refused", message + more, auto_close_seconds=8.0, color="red")
+        self.client.add_notification(title, message + more, auto_close_seconds=8.0, color="red")
 
     def refresh(self, names: tuple[str, ...] | None = None) -> None:
         """Show the session's values of ``names`` (all if None), and which gains are in use."""
@@ -313,23 +314,35 @@ class ControlPanel:
         text = ("changed " + ", ".join(changed)) if changed else "nothing changed: the values were the preset's"
         self.client.add_notification(f"Preset applied: {self.preset.value}", text[:400], auto_close_seconds=8.0)
 
+    def _export_refused(self) -> bool:
+        """True (and a notice) while this tab's last download is still on its way: a tab
+        on a slow link clicking Export never queues files without bound in the server."""
+        why = download_busy(self.client)
+        if why is not None:
+            self.refuse(why, "export", title="Export refused")
+        return why is not None
+
     def _on_export(self) -> None:
+        if self._export_refused():  # checked first: a refused export costs no CSV
+            return
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        self.client.send_file_download(f"fjmpc_lab_run_{stamp}.csv", self.session.csv_bytes(), save_immediately=True)
+        send_download(self.client, [(f"fjmpc_lab_run_{stamp}.csv", self.session.csv_bytes())])
 
     def _on_report(self) -> None:
+        if self._export_refused():
+            return
         html, csvs = self.session.report()
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        self.client.send_file_download(f"fjmpc_lab_report_{stamp}.html", html.encode(), save_immediately=True)
         pack = io.BytesIO()
         with zipfile.ZipFile(pack, "w", zipfile.ZIP_DEFLATED) as z:
             for name, data in {**csvs, **self.report_files()}.items():
                 z.writestr(name, data)
-        self.client.send_file_download(f"fjmpc_lab_report_{stamp}_csv.zip", pack.getvalue(), save_immediately=True)
+        send_download(self.client, [(f"fjmpc_lab_report_{stamp}.html", html.encode()),
+                                    (f"fjmpc_lab_report_{stamp}_csv.zip", pack.getvalue())])  # fmt: skip
 
     def _on_save(self) -> None:
-        self.client.send_file_download("fjmpc_lab_parameters.json", self.session.to_json().encode(),
-                                       save_immediately=True)  # fmt: skip
+        if not self._export_refused():
+            send_download(self.client, [("fjmpc_lab_parameters.json", self.session.to_json().encode())])
 
     def _on_load(self) -> None:
         f = self.load.value

@@ -1,6 +1,6 @@
 """Every use of viser's private API, in one module, for the viser minor versions tested.
 
-The lab needs four things viser's public API does not give:
+The lab needs five things viser's public API does not give:
 
 - **fast pushes** (``push``): several properties of a handle in one update message,
   without viser's per-assignment type casting (≈200 µs for a uPlot data tuple), and
@@ -13,7 +13,12 @@ The lab needs four things viser's public API does not give:
   every client (kept in its persistent buffer), and assembles uploads whole. The gate sees
   each raw message first and passes, rewrites or drops it (see ``MessageGate`` for the
   policy per message type);
-- **the event loop** (``event_loop``) that sends the frames, for the scheduler to tick on.
+- **the event loop** (``event_loop``) that sends the frames, for the scheduler to tick on;
+- **bounded output per tab** (``backlog_bytes``, ``send_download``): viser queues every
+  message for a tab until its socket takes it, and a file download's parts never coalesce,
+  so a tab that reads slowly while clicking Export grew the server without bound (+570 MB
+  in 30 s at 0.5 MB/s). The lab skips a congested tab's live frames (the next frame
+  replaces them) and sends a tab one download at a time.
 
 ``check_compatible()`` fails loudly (``ViserIncompatible``) if a new viser moved any of
 these internals; the server calls it at start and a test calls it too.
@@ -24,14 +29,17 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import mimetypes
 import threading
 import time
+import uuid as uuidlib
 import weakref
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import viser
+import websockets.asyncio.connection
 from viser import _messages, infra
 from viser.infra._async_message_buffer import AsyncMessageBuffer
 from viser.infra._messages import _prepare_for_serialization, wire_field_names
@@ -39,6 +47,13 @@ from viser.infra._messages import _prepare_for_serialization, wire_field_names
 TESTED_MINOR = ("1.1",)  #: viser minor versions whose internals this module was checked against
 MAX_FRAME = 1 << 20  #: largest websocket message a client may send [B] (an upload part is 512 KiB)
 UPLOAD_PART = 512 * 1024  #: viser's upload part size [B]
+#: bytes waiting in a tab's socket write buffer above which its exports are refused [B]
+#: (one window of an export, up to its whole size, may wait there)
+MAX_BACKLOG = 2 << 20
+#: ... and above which its live frames are skipped [B]: websockets' write limit, above which
+#: viser's sender waits for the socket (a frame queued meanwhile only replaces the last one)
+FRAME_BACKLOG = 32 * 1024
+DOWNLOAD_PART = 1 << 20  #: a download's part size [B], as viser's ``send_file_download``
 
 log = logging.getLogger("fjmpc_lab.app")
 
@@ -59,12 +74,17 @@ def check_compatible(server: viser.ViserServer | None = None) -> None:
     for cls, attrs in need.items():
         problems += [f"{cls.__name__}.{a}" for a in attrs if not hasattr(cls, a) and a not in cls.__dict__]
     for name in ("GuiUpdateMessage", "SceneNodeUpdateMessage", "ShareUrlRequest", "FileTransferStartUpload",
-                 "FileTransferPart", "ViewerCameraMessage", "GuiFormDirtyMessage"):  # fmt: skip
+                 "FileTransferPart", "ViewerCameraMessage", "GuiFormDirtyMessage",
+                 "FileTransferStartDownload"):  # fmt: skip
         if not hasattr(_messages, name):
             problems.append(f"viser._messages.{name}")
     buffer_fields = {f.name for f in dataclasses.fields(AsyncMessageBuffer)}
-    problems += [f"AsyncMessageBuffer.{a}" for a in ("atomic_counter", "buffer_lock", "message_event", "event_loop")
+    problems += [f"AsyncMessageBuffer.{a}" for a in ("atomic_counter", "buffer_lock", "message_event", "event_loop",
+                                                       "id_from_redundancy_key")
                  if a not in buffer_fields]  # fmt: skip
+    # ``backlog_bytes`` reads the asyncio transport websockets keeps (set in connection_made)
+    if "transport" not in websockets.asyncio.connection.Connection.connection_made.__code__.co_names:
+        problems.append("websockets Connection.transport")
     for name, fields in WIRE_FIELDS.items():  # what ``_Wire`` writes must be all viser would
         if hasattr(_messages, name) and wire_field_names(getattr(_messages, name)) != fields:
             problems.append(f"viser._messages.{name} wire fields")
@@ -184,6 +204,67 @@ def _wire_value(v: Any, buffers: list[memoryview]) -> Any:
 def _wire_array(a: np.ndarray, buffers: list[memoryview]) -> dict[str, Any]:
     buffers.append(a.data if a.flags.c_contiguous else a.copy().data)
     return {"__binary_index": len(buffers) - 1, "dtype": a.dtype.str}
+
+
+# ---- bounded output per tab -------------------------------------------------------------
+
+
+def backlog_bytes(client: viser.ClientHandle) -> int:
+    """Bytes written for ``client`` that its socket has not taken yet [B] (0 once it closed).
+
+    viser's sender serialises a window of messages, writes it to the connection's asyncio
+    transport and waits there while the transport holds more than websockets' write limit
+    (32 KiB): what a slow tab has not read waits in this buffer, then in viser's message
+    buffer (where live updates coalesce by key; ``send_download`` bounds the rest).
+    """
+    conn = client._viser_server._websock_server._live_connections.get(client.client_id)
+    transport = getattr(conn, "transport", None)
+    return 0 if transport is None else int(transport.get_write_buffer_size())
+
+
+def congested(client: viser.ClientHandle, limit: int = FRAME_BACKLOG) -> bool:
+    """True while more than ``limit`` [B] wait for ``client``'s socket: skip its live frame."""
+    return backlog_bytes(client) > limit
+
+
+_LAST_PART = "_fjmpc_last_download_part"  #: the client's attribute: its last download's last message key
+
+
+def download_busy(client: viser.ClientHandle, limit: int = MAX_BACKLOG) -> str | None:
+    """Why a new download to ``client`` must wait (its last one is not sent yet), or None.
+
+    Pending: the last download's last message is still in viser's buffer for this tab (the
+    sender takes each message out as it sends it), or more than ``limit`` [B] still wait
+    in the socket's write buffer.
+    """
+    key = client.__dict__.get(_LAST_PART)
+    queued = key is not None and key in client._websock_connection.get_message_buffer().id_from_redundancy_key
+    if queued or backlog_bytes(client) > limit:
+        return (f"the last export is still being sent to this tab (one at a time per tab, at most "
+                f"{limit >> 20} MiB waiting for its connection)")  # fmt: skip
+    return None
+
+
+def send_download(client: viser.ClientHandle, files: list[tuple[str, bytes]]) -> None:
+    """Send ``files`` (name, content) to ``client`` to save, as ``send_file_download``
+    (``save_immediately=True``), and remember the last message so that ``download_busy``
+    tells when they have left viser's buffer."""
+    conn = client._websock_connection
+    last: Any = None
+    for filename, content in files:
+        mime = mimetypes.guess_type(filename, strict=False)[0] or "application/octet-stream"
+        parts = [content[i : i + DOWNLOAD_PART] for i in range(0, len(content), DOWNLOAD_PART)]
+        tid = str(uuidlib.uuid4())
+        last = _messages.FileTransferStartDownload(save_immediately=True, transfer_uuid=tid, filename=filename,
+                                                   mime_type=mime, part_count=len(parts),
+                                                   size_bytes=len(content))  # fmt: skip
+        conn.queue_message(last)
+        for i, part in enumerate(parts):
+            last = _messages.FileTransferPart(None, transfer_uuid=tid, part_index=i, content=part)
+            conn.queue_message(last)
+        client.flush()
+    if last is not None:
+        client.__dict__[_LAST_PART] = last.redundancy_key()
 
 
 # ---- share tunnel -----------------------------------------------------------------------
@@ -484,11 +565,15 @@ __all__ = [
     "RateLimitedLog",
     "ShareRefused",
     "ViserIncompatible",
+    "backlog_bytes",
     "bounded_loop_errors",
     "check_compatible",
+    "congested",
     "disable_share_tunnel",
+    "download_busy",
     "event_loop",
     "frame",
     "push",
     "quiet_transport_logs",
+    "send_download",
 ]
