@@ -1,7 +1,9 @@
 """``fjmpc-lab serve``: the viser server with one lab per browser tab, built for a class.
 
-- binds 127.0.0.1 unless another host is asked for (viser's own default is 0.0.0.0), and
-  refuses a busy port instead of silently taking the next one;
+- binds 127.0.0.1 unless another host is asked for (viser's own default is 0.0.0.0),
+  refuses a host that is no address of this machine and a busy port instead of silently
+  taking the next one (a restart is not refused for its last run's TIME_WAIT minute), and
+  prints addresses a browser can open (never 0.0.0.0);
 - never opens a public share tunnel, and checks every client message before viser's
   handlers (``viser_adapter.MessageGate``): raw values are validated before viser's casts,
   relayed and unused message types are dropped, uploads are bounded as they arrive;
