@@ -2,8 +2,15 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import socket
+import subprocess
+import sys
 import time
+import urllib.request
 from functools import partial
+from pathlib import Path
 
 import pytest
 from _util import wait
@@ -35,6 +42,35 @@ def test_serve_binds_localhost_and_prints_url(capsys) -> None:  # noqa: ANN001
         assert f"fjmpc-lab: open http://127.0.0.1:{server.port} in a browser" in capsys.readouterr().out
     finally:
         server.stop()
+
+
+def test_a_wildcard_host_prints_addresses_a_student_can_open(monkeypatch, capsys) -> None:  # noqa: ANN001
+    """With --host 0.0.0.0 serve prints 127.0.0.1 and this machine's other addresses (from its
+    host name), or a placeholder when it has none; never http://0.0.0.0 (no test binds 0.0.0.0)."""
+    import types
+
+    from fjmpc_lab.app import server as srv
+
+    infos = [(socket.AF_INET, socket.SOCK_STREAM, 6, "", ("127.0.1.1", 0)),
+             (socket.AF_INET, socket.SOCK_STREAM, 6, "", ("192.0.2.7", 0)),
+             (socket.AF_INET6, socket.SOCK_STREAM, 6, "", ("2001:db8::7", 0, 0, 0))]  # fmt: skip
+    monkeypatch.setattr(srv.socket, "getaddrinfo", lambda *a, **k: infos)
+    assert srv.browser_addresses("0.0.0.0", 8080) == ("http://127.0.0.1:8080", ["http://192.0.2.7:8080"])
+    assert srv.browser_addresses("::", 8080)[1] == ["http://192.0.2.7:8080", "http://[2001:db8::7]:8080"]
+    assert srv.browser_addresses("127.0.0.1", 8080) == ("http://127.0.0.1:8080", [])
+
+    class FakeLab:  # serve's printing alone, without binding every interface
+        def __init__(self, host: str, port: int, lecturer_code: str | None = None) -> None:
+            self.host, self.port, self.classroom = host, port, types.SimpleNamespace(code="XXXX-XXXX")
+
+    monkeypatch.setattr(srv, "LabServer", FakeLab)
+    srv.serve("0.0.0.0", 8080, block=False)
+    out = capsys.readouterr().out
+    assert "http://127.0.0.1:8080" in out and "http://192.0.2.7:8080" in out and "0.0.0.0" not in out
+    monkeypatch.setattr(srv.socket, "getaddrinfo", lambda *a, **k: infos[:1])  # only a loopback address
+    srv.serve("0.0.0.0", 8080, block=False)
+    out = capsys.readouterr().out
+    assert "http://<this machine's address>:8080" in out and "0.0.0.0" not in out
 
 
 def test_out_of_range_values_over_the_wire_are_refused(lab_server: LabServer) -> None:
@@ -136,3 +172,78 @@ def test_a_new_connection_gets_a_fresh_session(lab_server: LabServer) -> None:
         assert lab2 is not lab and lab2.session.joint.K == 362.0 and lab2.session.t < 1.0
     finally:
         rc2.close()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _serve_process(port: int) -> subprocess.Popen[str]:
+    script = Path(sys.executable).with_name("fjmpc-lab")
+    return subprocess.Popen([str(script), "serve", "--port", str(port)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ})  # fmt: skip
+
+
+def _page_served(p: subprocess.Popen[str], port: int) -> bool:
+    if p.poll() is not None:
+        return True  # it exited: the caller's assert says why
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
+def _stop(p: subprocess.Popen[str]) -> None:
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(10)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_restart_on_the_same_port_comes_up_at_once(sig: signal.Signals) -> None:
+    """Stopped (SIGTERM, or Ctrl-C's SIGINT) while a tab was streaming, the server's
+    closed connections sit in TIME_WAIT for a minute; a new server on the same port
+    started right away comes up all the same (its free-port check uses SO_REUSEADDR)."""
+    port = _free_port()
+    old = _serve_process(port)
+    new = None
+    rc = None
+    try:
+        wait(lambda: _page_served(old, port), timeout=60)
+        assert old.poll() is None, old.stderr.read() if old.stderr else ""
+        rc = RawClient(port)
+        wait(lambda: rc.received_bytes > 50_000, timeout=60)  # the tab's page and frames are flowing
+        old.send_signal(sig)
+        assert old.wait(60) == 0
+        new = _serve_process(port)  # at once: the old connections are in TIME_WAIT now
+        wait(lambda: _page_served(new, port), timeout=60)
+        assert new.poll() is None, new.stderr.read() if new.stderr else ""
+    finally:
+        if rc is not None:
+            rc.close()
+        _stop(old)
+        if new is not None:
+            _stop(new)
+
+
+def test_a_port_a_running_lab_listens_on_is_still_refused(capsys) -> None:  # noqa: ANN001
+    """SO_REUSEADDR in the check does not let a second server onto a port a live one (which
+    binds with SO_REUSEADDR too) listens on: one line naming --port, exit 2."""
+    from fjmpc_lab.app.server import serve
+    from fjmpc_lab.cli import main
+
+    server = serve(port=0, block=False)
+    try:
+        capsys.readouterr()
+        assert main(["serve", "--port", str(server.port)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "parameter '--port'" in err and "in use" in err
+    finally:
+        server.stop()
