@@ -1,6 +1,6 @@
 """Every use of viser's private API, in one module, for the viser minor versions tested.
 
-The lab needs five things viser's public API does not give:
+The lab needs six things viser's public API does not give:
 
 - **fast pushes** (``push``): several properties of a handle in one update message,
   without viser's per-assignment type casting (≈200 µs for a uPlot data tuple), and
