@@ -132,7 +132,9 @@ def _watch(port: int, seconds: float) -> dict[str, Any]:
             clicked = time.monotonic()
         time.sleep(0.001)
     c.close()
-    gaps = sorted(b - a for a, b in zip(stamps[1:], stamps[2:], strict=False)) or [seconds]  # from the 2nd frame
+    # from the second frame (the first is the page) to the end of the watch, the last gap included
+    edges = stamps[1:] + [time.monotonic()]
+    gaps = sorted(b - a for a, b in zip(edges, edges[1:], strict=False)) or [seconds]
     return {"frames": len(stamps), "max_gap_s": gaps[-1], "p99_gap_s": gaps[int(0.99 * (len(gaps) - 1))],
             "clicked_at": clicked}  # fmt: skip
 
