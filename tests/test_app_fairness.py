@@ -374,3 +374,32 @@ def test_a_flood_of_any_kind_leaves_another_tab_its_frames_and_changes(lab_serve
             flooder.stdin.close()  # (it closes its connection)
         flooder.kill()
         flooder.wait(10)
+
+
+def test_one_slow_slice_does_not_hold_a_cheap_session_back() -> None:
+    """A slice measured 1000× dearer (a collection, a busy machine) raises the estimate at most RISE-fold."""
+    from fjmpc_lab.app.budget import EWMA, RISE
+
+    budget = StepBudget()
+    budget.plan([("s", "c", 17, False)], 0.01)
+    budget.spent("s", 1, 2e-5)
+    budget.plan([("s", "c", 17, False)], 0.01)
+    budget.spent("s", 17, 17 * 2e-2)  # 1000× the cost of a step
+    assert budget.cost("s") == pytest.approx((1 - EWMA) * 2e-5 + EWMA * RISE * 2e-5)
+    assert budget.plan([("s", "c", 17, False)], 0.01) == [17]  # still all it is due
+
+
+def test_late_ticks_give_the_steps_a_share_of_the_wall_time() -> None:
+    """Ticks that come five periods apart (many tabs' frames) plan five periods' budget, at most LATE_MAX."""
+    from fjmpc_lab.app.scheduler import LATE_MAX, TICK_S
+
+    sched, labs = _labs(0)
+    seen: list[float] = []
+    plan = sched.budget.plan
+    sched.budget.plan = lambda asks, budget: (seen.append(budget), plan(asks, budget))[1]  # type: ignore[method-assign]
+    t0 = time.perf_counter()
+    for k in range(1, 4):
+        sched.run_once(t0 + 5 * TICK_S * k)
+    sched.run_once(t0 + 100.0)
+    assert seen[1] == pytest.approx(5 * sched.budget_s) and seen[2] == pytest.approx(5 * sched.budget_s)
+    assert seen[-1] == pytest.approx(LATE_MAX * sched.budget_s)

@@ -1,7 +1,8 @@
 """Each tick's stepping time, shared fairly among the sessions: a slow setup falls behind alone.
 
-The scheduler gives the sessions' steps at most ``SIM_SHARE`` of each tick together (the
-rest is for building and sending frames, and for the event loop's reads). A session asks
+The scheduler gives the sessions' steps at most ``SIM_SHARE`` of the wall time together
+(of each tick's period, or of the time since the last tick when ticks come late: the rest
+is for building and sending frames, and for the event loop's reads). A session asks
 for its due steps times its cost per step (measured as it steps, per controller); the
 budget is split max-min fairly (``fair_shares``): a session that asks for less than an
 equal share gets all it asks for, and what it leaves goes to the others. A session whose
@@ -20,6 +21,7 @@ from dataclasses import dataclass
 
 SIM_SHARE = 0.5  #: fraction of each tick the sessions' steps may take together
 EWMA = 0.3  #: weight of the newest measurement in a session's cost per step
+RISE = 3.0  #: a measurement counts as at most this many times the estimate it updates
 PROBE = 1  #: steps a session takes while its cost is unknown (new or changed controller) [steps]
 
 
@@ -89,7 +91,9 @@ class StepBudget:
             return
         if steps > 0:
             c = seconds / steps
-            a.cost = c if a.cost is None else (1.0 - EWMA) * a.cost + EWMA * c
+            if a.cost is not None:  # one slow slice (a collection, the machine busy) raises it at most
+                c = (1.0 - EWMA) * a.cost + EWMA * min(c, RISE * a.cost)  # RISE-fold: else a cheap session
+            a.cost = c  # held back by one outlier would wait long for the steps that measure it again
         if a.capped and a.cost is not None:  # behind: what it could not spend waits for the next ticks
             a.credit = min(a.credit + a.share - seconds, max(a.cost, a.share))
             a.credit = max(a.credit, -a.cost)

@@ -41,6 +41,7 @@ from fjmpc_lab.runner_batch import RunnerBatch
 
 TICK_S = 1.0 / 60.0  # period of the scheduler loop [s]; a parameter change waits at most this long
 FLAT_OUT_MAX = 5000  # most steps a flat-out session (or a lesson run) asks for in one tick [steps]
+LATE_MAX = 6.0  # a late tick's step budget grows with its lateness up to this many periods
 BATCH_MIN = 2  # sessions of one structure stepped as a batch from this many on
 
 log = logging.getLogger("fjmpc_lab.app")
@@ -71,7 +72,8 @@ class Scheduler:
         self.batch = batch
         self._runner_batch = RunnerBatch()
         self.budget = StepBudget()  # each session's cost per step and fair share of a tick
-        self.budget_s = SIM_SHARE * TICK_S  # the sessions' steps together, per tick [s]
+        self.budget_s = SIM_SHARE * TICK_S  # the sessions' steps together, per tick period [s]
+        self._last_step = time.perf_counter()  # when the last tick's steps were planned [s]
         self.batched_steps = 0  # session-steps taken in batches so far
         self.frames_cut = 0  # UI frames cut short by viser's wake-up race (``is_wakeup_race``)
         self._labs: dict[int, Tickable] = {}
@@ -184,6 +186,10 @@ class Scheduler:
 
     def _step(self, labs: list[Tickable], now: float) -> None:
         """Every session's due steps, as many as its fair share of ``budget_s`` pays for (``StepBudget``)."""
+        # a share of the wall time, not of a tick: when the frames of many tabs make the ticks late,
+        # the steps due meanwhile get as much time as they had at the tick's own period
+        since, self._last_step = now - self._last_step, now
+        budget = self.budget_s * min(max(since / TICK_S, 1.0), LATE_MAX)
         asks, due_labs, keys = [], [], []
         for lab in labs:
             if lab.failed:
@@ -201,7 +207,7 @@ class Scheduler:
         self.budget.forget({id(lab) for lab in labs})
         if not asks:
             return
-        allowed = dict(zip(map(id, due_labs), self.budget.plan(asks, self.budget_s), strict=True))
+        allowed = dict(zip(map(id, due_labs), self.budget.plan(asks, budget), strict=True))
         for lab in due_labs:  # (read by the tab's status line)
             lab.session.held_back = id(lab) in self.budget.capped
         groups: dict[Hashable, list[Tickable]] = {}
