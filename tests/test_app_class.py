@@ -224,7 +224,8 @@ def test_values_are_checked_before_viser_casts_them(server: LabServer, control: 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_stop_signal_leaves_no_child_process(sig: int) -> None:
-    """``fjmpc-lab serve`` stopped by SIGTERM or Ctrl-C ends its analysis worker processes too, at once."""
+    """``fjmpc-lab serve`` stopped by SIGTERM or Ctrl-C ends its analysis worker processes too, at once,
+    and leaves nothing for the resource tracker to clean up (no "leaked semaphore" warning)."""
     proc = subprocess.Popen([sys.executable, "-m", "fjmpc_lab.cli", "serve", "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
     try:
@@ -251,6 +252,8 @@ def test_a_stop_signal_leaves_no_child_process(sig: int) -> None:
         assert time.monotonic() - t0 < 10.0  # Ctrl-C used to take about a minute
         time.sleep(0.5)
         assert not [k for k in kids if os.path.exists(f"/proc/{k}") and "zombie" not in _state(k)]
+        rest = proc.stdout.read()  # everything printed after start-up, the shutdown's warnings included
+        assert "leaked" not in rest and "Traceback" not in rest, rest[-2000:]
     finally:
         if proc.poll() is None:
             proc.kill()

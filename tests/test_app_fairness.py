@@ -403,3 +403,19 @@ def test_late_ticks_give_the_steps_a_share_of_the_wall_time() -> None:
     sched.run_once(t0 + 100.0)
     assert seen[1] == pytest.approx(5 * sched.budget_s) and seen[2] == pytest.approx(5 * sched.budget_s)
     assert seen[-1] == pytest.approx(LATE_MAX * sched.budget_s)
+
+
+def test_a_map_that_fails_to_render_still_releases_its_waiters() -> None:
+    """A render that raises (matplotlib's text parser once did, two renders in two threads) counts as
+    a failed map: the waiting tab is told, nothing stays pending, and the key is not retried forever."""
+    from fjmpc_lab.params import PRESETS, JointParams
+
+    maps = AnalysisMaps(lambda key, joint, gains: object(), processes=False)  # no map: render fails
+    told = threading.Event()
+    try:
+        assert maps.get_map(("validity", 1.0), JointParams(), PRESETS["sp"], owner=1, done=told.set) is None
+        assert told.wait(30.0)
+        wait(lambda: not maps._pending, timeout=30.0)
+        assert maps.waiting() == 0 and maps._failures[("validity", 1.0)] == 1
+    finally:
+        maps.stop()

@@ -14,6 +14,7 @@ sweeps of many tabs queue and never take more than one core).
 from __future__ import annotations
 
 import itertools
+import logging
 import multiprocessing
 import os
 import threading
@@ -34,6 +35,8 @@ from fjmpc_lab.analysis.validity import ValidityMap
 from fjmpc_lab.params import Gains, JointParams
 
 MAX_CACHED = 32  #: rendered maps kept (oldest dropped first)
+_RENDERING = threading.Lock()  #: held while a map renders (the maps of two kinds finish in two threads)
+log = logging.getLogger("fjmpc_lab.app")
 NICE = {"sweep": 10}  #: niceness added to a kind's worker process (the live loops come first)
 ORPHAN_CHECK_S = 1.0  #: how often a worker process checks that its server is still there [s]
 
@@ -130,12 +133,12 @@ class AnalysisMaps:
             if last is not None and last != key:  # a newer request replaces the owner's queued one
                 self._withdraw(owner, last)
             self._asked[(owner, key[0])] = key
+            if done is not None:  # first: a map that is done at once is stored (and its waiters told) below
+                self._waiters.setdefault(key, {})[owner] = done
             if key not in self._pending:
                 fut = self._run(key[0], self._compute, key, joint, gains)
                 self._pending[key] = fut
                 fut.add_done_callback(partial(self._store, key))
-            if done is not None:
-                self._waiters.setdefault(key, {})[owner] = done
         return None
 
     def _withdraw(self, owner: int, key: tuple) -> None:
@@ -158,7 +161,11 @@ class AnalysisMaps:
             return
         rendered = None
         if fut.exception() is None:
-            rendered = render(fut.result())
+            try:
+                with _RENDERING:  # matplotlib's text parser is not thread-safe: one render at a time
+                    rendered = render(fut.result())
+            except Exception:  # a failed render is a failed map: its waiters are told all the same
+                log.exception("rendering the map %s failed", key[0])
         with self._lock:
             if rendered is None:
                 self._failures[key] = self._failures.get(key, 0) + 1
