@@ -511,7 +511,9 @@ def test_a_frozen_cluster_is_reported_and_parts_kept(tmp_path: Path, cluster: _C
         run_sweep(load_spec(spec_path), out, scheduler=cluster.address, chunk=1, progress=False, figure=False,
                   on_chunk=kill_all, stall=2.0)  # fmt: skip
     msg = str(e.value)
-    assert "\n" not in msg and "no Dask worker alive" in msg and "the same command resumes" in msg, msg
+    # the stall found (no worker alive), or the scheduler's own verdict on the chunk its dead workers held
+    assert "\n" not in msg and ("no Dask worker alive" in msg or "failed on Dask" in msg), msg
+    assert "kept in" in msg and "the same command resumes" in msg, msg
     assert list((out / "parts").glob("runs-*.parquet"))
     r = run_sweep(load_spec(spec_path), out, workers=0, progress=False, figure=False)
     assert r.rows == len(load_spec(spec_path)) and r.computed < r.rows
