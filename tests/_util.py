@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+import subprocess
 import time
 from collections.abc import Callable
 from typing import Any
@@ -20,3 +22,14 @@ def wait(cond: Callable[[], object], timeout: float = 20.0, step: float = 0.02) 
 def pick(rc: Any, handle: Any, value: Any) -> None:
     """Send ``value`` for the GUI element ``handle`` from the raw client ``rc``, as a browser would."""
     rc.send_gui_value(handle._impl.uuid, value)
+
+
+def stop_process(p: subprocess.Popen) -> None:
+    """Stop a server started as a subprocess: SIGTERM, then SIGKILL if it has not ended in 30 s."""
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(10)

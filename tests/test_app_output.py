@@ -4,7 +4,6 @@ never an unbounded queue in the server; a tab that reads normally still gets its
 from __future__ import annotations
 
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -13,7 +12,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from _util import wait
+from _util import stop_process, wait
 
 from fjmpc_lab.devtools.slowclient import SlowTab, rss_mb
 
@@ -47,12 +46,7 @@ def server_process():
         assert p.poll() is None, p.stderr.read() if p.stderr else ""
         yield port, p.pid
     finally:
-        p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(30)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(10)
+        stop_process(p)
 
 
 def test_a_slow_tab_clicking_export_keeps_the_server_bounded(server_process) -> None:  # noqa: ANN001

@@ -13,7 +13,7 @@ from functools import partial
 from pathlib import Path
 
 import pytest
-from _util import wait
+from _util import stop_process, wait
 
 from fjmpc_lab.app.server import LabServer, ShareRefused
 from fjmpc_lab.devtools.rawclient import RawClient
@@ -196,14 +196,7 @@ def _page_served(p: subprocess.Popen[str], port: int) -> bool:
         return False
 
 
-def _stop(p: subprocess.Popen[str]) -> None:
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(30)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(10)
+_stop = stop_process
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
