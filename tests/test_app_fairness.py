@@ -141,6 +141,10 @@ def test_a_reset_cancels_a_scripted_run_and_says_so() -> None:
     assert s.flat_out and s.batch_key() is None and s.t == pytest.approx(0.1)
     s.reset()
     assert ended == [False] and s.script is None and not s.flat_out
+    s.start_script(20.0, None, ended.append)
+    s.start_script(0.05, None, ended.append)  # Run again: the first run is replaced, not reported stopped
+    s.run_steps(100)
+    assert ended == [False, True] and s.paused and s.t == pytest.approx(0.05)
 
 
 def test_a_lesson_run_holds_no_worker_and_delays_no_other_tab(lab_server) -> None:  # noqa: ANN001
@@ -155,8 +159,8 @@ def test_a_lesson_run_holds_no_worker_and_delays_no_other_tab(lab_server) -> Non
         *runners, other = (lab_server.labs[c] for c in sorted(set(lab_server.labs) - before))
         step = next(st for les in runners[0].lessons.lessons for st in les.steps if st.duration >= 10.0)
         for lb in runners:
-            lb.session.set_value("solver", "qpsolvers:osqp")  # (kept: the step does not set a solver)
             setup(lb.session, step)
+            lb.session.set_value("solver", "qpsolvers:osqp")  # after the set-up (its preset is Table I's: daqp)
             lb.lessons.mailbox.put("lesson:run", lambda lb=lb: lb.session.start_script(step.duration, step.release,
                                                                                      lb.lessons._ran))  # fmt: skip
         wait(lambda: all(lb.session.script is not None for lb in runners), timeout=30.0)

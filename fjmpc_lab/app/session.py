@@ -492,7 +492,7 @@ class LabSession:
         The scheduler steps it in slices of its fair share (``run_steps``), as the headless
         ``lessons.advance`` would in one go; a reset cancels it."""
         with self.lock:
-            self._end_script(completed=False)
+            self.script = None  # a run under way is replaced: this one's owner hears of the new one's end
             self.script = Script(round(t_end / self.joint.Ts), t_release, done)
             self.paused = False
             self._rebase()
