@@ -12,17 +12,16 @@ Headless use::
     print(tr.metrics["pos_rmse"], tr.tau_meas[:5])
 """
 
-from fjmpc_lab.controllers import CONTROLLERS, PRESETS, make_controller
-from fjmpc_lab.disturbances import PendulumImpact
+from fjmpc_lab.engine.controllers import CONTROLLERS, PRESETS, make_controller
+from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.params import Gains, JointParams
+from fjmpc_lab.engine.realism import REALISM, Realism, make_realism
+from fjmpc_lab.engine.references import REFERENCES, make_reference
+from fjmpc_lab.engine.safety import SafetyEnvelope
 from fjmpc_lab.errors import FjmpcLabError, ParameterError, SolverError
-from fjmpc_lab.params import Gains, JointParams
-from fjmpc_lab.realism import REALISM, Realism, make_realism
-from fjmpc_lab.references import REFERENCES, make_reference
-from fjmpc_lab.safety import SafetyEnvelope
-from fjmpc_lab.simulate import Runner, simulate
-from fjmpc_lab.trajectory import Trajectory
-
-__version__ = "0.1.0"
+from fjmpc_lab.runs.simulate import Runner, simulate
+from fjmpc_lab.runs.trajectory import Trajectory
+from fjmpc_lab.version import __version__ as __version__
 
 __all__ = [
     "CONTROLLERS",

@@ -14,32 +14,49 @@ import tempfile
 from pathlib import Path
 from typing import Any, NoReturn
 
-from fjmpc_lab.controllers import CONTROLLERS, PRESETS, Controller, MPCFast, make_controller
-from fjmpc_lab.controllers.registry import USES, controller_class
-from fjmpc_lab.disturbances import PendulumImpact
+from fjmpc_lab.engine.controllers import CONTROLLERS, PRESETS, Controller, MPCFast, make_controller
+from fjmpc_lab.engine.controllers.registry import USES, controller_class
+from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.params import GAIN_FIELDS, JOINT_FIELDS, Gains, JointParams, apply_overrides
+from fjmpc_lab.engine.realism import NAMES as REALISM_SETS
+from fjmpc_lab.engine.realism import REALISM, Realism, make_realism
+from fjmpc_lab.engine.references import REFERENCES, Reference, make_reference
+from fjmpc_lab.engine.safety import SAFETY_SPECS, SafetyEnvelope
+from fjmpc_lab.engine.specs import SPECS, check, parse_value
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
-from fjmpc_lab.params import GAIN_FIELDS, JOINT_FIELDS, Gains, JointParams, apply_overrides
-from fjmpc_lab.realism import NAMES as REALISM_SETS
-from fjmpc_lab.realism import REALISM, Realism, make_realism
-from fjmpc_lab.references import REFERENCES, Reference, make_reference
-from fjmpc_lab.safety import SAFETY_SPECS, SafetyEnvelope
-from fjmpc_lab.specs import SPECS, check, parse_value
 
 #: what ``--set NAME=VALUE`` takes: the joint and the gains, the reference's amplitude,
 #: the safety envelope, the pendulum impact and the realism (true plant, sensors, impact
 #: model; after the ``--realism`` preset); each checked by its registry spec
-SETTABLE = (*JOINT_FIELDS, *GAIN_FIELDS, "amplitude", "dq_max", "deflection_max", "safety", "t_impact",
-            "release_angle", "m_p", "contact_stiffness", *REALISM_SETS)  # fmt: skip
+SETTABLE = (
+    *JOINT_FIELDS,
+    *GAIN_FIELDS,
+    "amplitude",
+    "dq_max",
+    "deflection_max",
+    "safety",
+    "t_impact",
+    "release_angle",
+    "m_p",
+    "contact_stiffness",
+    *REALISM_SETS,
+)
 LECTURER_ENV = "FJMPC_LAB_LECTURER_CODE"  #: the lecturer code without putting it on the command line (ps)
 _DISTURBANCE_SETS = ("t_impact", "release_angle", "m_p", "contact_stiffness")
 
-SET_HELP = "NAME=VALUE, NAME one of: " + "; ".join(
-    f"{n} ({SPECS[n].label}{', ' + SPECS[n].unit if SPECS[n].unit and SPECS[n].unit != 'steps' else ''})"
-    for n in SETTABLE
-) + " (Q_y, Q_u as comma lists, e.g. Q_y=1,5e-3; true/false as on/off)"
+SET_HELP = (
+    "NAME=VALUE, NAME one of: "
+    + "; ".join(
+        f"{n} ({SPECS[n].label}{', ' + SPECS[n].unit if SPECS[n].unit and SPECS[n].unit != 'steps' else ''})"
+        for n in SETTABLE
+    )
+    + " (Q_y, Q_u as comma lists, e.g. Q_y=1,5e-3; true/false as on/off)"
+)
 
-REALISM_HELP = ("the plant and sensors: " + " or ".join(REALISM) + " (default ideal: the plant is the model, "
-                "sensors exact); --set overrides single entries after the preset")  # fmt: skip
+REALISM_HELP = (
+    "the plant and sensors: " + " or ".join(REALISM) + " (default ideal: the plant is the model, "
+    "sensors exact); --set overrides single entries after the preset"
+)
 
 EXAMPLES = """examples:
   fjmpc-lab serve                                   # open http://127.0.0.1:8080
@@ -138,21 +155,30 @@ def _check_out(path: str | None, is_dir: bool = False, flag: str = "--out") -> P
         if not existed:
             p.unlink()
     except OSError as exc:
-        raise ParameterError(flag, "a writable " + ("directory" if is_dir else "file path"),
-                             f"{path}: {exc.strerror}") from None  # fmt: skip
+        raise ParameterError(
+            flag, "a writable " + ("directory" if is_dir else "file path"), f"{path}: {exc.strerror}"
+        ) from None
     return p
 
 
 def _print_metrics(m: dict[str, Any]) -> None:
-    units = {"pos_rmse": "rad", "vel_rmse": "rad/s", "max_abs_tau_m_cmd": "N·m", "settling_time_s": "s",
-             "overshoot_pct": "%", "qp_solve_median_s": "s", "qp_solve_p99_s": "s", "safety_stop_t": "s"}  # fmt: skip
+    units = {
+        "pos_rmse": "rad",
+        "vel_rmse": "rad/s",
+        "max_abs_tau_m_cmd": "N·m",
+        "settling_time_s": "s",
+        "overshoot_pct": "%",
+        "qp_solve_median_s": "s",
+        "qp_solve_p99_s": "s",
+        "safety_stop_t": "s",
+    }
     for k, v in m.items():
         text = f"{v:.6g}" if isinstance(v, float) else str(v)
         print(f"  {k:<20} {text} {units.get(k, '')}".rstrip())
 
 
 def cmd_run(a: argparse.Namespace) -> int:
-    from fjmpc_lab.simulate import simulate
+    from fjmpc_lab.runs.simulate import simulate
 
     sets = _parse_sets(a.set)
     ctrl = _build(a.controller, sets)
@@ -161,8 +187,14 @@ def cmd_run(a: argparse.Namespace) -> int:
     ref = _reference(a.reference, sets)
     real = _realism(a.realism, sets)
     out = _check_out(a.out)
-    tr = simulate(ctrl, ref, duration=a.duration, disturbance=_disturbance(a.disturbance, sets), safety=_safety(sets),
-                  realism=real)  # fmt: skip
+    tr = simulate(
+        ctrl,
+        ref,
+        duration=a.duration,
+        disturbance=_disturbance(a.disturbance, sets),
+        safety=_safety(sets),
+        realism=real,
+    )
     print(f"{ctrl.name} on {a.reference}: {len(tr)} steps, {len(tr) * ctrl.joint.Ts:g} s simulated")
     if not real.ideal:
         print(f"  realism: {_describe_realism(real)}")
@@ -179,7 +211,7 @@ def _compared(text: str | None) -> tuple[str, ...]:
     """The controllers of ``--controllers a,b`` (2 to 5 distinct registered ones); every one if None."""
     if text is None:
         return tuple(CONTROLLERS)
-    from fjmpc_lab.lockstep import check_controllers
+    from fjmpc_lab.runs.lockstep import check_controllers
 
     return check_controllers([n.strip() for n in text.split(",")])
 
@@ -195,8 +227,9 @@ def _own_sets(items: list[str], names: tuple[str, ...]) -> tuple[list[str], dict
             shared.append(item)
             continue
         if prefix not in names:
-            raise ParameterError("--set", "CONTROLLER.GAIN=VALUE with CONTROLLER one of the compared "
-                                 + ", ".join(names), key.strip())  # fmt: skip
+            raise ParameterError(
+                "--set", "CONTROLLER.GAIN=VALUE with CONTROLLER one of the compared " + ", ".join(names), key.strip()
+            )
         uses = [f.name for f in dataclasses.fields(Gains) if f.name in USES[prefix]]  # in Table I's order
         if gain not in uses or not sep:
             raise ParameterError("--set", f"{prefix}.GAIN=VALUE with GAIN one of " + ", ".join(uses), item)
@@ -206,9 +239,9 @@ def _own_sets(items: list[str], names: tuple[str, ...]) -> tuple[list[str], dict
 
 
 def cmd_compare(a: argparse.Namespace) -> int:
-    from fjmpc_lab.compare import format_table, table_rows
-    from fjmpc_lab.lockstep import Lockstep, Setup
-    from fjmpc_lab.simulate import _as_int_steps, simulate
+    from fjmpc_lab.runs.compare import format_table, table_rows
+    from fjmpc_lab.runs.lockstep import Lockstep, Setup
+    from fjmpc_lab.runs.simulate import _as_int_steps, simulate
 
     names = _compared(a.controllers)
     shared, own = _own_sets(a.set, names)
@@ -225,16 +258,27 @@ def cmd_compare(a: argparse.Namespace) -> int:
     out = _check_out(a.out, is_dir=True)
     report = _check_out(a.report, flag="--report")
     if a.controllers is None:  # every registered controller, one run after the other
-        runs = {n: simulate(c, ref, duration=a.duration, disturbance=dist, safety=safety, realism=real)
-                for n, c in ctrls.items()}  # fmt: skip
+        runs = {
+            n: simulate(c, ref, duration=a.duration, disturbance=dist, safety=safety, realism=real)
+            for n, c in ctrls.items()
+        }
         print(f"All controllers on the {a.reference} reference (ours: simulation; paper: hardware, Table II)")
     else:
-        ls = Lockstep(names, gains={k: c.gains for k, c in ctrls.items()}, joint=joint, reference=ref,
-                      disturbance=dist, realism=real, safety=safety)  # fmt: skip
+        ls = Lockstep(
+            names,
+            gains={k: c.gains for k, c in ctrls.items()},
+            joint=joint,
+            reference=ref,
+            disturbance=dist,
+            realism=real,
+            safety=safety,
+        )
         ls.advance(steps)
         runs = ls.trajectories()
-        print(f"{', '.join(names)} in lockstep on the {a.reference} reference (ours: simulation; paper: hardware, "
-              "Table II)")  # fmt: skip
+        print(
+            f"{', '.join(names)} in lockstep on the {a.reference} reference (ours: simulation; paper: hardware, "
+            "Table II)"
+        )
     print(f"Realism: {_describe_realism(real)}")
     if dist is not None:
         print(f"Disturbance: pendulum impact at t = {dist.t_impact:g} s")
@@ -247,11 +291,12 @@ def cmd_compare(a: argparse.Namespace) -> int:
             written.append(str(tr.to_csv(out / f"{a.reference}_{name}.csv")))
         print(f"\nwrote {len(runs)} CSV files to {out}")
     if report:
-        from fjmpc_lab.report import write_report
+        from fjmpc_lab.runs.report import write_report
 
         amplitude = sets.get("amplitude")
-        setup = Setup(names, {k: c.gains for k, c in ctrls.items()}, joint, a.reference, amplitude, dist, real,
-                      safety, a.duration)  # fmt: skip
+        setup = Setup(
+            names, {k: c.gains for k, c in ctrls.items()}, joint, a.reference, amplitude, dist, real, safety, a.duration
+        )
         write_report(report, setup, runs, csv_files=written)
         print(f"wrote {report}")
     return 0
@@ -263,15 +308,17 @@ def cmd_serve(a: argparse.Namespace) -> int:
     from_env = a.lecturer_code is None
     code = (os.environ.get(LECTURER_ENV) or None) if from_env else a.lecturer_code
     if code is not None:  # checked before anything starts
-        from fjmpc_lab.app.classroom import check_code
+        from fjmpc_lab.app.infra.classroom import check_code
 
         check_code(code, f"${LECTURER_ENV}" if from_env else "--lecturer-code")
     if a.lessons is not None:  # read and checked once, before serving; every tab gets these (lab_lessons)
         from fjmpc_lab.lessons import use_lessons_dir
 
         n = len(use_lessons_dir(a.lessons))
-        print(f"fjmpc-lab: {n} lessons, the shipped ones and those in {a.lessons} (read now: a file changed later "
-              "takes effect at the next start)")  # fmt: skip
+        print(
+            f"fjmpc-lab: {n} lessons, the shipped ones and those in {a.lessons} (read now: a file changed later "
+            "takes effect at the next start)"
+        )
     from fjmpc_lab.app.server import serve
 
     serve(host=a.host, port=a.port, lecturer_code=code)
@@ -291,9 +338,11 @@ def cmd_lessons(a: argparse.Namespace) -> int:
         for les in lessons:
             for st, x, v in run_lesson(les):
                 if not v.correct:
-                    raise LessonError(f"{les.path.name}: step {st.number}: prediction.answer",
-                                      f"the lesson says {st.prediction.answer!r}, the simulation shows "
-                                      f"{v.right_answer!r} (measured {x!r})")  # fmt: skip
+                    raise LessonError(
+                        f"{les.path.name}: step {st.number}: prediction.answer",
+                        f"the lesson says {st.prediction.answer!r}, the simulation shows "
+                        f"{v.right_answer!r} (measured {x!r})",
+                    )
     steps = sum(len(les.steps) for les in lessons)
     done = ", each run to its check gives the lesson's answer" if a.run else ""
     print(f"{len(lessons)} lessons, {steps} steps: valid{done}")
@@ -313,17 +362,18 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
 
 
 def cmd_bench(a: argparse.Namespace) -> int:
-    from fjmpc_lab import bench
+    from fjmpc_lab.devtools import bench
 
     if a.compare and not a.sessions:  # it only says what each session of --sessions runs
-        raise ParameterError("--compare", "given with --sessions N,N,... (it makes each session compare "
-                             "all five controllers)")  # fmt: skip
+        raise ParameterError(
+            "--compare", "given with --sessions N,N,... (it makes each session compare all five controllers)"
+        )
     if not 1 <= a.repeats <= 100:
         raise ParameterError("--repeats", "an integer in [1, 100]", a.repeats)
     if not 1.0 <= a.session_seconds <= 600.0:
         raise ParameterError("--session-seconds", "a number in [1, 600]", a.session_seconds)
     if a.batch is not None:  # the batch and sweep benchmark alone
-        from fjmpc_lab.bench_batch import batch_speed, format_batch, sweep_scaling
+        from fjmpc_lab.devtools.bench_batch import batch_speed, format_batch, sweep_scaling
 
         if not 16 <= a.batch <= 20_000:
             raise ParameterError("--batch", "an integer in [16, 20000]", a.batch)
@@ -331,7 +381,7 @@ def cmd_bench(a: argparse.Namespace) -> int:
         print(format_batch([batch_speed(a.batch, spread=0.0), batch_speed(a.batch)], scaling))
         return 0
     if a.fairness is not None:  # the bystander benchmark alone
-        from fjmpc_lab.bench_fairness import CASES, bench_fairness, format_fairness
+        from fjmpc_lab.devtools.bench_fairness import CASES, bench_fairness, format_fairness
 
         cases = ["none", *CASES] if a.fairness == "all" else ["none", *a.fairness.split(",")]
         for c in cases[1:]:
@@ -351,22 +401,26 @@ def cmd_bench(a: argparse.Namespace) -> int:
     for row in bench.realism_cost(MPCFast.name, "chirp"):
         print(f"  {row['realism']:<30} {row['us_per_step']:7.1f} µs/step")
     lk = bench.lockstep_cost("chirp")
-    print(f"\nLockstep ({', '.join(lk['controllers'])} on the chirp, {lk['chunk']} steps a call as a lab tick at 1x): "
-          f"{lk['lockstep_us_per_clock_step']:.1f} µs per clock step, {lk['lockstep_us_per_run_step']:.1f} µs per "
-          f"run-step; the runs alone in the same chunks {lk['alone_us_per_run_step']:.1f} µs, whole runs "
-          f"{lk['simulate_us_per_run_step']:.1f} µs per run-step")  # fmt: skip
+    print(
+        f"\nLockstep ({', '.join(lk['controllers'])} on the chirp, {lk['chunk']} steps a call as a lab tick at 1x): "
+        f"{lk['lockstep_us_per_clock_step']:.1f} µs per clock step, {lk['lockstep_us_per_run_step']:.1f} µs per "
+        f"run-step; the runs alone in the same chunks {lk['alone_us_per_run_step']:.1f} µs, whole runs "
+        f"{lk['simulate_us_per_run_step']:.1f} µs per run-step"
+    )
     f5 = bench.fig5_map()
     print(
         f"\nFig. 5 SP validity map: {f5['points']} grid points x 5 s at 1 kHz in one batch: "
         f"{f5['wall_s']:.2f} s ({f5['steps_per_s'] / 1e6:.1f} M joint-steps/s)"
     )
     if a.sessions:
-        from fjmpc_lab.bench import bench_sessions
+        from fjmpc_lab.devtools.bench import bench_sessions
 
         what = "each comparing all five controllers in lockstep" if a.compare else "MPC-fast, N_P=50, N_C=5"
         print(f"\nLab sessions in one server ({what}, 1 kHz at 1x, plots and scene streaming):")
-        print(f"  {'sessions':>8} {'RTF min':>8} {'RTF mean':>9} {'plots Hz':>9} {'scene Hz':>9} {'ticks':>6}"
-              f" {'server':>7} {'stepping':>9} {'frames':>7} {'batched':>8}")  # fmt: skip
+        print(
+            f"  {'sessions':>8} {'RTF min':>8} {'RTF mean':>9} {'plots Hz':>9} {'scene Hz':>9} {'ticks':>6}"
+            f" {'server':>7} {'stepping':>9} {'frames':>7} {'batched':>8}"
+        )
         for n in a.sessions:
             r = bench_sessions(n, a.session_seconds, compare=a.compare)
             per_s = 1.0 / r["seconds"]  # CPU seconds per wall second
@@ -375,9 +429,11 @@ def cmd_bench(a: argparse.Namespace) -> int:
                 f" {r['scene_hz_min']:>9.1f} {r['loop_busy'] * 100:>5.0f}% {r['cpu_s'] * per_s:>7.2f}"
                 f" {r['loop_cpu_sim_s'] * per_s:>9.2f} {r['loop_cpu_ui_s'] * per_s:>7.2f} {r['batched'] * 100:>7.0f}%"
             )
-        print("  (plots, scene: the slowest session's rates, at most 24 and 36 Hz; ticks: share of the time the loop's"
-              " ticks took, the event loop sends the frames in the rest; server: the process's cores; stepping,"
-              " frames: CPU seconds per second of the ticks; batched: steps taken in batches)")  # fmt: skip
+        print(
+            "  (plots, scene: the slowest session's rates, at most 24 and 36 Hz; ticks: share of the time the loop's"
+            " ticks took, the event loop sends the frames in the rest; server: the process's cores; stepping,"
+            " frames: CPU seconds per second of the ticks; batched: steps taken in batches)"
+        )
     return 0
 
 
@@ -392,24 +448,30 @@ def _session_counts(text: str) -> list[int]:
 
 
 def _bench_class(a: argparse.Namespace) -> None:
-    from fjmpc_lab.bench import bench_class
+    from fjmpc_lab.devtools.bench import bench_class
 
     if not 1 <= a.klass <= 50:
         raise ParameterError("--class", "an integer in [1, 50]", a.klass)
     if not 10.0 <= a.class_seconds <= 3600.0:
         raise ParameterError("--class-seconds", "a number in [10, 3600]", a.class_seconds)
     r = bench_class(a.klass, 50, a.class_seconds)
-    print(f"\nA class: {r['steady']} tabs open while {r['churn']} are opened and closed in a loop, "
-          f"{r['seconds']:g} s ({r['tabs_opened']} tabs opened and closed):")
-    print(f"  steady tabs: RTF min {r['rtf_min']:.3f}, worst step {r['worst_step_ms']:.2f} ms, "
-          f"{r['deadline_misses']} missed 1 ms deadlines")
+    print(
+        f"\nA class: {r['steady']} tabs open while {r['churn']} are opened and closed in a loop, "
+        f"{r['seconds']:g} s ({r['tabs_opened']} tabs opened and closed):"
+    )
+    print(
+        f"  steady tabs: RTF min {r['rtf_min']:.3f}, worst step {r['worst_step_ms']:.2f} ms, "
+        f"{r['deadline_misses']} missed 1 ms deadlines"
+    )
     each = ", ".join(f"{v:.0f}" for v in r["rss_each_minute_mb"])
-    print(f"  server RSS: start {r['rss_start_mb']:.0f} MB, each minute [{each}] MB, peak {r['rss_peak_mb']:.0f} MB, "
-          f"after the class left {r['rss_end_mb']:.0f} MB; tabs left besides the steady ones: {r['labs_left']}")
+    print(
+        f"  server RSS: start {r['rss_start_mb']:.0f} MB, each minute [{each}] MB, peak {r['rss_peak_mb']:.0f} MB, "
+        f"after the class left {r['rss_end_mb']:.0f} MB; tabs left besides the steady ones: {r['labs_left']}"
+    )
 
 
 def cmd_sweep(a: argparse.Namespace) -> int:
-    from fjmpc_lab.sweep import SweepInterrupted, check_dir, check_scheduler, load_spec, run_sweep
+    from fjmpc_lab.runs.sweep import SweepInterrupted, check_dir, check_scheduler, load_spec, run_sweep
 
     spec = load_spec(a.spec)  # the whole spec checked before anything runs
     check_scheduler(a.scheduler)
@@ -417,8 +479,9 @@ def cmd_sweep(a: argparse.Namespace) -> int:
     out = _check_out(a.out, is_dir=True)
     assert out is not None
     try:
-        r = run_sweep(spec, out, scheduler=a.scheduler, workers=a.workers, chunk=a.chunk, csv=a.csv,
-                      progress=not a.quiet)  # fmt: skip
+        r = run_sweep(
+            spec, out, scheduler=a.scheduler, workers=a.workers, chunk=a.chunk, csv=a.csv, progress=not a.quiet
+        )
     except SweepInterrupted as e:
         print(f"fjmpc-lab: {e}", file=sys.stderr)
         return 130
@@ -439,16 +502,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     s.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
     s.add_argument("--lessons", default=None, metavar="DIR", help="also offer the lessons in DIR (*.toml)")
-    s.add_argument("--lecturer-code", default=None, metavar="CODE",
-                   help=f"the code that makes a tab the lecturer's (8-64 characters, not all digits; default "
-                        f"${LECTURER_ENV}, else a random one, printed at start)")  # fmt: skip
+    s.add_argument(
+        "--lecturer-code",
+        default=None,
+        metavar="CODE",
+        help=f"the code that makes a tab the lecturer's (8-64 characters, not all digits; default "
+        f"${LECTURER_ENV}, else a random one, printed at start)",
+    )
     s.set_defaults(func=cmd_serve)
 
     ls = sub.add_parser("lessons", help="list or check guided lessons (the shipped ones, or those in DIR)")
     ls.add_argument("action", choices=["list", "check"])
     ls.add_argument("dir", nargs="?", default=None, metavar="DIR", help="a directory of lesson files (*.toml)")
-    ls.add_argument("--run", action="store_true",
-                    help="check: also run every step headless and compare its check with the lesson's answer")
+    ls.add_argument(
+        "--run",
+        action="store_true",
+        help="check: also run every step headless and compare its check with the lesson's answer",
+    )
     ls.set_defaults(func=cmd_lessons)
 
     r = sub.add_parser("run", help="simulate one controller on one reference; print metrics, write CSV")
@@ -467,50 +537,92 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--set", nargs="+", action="extend", default=[], metavar="NAME=VALUE", help=SET_HELP)
     c.add_argument("--realism", default="ideal", help=REALISM_HELP)
     c.add_argument("--out", default=None, metavar="DIR", help="write one CSV per controller")
-    c.add_argument("--controllers", default=None, metavar="NAME,NAME,...",
-                   help="compare 2 to 5 of " + ", ".join(CONTROLLERS) + " in lockstep (default: all, one by one); "
-                        "--set NAME.GAIN=VALUE gives one of them its own gain, e.g. sp.gamma_rf=2")  # fmt: skip
+    c.add_argument(
+        "--controllers",
+        default=None,
+        metavar="NAME,NAME,...",
+        help="compare 2 to 5 of " + ", ".join(CONTROLLERS) + " in lockstep (default: all, one by one); "
+        "--set NAME.GAIN=VALUE gives one of them its own gain, e.g. sp.gamma_rf=2",
+    )
     c.add_argument("--disturbance", default=None, help="'impact': the pendulum strikes every run's link")
-    c.add_argument("--report", default=None, metavar="FILE.html",
-                   help="write a self-contained HTML lab report: setup, table, plots, the command that reruns it")
+    c.add_argument(
+        "--report",
+        default=None,
+        metavar="FILE.html",
+        help="write a self-contained HTML lab report: setup, table, plots, the command that reruns it",
+    )
     c.set_defaults(func=cmd_compare)
 
     rp = sub.add_parser("reproduce", help="the paper's results as PNG + CSV files")
     rp.add_argument("which", choices=["table2", "fig4", "fig5", "fig6", "fig7", "fig8", "fig9", "all"])
     rp.add_argument("--out", default="out", metavar="DIR", help="output directory (default ./out)")
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
-    rp.add_argument("--realism", default="ideal",
-                    help=REALISM_HELP + "; other than ideal, into the subfolder DIR/<preset>/")  # fmt: skip
+    rp.add_argument(
+        "--realism", default="ideal", help=REALISM_HELP + "; other than ideal, into the subfolder DIR/<preset>/"
+    )
     rp.set_defaults(func=cmd_reproduce)
 
     b = sub.add_parser("bench", help="measure loop speed and QP solve times on this machine")
     b.add_argument("--repeats", type=int, default=3, help="runs of the 20 s MPC-fast chirp (best is reported)")
-    b.add_argument("--sessions", type=_session_counts, default=None, metavar="N,N,...",
-                   help="also run N lab sessions at once and report each one's real-time factor")  # fmt: skip
+    b.add_argument(
+        "--sessions",
+        type=_session_counts,
+        default=None,
+        metavar="N,N,...",
+        help="also run N lab sessions at once and report each one's real-time factor",
+    )
     b.add_argument("--session-seconds", type=float, default=10.0, help="wall time per session benchmark [s]")
-    b.add_argument("--compare", action="store_true",
-                   help="with --sessions: each session compares all five controllers in lockstep")  # fmt: skip
-    b.add_argument("--class", dest="klass", type=int, default=None, metavar="N",
-                   help="only the class benchmark: N tabs stay open while 50 are opened and closed in a loop")
+    b.add_argument(
+        "--compare", action="store_true", help="with --sessions: each session compares all five controllers in lockstep"
+    )
+    b.add_argument(
+        "--class",
+        dest="klass",
+        type=int,
+        default=None,
+        metavar="N",
+        help="only the class benchmark: N tabs stay open while 50 are opened and closed in a loop",
+    )
     b.add_argument("--class-seconds", type=float, default=300.0, help="wall time of the class benchmark [s]")
-    b.add_argument("--batch", type=int, default=None, metavar="RUNS",
-                   help="only the batch benchmark: RUNS 20 s MPC-fast chirps, single loop against one batch on one "
-                        "core, and the sweep on 1 and 2 local Dask workers")  # fmt: skip
-    b.add_argument("--fairness", default=None, metavar="CASES",
-                   help="only the bystander benchmark: a tab's frame gaps, Reset delay and pace while other tabs "
-                        "run slow setups or flood the server (all, or a comma-separated list of osqp3, mpc-full2, "
-                        "lessons3, maps100, sweeps4, flood-KIND); --session-seconds per case")  # fmt: skip
+    b.add_argument(
+        "--batch",
+        type=int,
+        default=None,
+        metavar="RUNS",
+        help="only the batch benchmark: RUNS 20 s MPC-fast chirps, single loop against one batch on one "
+        "core, and the sweep on 1 and 2 local Dask workers",
+    )
+    b.add_argument(
+        "--fairness",
+        default=None,
+        metavar="CASES",
+        help="only the bystander benchmark: a tab's frame gaps, Reset delay and pace while other tabs "
+        "run slow setups or flood the server (all, or a comma-separated list of osqp3, mpc-full2, "
+        "lessons3, maps100, sweeps4, flood-KIND); --session-seconds per case",
+    )
     b.set_defaults(func=cmd_bench)
 
     sw = sub.add_parser("sweep", help="a parameter study from a TOML spec, in batches on Dask; results as parquet")
-    sw.add_argument("spec", metavar="SPEC", help="the study: a TOML file (see fjmpc_lab/sweep.py or the README)")
-    sw.add_argument("--out", required=True, metavar="DIR",
-                    help="results directory; the same DIR again computes only the missing runs")  # fmt: skip
-    sw.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                    help="a running dask.distributed scheduler (default: a local cluster, one worker per core)")
+    sw.add_argument("spec", metavar="SPEC", help="the study: a TOML file (see fjmpc_lab/runs/sweep.py or the README)")
+    sw.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="results directory; the same DIR again computes only the missing runs",
+    )
+    sw.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help="a running dask.distributed scheduler (default: a local cluster, one worker per core)",
+    )
     sw.add_argument("--workers", type=int, default=None, help="local worker processes (0: in this process)")
-    sw.add_argument("--chunk", type=int, default=256,
-                    help="runs per chunk, each one batch (default 256: a batch gains on the loop up to ~1000 runs)")
+    sw.add_argument(
+        "--chunk",
+        type=int,
+        default=256,
+        help="runs per chunk, each one batch (default 256: a batch gains on the loop up to ~1000 runs)",
+    )
     sw.add_argument("--csv", action="store_true", help="also write DIR/results.csv")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)

@@ -36,8 +36,13 @@ class TextFileError(FjmpcLabError, ValueError):
 
 
 def _kind(mode: int) -> str:
-    kinds = ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
-             (stat.S_ISFIFO, "a pipe"), (stat.S_ISSOCK, "a socket"))  # fmt: skip
+    kinds = (
+        (stat.S_ISDIR, "a directory"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISFIFO, "a pipe"),
+        (stat.S_ISSOCK, "a socket"),
+    )
     for test, name in kinds:
         if test(mode):
             return name
@@ -69,8 +74,9 @@ def read_text(path: str | Path, what: str, *, max_bytes: int = MAX_BYTES) -> str
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:
-        raise TextFileError(what, path, f"must be UTF-8 text, byte {data[e.start]:#04x} at offset {e.start} "
-                            "is not") from None  # fmt: skip
+        raise TextFileError(
+            what, path, f"must be UTF-8 text, byte {data[e.start]:#04x} at offset {e.start} is not"
+        ) from None
     return text[1:] if text.startswith("\ufeff") else text
 
 
@@ -117,8 +123,7 @@ def _data_depth(doc: Any) -> int:
     return deepest
 
 
-def load_toml(path: str | Path, what: str, *, max_bytes: int = MAX_BYTES, max_depth: int = MAX_DEPTH
-              ) -> dict[str, Any]:  # fmt: skip
+def load_toml(path: str | Path, what: str, *, max_bytes: int = MAX_BYTES, max_depth: int = MAX_DEPTH) -> dict[str, Any]:
     """The TOML document in ``path``, read by ``read_text`` and nested at most ``max_depth`` deep."""
     return parse_toml(read_text(path, what, max_bytes=max_bytes), what, path, max_depth=max_depth)
 

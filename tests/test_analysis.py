@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from fjmpc_lab.analysis import eigen, validity
-from fjmpc_lab.controllers import CONTROLLERS, SPLaw, make_controller
+from fjmpc_lab.engine.controllers import CONTROLLERS, SPLaw, make_controller
+from fjmpc_lab.engine.params import PRESETS, Gains, JointParams
+from fjmpc_lab.engine.plant import continuous_model
+from fjmpc_lab.engine.safety import SafetyEnvelope
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.params import PRESETS, Gains, JointParams
-from fjmpc_lab.plant import continuous_model
-from fjmpc_lab.safety import SafetyEnvelope
-from fjmpc_lab.simulate import simulate
+from fjmpc_lab.runs.simulate import simulate
 
 SP = PRESETS["sp"]
 
@@ -172,7 +172,7 @@ def test_feasibility_map_small_grid() -> None:
     H, problems, steps = feasibility.record_problems("mpc-full", JointParams(), gains, 30)
     assert len(problems) == 30 and len(steps) == 30
     ctrl = make_controller("mpc-full", JointParams(), gains)
-    from fjmpc_lab.solvers import make_backend
+    from fjmpc_lab.engine.solvers import make_backend
 
     other = make_backend("qpsolvers:quadprog", H)
     for f, lb, ub in problems[:10]:
@@ -204,7 +204,7 @@ def test_reproduce_writes_png_and_csv(tmp_path) -> None:  # noqa: ANN001
 def test_live_map_marks_the_point() -> None:
     """The rendered validity map paints a marker where the session's (K, γ_rf) is."""
     from fjmpc_lab.analysis import live
-    from fjmpc_lab.app.maps import render
+    from fjmpc_lab.app.infra.maps import render
 
     vm = validity.validity_map(live.LIVE_K[::4], live.LIVE_GAMMA[::4], (15.0,), duration=0.5)
     m = render(vm)
@@ -226,7 +226,7 @@ def test_coupling_falls_monotonically_with_K_to_the_ideal_separation() -> None:
     import dataclasses
 
     from fjmpc_lab.analysis.eigen import sp_separation
-    from fjmpc_lab.params import PRESETS, JointParams
+    from fjmpc_lab.engine.params import PRESETS, JointParams
 
     sp = PRESETS["sp"]
     Ks = np.geomspace(10.0, 1e6, 200)

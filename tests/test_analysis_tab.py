@@ -9,14 +9,21 @@ import numpy as np
 import pytest
 
 from fjmpc_lab.analysis import live, validity
-from fjmpc_lab.params import PRESETS, JointParams
+from fjmpc_lab.engine.params import PRESETS, JointParams
 
 viser = pytest.importorskip("viser")
 
 CAMERA = dict(
-    wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, -3.0), fov=1.0, near=0.01, far=100.0,
-    image_height=600, image_width=800, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, -1.0, 0.0),
-)  # fmt: skip
+    wxyz=(1.0, 0.0, 0.0, 0.0),
+    position=(0.0, 0.0, -3.0),
+    fov=1.0,
+    near=0.01,
+    far=100.0,
+    image_height=600,
+    image_width=800,
+    look_at=(0.0, 0.0, 0.0),
+    up_direction=(0.0, -1.0, 0.0),
+)
 
 
 def _fast_maps(key, joint, gains):  # noqa: ANN001, ANN202
@@ -39,9 +46,9 @@ def _wait(pred, timeout: float = 20.0) -> bool:  # noqa: ANN001
 
 def test_analysis_tab_marks_and_follows_the_session() -> None:
     """The tab shows both maps, re-marks on update and queues a new map when ω_n changes."""
-    from fjmpc_lab.app.analysis_tab import AnalysisTab
-    from fjmpc_lab.app.maps import AnalysisMaps
-    from fjmpc_lab.app.workers import Workers
+    from fjmpc_lab.app.infra.maps import AnalysisMaps
+    from fjmpc_lab.app.infra.workers import Workers
+    from fjmpc_lab.app.views.analysis_tab import AnalysisTab
     from fjmpc_lab.devtools.rawclient import RawClient
 
     maps = AnalysisMaps(_fast_maps, processes=False)

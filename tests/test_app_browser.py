@@ -25,15 +25,24 @@ pytestmark = [
 ]
 
 CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--no-first-run",
-]  # fmt: skip
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
 HOW_TO = "install them with `pip install playwright` and `apt-get install -y chromium` (not `playwright install`)"
 
 
 def _chromium() -> str | None:
-    for path in (os.environ.get("CHROMIUM"), "/usr/bin/chromium", shutil.which("chromium"),
-                 shutil.which("chromium-browser")):  # fmt: skip
+    for path in (
+        os.environ.get("CHROMIUM"),
+        "/usr/bin/chromium",
+        shutil.which("chromium"),
+        shutil.which("chromium-browser"),
+    ):
         if path and os.path.exists(path):
             return path
     return None
@@ -190,7 +199,7 @@ def test_out_of_range_value_from_a_client_is_refused(browser, lab_server: LabSer
 def test_csv_export_and_json_parameters_round_trip(browser, lab_server: LabServer, tmp_path) -> None:
     """The page downloads the run as CSV (run's columns) and the parameters as JSON, and
     loading that JSON back restores them."""
-    from fjmpc_lab.trajectory import CSV_COLUMNS
+    from fjmpc_lab.runs.trajectory import CSV_COLUMNS
 
     page, lab = _open(browser, lab_server)
     try:
@@ -414,8 +423,8 @@ def test_compare_mode_runs_sp_beside_mpc_fast_on_one_clock(browser, lab_server: 
     """Ticking "Compare sp" runs SP beside MPC-fast on the chirp: one clock, a ranking whose
     figures equal a headless Lockstep of the same steps, SP's safety stop freezing its run
     alone; a second tab is untouched throughout."""
-    from fjmpc_lab.app.live_reference import LiveReference
-    from fjmpc_lab.lockstep import Lockstep
+    from fjmpc_lab.runs.lockstep import Lockstep
+    from fjmpc_lab.session.live_reference import LiveReference
 
     page, lab = _open(browser, lab_server)
     other, lab_b = _open(browser, lab_server)

@@ -21,8 +21,8 @@ from functools import partial
 import pytest
 from _util import wait
 
-from fjmpc_lab.app.lab import ClientLab
 from fjmpc_lab.app.server import LabServer
+from fjmpc_lab.app.views.lab import ClientLab
 from fjmpc_lab.devtools.rawclient import RawClient
 
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
@@ -170,9 +170,12 @@ def test_relayed_and_unused_messages_are_dropped(server: LabServer) -> None:
         blob = "x" * 500_000
         for i in range(100):
             rc.send("GuiFormDirtyMessage", uuid=f"u{i}-{blob}")
-        for name, fields in [("GuiFormSubmitMessage", {"uuid": "f"}), ("CommandTriggerMessage", {"uuid": "c"}),
-                             ("GuiButtonHoldMessage", {"uuid": "b", "frequency": 10.0}),
-                             ("ShareUrlDisconnect", {})]:  # fmt: skip
+        for name, fields in [
+            ("GuiFormSubmitMessage", {"uuid": "f"}),
+            ("CommandTriggerMessage", {"uuid": "c"}),
+            ("GuiButtonHoldMessage", {"uuid": "b", "frequency": 10.0}),
+            ("ShareUrlDisconnect", {}),
+        ]:
             rc.send(name, **fields)
         _wait(lambda: server.gate.dropped.get("GuiFormDirtyMessage", 0) >= 100)
         time.sleep(0.3)
@@ -189,18 +192,38 @@ def test_uploads_are_bounded_as_they_arrive(server: LabServer) -> None:
     with _tab(server) as (rc, lab):
         up = lab.panel.load._impl.uuid
         states = lab.client.gui._current_file_upload_states
-        rc.send("FileTransferStartUpload", source_component_uuid=up, transfer_uuid="big", filename="a.json",
-                mime_type="application/json", part_count=630, size_bytes=315 * 2**20)  # fmt: skip
+        rc.send(
+            "FileTransferStartUpload",
+            source_component_uuid=up,
+            transfer_uuid="big",
+            filename="a.json",
+            mime_type="application/json",
+            part_count=630,
+            size_bytes=315 * 2**20,
+        )
         for i in range(20):
-            rc.send("FileTransferPart", source_component_uuid=up, transfer_uuid="big", part_index=i,
-                    content=b"\0" * 512 * 1024)  # fmt: skip
+            rc.send(
+                "FileTransferPart",
+                source_component_uuid=up,
+                transfer_uuid="big",
+                part_index=i,
+                content=b"\0" * 512 * 1024,
+            )
         _wait(lambda: any("at most" in m for m in lab.panel.refused))
         assert "big" not in states
         # a small declared file whose parts lie about their size
-        rc.send("FileTransferStartUpload", source_component_uuid=up, transfer_uuid="liar", filename="b.json",
-                mime_type="application/json", part_count=1, size_bytes=10)  # fmt: skip
-        rc.send("FileTransferPart", source_component_uuid=up, transfer_uuid="liar", part_index=0,
-                content=b"\0" * 400_000)  # fmt: skip
+        rc.send(
+            "FileTransferStartUpload",
+            source_component_uuid=up,
+            transfer_uuid="liar",
+            filename="b.json",
+            mime_type="application/json",
+            part_count=1,
+            size_bytes=10,
+        )
+        rc.send(
+            "FileTransferPart", source_component_uuid=up, transfer_uuid="liar", part_index=0, content=b"\0" * 400_000
+        )
         _wait(lambda: server.gate.dropped.get("FileTransferPart", 0) >= 21)
         assert "liar" not in states and not server.gate._transfers
         assert lab.session.joint.K == 362.0  # nothing was loaded
@@ -208,9 +231,19 @@ def test_uploads_are_bounded_as_they_arrive(server: LabServer) -> None:
 
 @pytest.mark.parametrize(
     ("control", "raw"),
-    [("N_P", 200.199), ("N_P", 40.5), ("N_P", "40"), ("N_P", 1e400), ("safety", ""), ("safety", 0),
-     ("safety", None), ("safety", "false"), ("controller", 5), ("Q_y", [1, 2])],
-)  # fmt: skip
+    [
+        ("N_P", 200.199),
+        ("N_P", 40.5),
+        ("N_P", "40"),
+        ("N_P", 1e400),
+        ("safety", ""),
+        ("safety", 0),
+        ("safety", None),
+        ("safety", "false"),
+        ("controller", 5),
+        ("Q_y", [1, 2]),
+    ],
+)
 def test_values_are_checked_before_viser_casts_them(server: LabServer, control: str, raw: object) -> None:
     """Fractional and out-of-range integers and non-bool checkbox values are refused with a notice."""
     with _tab(server) as (rc, lab):
@@ -226,8 +259,12 @@ def test_values_are_checked_before_viser_casts_them(server: LabServer, control: 
 def test_a_stop_signal_leaves_no_child_process(sig: int) -> None:
     """``fjmpc-lab serve`` stopped by SIGTERM or Ctrl-C ends its analysis worker processes too, at once,
     and leaves nothing for the resource tracker to clean up (no "leaked semaphore" warning)."""
-    proc = subprocess.Popen([sys.executable, "-m", "fjmpc_lab.cli", "serve", "--port", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fjmpc_lab.cli", "serve", "--port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         line = ""
         t0 = time.monotonic()
@@ -271,8 +308,8 @@ def test_a_parameter_file_is_checked_against_every_controller_it_names() -> None
     """A 3-entry Q_y for mpc-fast (not the current controller) refuses the whole file."""
     import json
 
-    from fjmpc_lab.app.session import LabSession
     from fjmpc_lab.errors import ParameterError
+    from fjmpc_lab.session.lab_session import LabSession
 
     s = LabSession("sp")
     doc = json.loads(s.to_json())
@@ -286,8 +323,8 @@ def test_a_parameter_file_is_checked_against_every_controller_it_names() -> None
 
 def test_a_refused_horizon_names_the_parameter_that_was_changed() -> None:
     """With N_P = 200 and N_C = 50, N_P = 10 is refused as N_P (not as N_C)."""
-    from fjmpc_lab.app.session import LabSession
     from fjmpc_lab.errors import ParameterError
+    from fjmpc_lab.session.lab_session import LabSession
 
     s = LabSession("mpc-fast")
     s.set_value("N_P", 200)
@@ -343,9 +380,16 @@ def test_pushed_frames_go_on_the_wire_as_viser_would_serialise_them() -> None:
     column = rng.random((200, 3)).astype(np.float32)[:, 1]  # not contiguous: copied to be sent
     series = tuple(rng.random(200).astype(np.float32) for _ in range(4))
     plot = _messages.GuiUpdateMessage("uuid-1", {"data": (*series, column)})
-    poses = _messages.SceneNodeUpdateMessage("/joint/parts", {
-        "batched_wxyzs": rng.random((12, 4)).astype(np.float32), "batched_positions": rng.random((12, 3)),
-        "visible": True, "label": "τ_m", "scale": np.float32(0.5)})  # fmt: skip
+    poses = _messages.SceneNodeUpdateMessage(
+        "/joint/parts",
+        {
+            "batched_wxyzs": rng.random((12, 4)).astype(np.float32),
+            "batched_positions": rng.random((12, 3)),
+            "visible": True,
+            "label": "τ_m",
+            "scale": np.float32(0.5),
+        },
+    )
     poses.owner = "client-7"
     for msg in (plot, poses):
         ref: list[memoryview] = []
@@ -365,7 +409,7 @@ def test_pushes_keep_viser_s_coalescing_key_per_handle() -> None:
     import numpy as np
     from viser import _messages
 
-    from fjmpc_lab.app.viser_adapter import push
+    from fjmpc_lab.app.infra.viser_adapter import push
 
     sent: list = []
     api = SimpleNamespace(_websock_interface=SimpleNamespace(queue_message=sent.append))
@@ -390,8 +434,8 @@ def test_pushes_keep_viser_s_coalescing_key_per_handle() -> None:
 
 def test_a_registered_controller_appears_in_the_lab_with_its_own_controls(server: LabServer) -> None:
     """A controller registered at run time is offered by a new tab's dropdown; its gains are enabled."""
-    from fjmpc_lab.controllers import register, unregister
-    from fjmpc_lab.controllers.motor_pd import MotorPD
+    from fjmpc_lab.engine.controllers import register, unregister
+    from fjmpc_lab.engine.controllers.motor_pd import MotorPD
 
     class _Stiff(MotorPD):
         """Test-only: the motor-side PD with a stiffer preset."""

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from fjmpc_lab.app.live_reference import LiveReference
-from fjmpc_lab.app.session import LabSession
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.lockstep import Lockstep
+from fjmpc_lab.runs.lockstep import Lockstep
+from fjmpc_lab.session.lab_session import LabSession
+from fjmpc_lab.session.live_reference import LiveReference
 
 
 def _run_to(s: LabSession, t: float) -> None:
@@ -43,7 +43,7 @@ def test_compared_runs_share_one_clock_and_match_the_headless_lockstep() -> None
         _same(rows[name], m)
     assert rows["sp"]["safety_stop_reason"] and math.isnan(rows["mpc-fast"]["safety_stop_t"])
     ring = s.compare.rings["mpc-fast"]
-    from fjmpc_lab.app.compare_runs import COMPARE_COLUMNS
+    from fjmpc_lab.session.compare_runs import COMPARE_COLUMNS
 
     assert ring.capacity == s.history.capacity and ring.nbytes <= len(COMPARE_COLUMNS) * 8 * ring.capacity
 
@@ -90,7 +90,7 @@ def test_the_lab_report_reruns_the_comparison_and_its_command_reproduces_its_tab
     import shlex
 
     from fjmpc_lab.cli import main
-    from fjmpc_lab.trajectory import CSV_COLUMNS
+    from fjmpc_lab.runs.trajectory import CSV_COLUMNS
 
     s = LabSession("mpc-fast", "chirp")
     with pytest.raises(ParameterError, match="compare"):

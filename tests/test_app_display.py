@@ -43,7 +43,7 @@ def test_the_torque_split_can_be_seen_at_its_own_scale(lab) -> None:  # noqa: AN
 def test_the_eigen_view_says_whose_loop_it_shows(lab) -> None:  # noqa: ANN001
     """MPC-fast's own linearised loop by default; for motor-PD, the SP loop, and it says so."""
     from fjmpc_lab.analysis.eigen import mpc_fast_separation
-    from fjmpc_lab.params import PRESETS, JointParams
+    from fjmpc_lab.engine.params import PRESETS, JointParams
 
     rc, lab = lab
     _wait(lambda: "closed loop of **mpc-fast**" in lab.eigen.text.content)
@@ -69,7 +69,7 @@ def test_a_preset_says_what_it_changed(lab) -> None:  # noqa: ANN001
 
 def test_every_plot_has_a_sentence_on_what_to_look_at(lab) -> None:  # noqa: ANN001
     """The guide names each plot in the tab, in order, with what it shows."""
-    from fjmpc_lab.app.plots import GUIDE
+    from fjmpc_lab.app.views.plots import GUIDE
 
     _, lab = lab
     titles = [lab.plots.position, lab.plots.error, lab.plots.torque, lab.plots.solve, lab.eigen.plot]
@@ -164,7 +164,7 @@ def test_the_eigen_view_adds_the_controller_on_the_true_plant(lab) -> None:  # n
     import control
 
     from fjmpc_lab.analysis.eigen import controller_feedback
-    from fjmpc_lab.plant import continuous_model
+    from fjmpc_lab.engine.plant import continuous_model
 
     rc, lab = lab
     _wait(lambda: "closed loop of **mpc-fast**" in lab.eigen.text.content)
@@ -220,7 +220,9 @@ def test_the_compare_tab_overlays_the_runs_and_shows_each_split_on_demand(lab) -
     try:
         _wait(lambda: lab.plots.cmp_q is None and "Tick controllers" in lab.plots.ranking.content)
     except AssertionError:  # (seen once in CI: say what the lab was doing)
-        state = (f"closed={lab.closed} failed={lab.failed!r} t={lab.session.t:.3f} paused={lab.session.paused} "
-                 f"plot pushes {pushes} -> {lab.plots.pushes}, compared={lab.plots._compared}, "
-                 f"session compare={lab.session.compare is not None}")
+        state = (
+            f"closed={lab.closed} failed={lab.failed!r} t={lab.session.t:.3f} paused={lab.session.paused} "
+            f"plot pushes {pushes} -> {lab.plots.pushes}, compared={lab.plots._compared}, "
+            f"session compare={lab.session.compare is not None}"
+        )
         raise AssertionError("compare plots kept: " + state) from None

@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 from _util import pick, wait
 
-from fjmpc_lab.app.budget import StepBudget, fair_shares
-from fjmpc_lab.app.maps import AnalysisMaps
-from fjmpc_lab.app.scheduler import Scheduler
-from fjmpc_lab.app.session import LabSession
+from fjmpc_lab.app.infra.budget import StepBudget, fair_shares
+from fjmpc_lab.app.infra.maps import AnalysisMaps
+from fjmpc_lab.app.infra.scheduler import Scheduler
+from fjmpc_lab.engine.schema import CSV_COLUMNS
 from fjmpc_lab.lessons import lab_lessons, run_step, setup
-from fjmpc_lab.schema import CSV_COLUMNS
+from fjmpc_lab.session.lab_session import LabSession
 
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
 
@@ -161,8 +161,9 @@ def test_a_lesson_run_holds_no_worker_and_delays_no_other_tab(lab_server) -> Non
         for lb in runners:
             setup(lb.session, step)
             lb.session.set_value("solver", "qpsolvers:osqp")  # after the set-up (its preset is Table I's: daqp)
-            lb.lessons.mailbox.put("lesson:run", lambda lb=lb: lb.session.start_script(step.duration, step.release,
-                                                                                     lb.lessons._ran))  # fmt: skip
+            lb.lessons.mailbox.put(
+                "lesson:run", lambda lb=lb: lb.session.start_script(step.duration, step.release, lb.lessons._ran)
+            )
         wait(lambda: all(lb.session.script is not None for lb in runners), timeout=30.0)
         pick(clients[3], other.panel.inputs["K"], 1234.0)
         wait(lambda: other.session.joint.K == 1234.0, timeout=10.0)
@@ -183,7 +184,7 @@ def _fake_map(key, joint, gains):  # noqa: ANN001, ANN202
 def test_a_tab_asking_for_map_after_map_delays_another_by_two_maps_at_most() -> None:
     """100 ω_n values from one tab: its queued map is replaced each time (at most one queued, one
     computing); another tab's map is among the first three computed, and 3 maps are computed in all."""
-    from fjmpc_lab.params import PRESETS, JointParams
+    from fjmpc_lab.engine.params import PRESETS, JointParams
 
     computed: list[tuple] = []
 
@@ -303,7 +304,7 @@ def test_a_flood_is_read_one_message_per_loop_turn_within_its_share_of_the_loop(
 def test_a_tab_whose_jobs_are_costly_rests_and_another_tab_is_served_meanwhile() -> None:
     """A mailbox whose every job takes 20 ms and is queued again at once runs at most DUTY of the
     time; another mailbox's job, queued meanwhile, runs before the costly one's rest is over."""
-    from fjmpc_lab.app.workers import DUTY, Workers
+    from fjmpc_lab.app.infra.workers import DUTY, Workers
 
     workers = Workers(1)
     try:
@@ -341,7 +342,7 @@ def test_a_flood_of_any_kind_leaves_another_tab_its_frames_and_changes(lab_serve
     import sys
 
     from fjmpc_lab.app import viser_adapter as va
-    from fjmpc_lab.bench_fairness import FLOOD_INPUT
+    from fjmpc_lab.devtools.bench_fairness import FLOOD_INPUT
     from fjmpc_lab.devtools.rawclient import RawClient
 
     gate = lab_server.gate
@@ -382,7 +383,7 @@ def test_a_flood_of_any_kind_leaves_another_tab_its_frames_and_changes(lab_serve
 
 def test_one_slow_slice_does_not_hold_a_cheap_session_back() -> None:
     """A slice measured 1000× dearer (a collection, a busy machine) raises the estimate at most RISE-fold."""
-    from fjmpc_lab.app.budget import EWMA, RISE
+    from fjmpc_lab.app.infra.budget import EWMA, RISE
 
     budget = StepBudget()
     budget.plan([("s", "c", 17, False)], 0.01)
@@ -395,7 +396,7 @@ def test_one_slow_slice_does_not_hold_a_cheap_session_back() -> None:
 
 def test_late_ticks_give_the_steps_a_share_of_the_wall_time() -> None:
     """Ticks that come five periods apart (many tabs' frames) plan five periods' budget, at most LATE_MAX."""
-    from fjmpc_lab.app.scheduler import LATE_MAX, TICK_S
+    from fjmpc_lab.app.infra.scheduler import LATE_MAX, TICK_S
 
     sched, labs = _labs(0)
     seen: list[float] = []
@@ -412,7 +413,7 @@ def test_late_ticks_give_the_steps_a_share_of_the_wall_time() -> None:
 def test_a_map_that_fails_to_render_still_releases_its_waiters() -> None:
     """A render that raises (matplotlib's text parser once did, two renders in two threads) counts as
     a failed map: the waiting tab is told, nothing stays pending, and the key is not retried forever."""
-    from fjmpc_lab.params import PRESETS, JointParams
+    from fjmpc_lab.engine.params import PRESETS, JointParams
 
     maps = AnalysisMaps(lambda key, joint, gains: object(), processes=False)  # no map: render fails
     told = threading.Event()

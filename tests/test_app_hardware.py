@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from fjmpc_lab.app.session import COL, LabSession
+from fjmpc_lab.engine.realism import REALISM
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.realism import REALISM
+from fjmpc_lab.session.lab_session import COL, LabSession
 
 
 def _steps(s: LabSession, n: int) -> None:
@@ -57,9 +57,18 @@ def test_the_hardware_preset_is_the_engines_and_the_ideal_one_undoes_it() -> Non
 def test_bad_hardware_values_are_refused_and_the_run_goes_on() -> None:
     s = LabSession("mpc-fast", "septic")
     before = s.to_json()
-    for name, value in [("error.K", 60.0), ("error.K", float("nan")), ("sensor.dtau", "guess"),
-                        ("sensor.delay", 2.5), ("sensor.delay", 9), ("seed", -1), ("realism", "real"),
-                        ("sensor.tau_noise", 5.0), ("impact", 3), ("fast_rate", "printed")]:  # fmt: skip
+    for name, value in [
+        ("error.K", 60.0),
+        ("error.K", float("nan")),
+        ("sensor.dtau", "guess"),
+        ("sensor.delay", 2.5),
+        ("sensor.delay", 9),
+        ("seed", -1),
+        ("realism", "real"),
+        ("sensor.tau_noise", 5.0),
+        ("impact", 3),
+        ("fast_rate", "printed"),
+    ]:
         with pytest.raises(ParameterError) as exc:
             s.set_value(name, value)
         assert name in str(exc.value) and "\n" not in str(exc.value)

@@ -12,7 +12,7 @@ import json
 import pytest
 from _util import pick, wait
 
-from fjmpc_lab.app.classroom import FIRST_WAIT_S, Classroom, check_code, new_code, normalized
+from fjmpc_lab.app.infra.classroom import FIRST_WAIT_S, Classroom, check_code, new_code, normalized
 from fjmpc_lab.devtools.rawclient import RawClient
 from fjmpc_lab.errors import ParameterError
 

@@ -73,8 +73,9 @@ def test_a_number_prediction_is_judged_within_its_tolerance(lab) -> None:  # noq
     wait(lambda: any("prediction" in m and "finite" in m for m in lab.panel.refused))
 
 
-TAGS = ("<style>body{background:red}</style> <iframe src=x></iframe> <img src=x onerror=alert(1)> "
-        "<script>alert(1)</script>")
+TAGS = (
+    "<style>body{background:red}</style> <iframe src=x></iframe> <img src=x onerror=alert(1)> <script>alert(1)</script>"
+)
 HTML_LESSON = f"""id = "html"
 title = "Raw HTML <style>body{{background:red}}</style>"
 paper = "Fig. 8 <img src=x>"
@@ -153,8 +154,12 @@ def test_raw_html_in_a_lesson_reaches_the_page_as_text(lab_server, html_lessons)
         wait(lambda: tab.current_lesson().id == "html" and "&lt;iframe" in tab.text.content)
         shown = tab.text.content
         assert not RAW_TAG.search(shown), shown
-        for tag in ("&lt;style>body{background:red}&lt;/style>", "&lt;iframe src=x>&lt;/iframe>",
-                    "&lt;img src=x onerror=alert(1)>", "&lt;script>alert(1)&lt;/script>"):  # fmt: skip
+        for tag in (
+            "&lt;style>body{background:red}&lt;/style>",
+            "&lt;iframe src=x>&lt;/iframe>",
+            "&lt;img src=x onerror=alert(1)>",
+            "&lt;script>alert(1)&lt;/script>",
+        ):
             assert shown.count(tag) >= 4, tag  # the text, the question and both choices (the title too)
         assert "x < 1 stays" in shown and "Fig. 8 &lt;img src=x>" in shown
         pick(rc, tab.setup_button, True)

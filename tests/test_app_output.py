@@ -31,8 +31,13 @@ def server_process():
         s.bind(("127.0.0.1", 0))
         port = int(s.getsockname()[1])
     script = Path(sys.executable).with_name("fjmpc-lab")
-    p = subprocess.Popen([str(script), "serve", "--port", str(port)], stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE, text=True, env={**os.environ})  # fmt: skip
+    p = subprocess.Popen(
+        [str(script), "serve", "--port", str(port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ},
+    )
 
     def page() -> bool:
         try:
@@ -113,8 +118,8 @@ def test_a_congested_tab_skips_frames_and_its_queue_stays_small(lab_server) -> N
 def test_a_download_is_busy_until_it_has_left_the_queue() -> None:
     """``download_busy`` is None for a tab with nothing queued, names the limit while its last
     download's last part is still in viser's buffer, and is None again once that part is sent."""
+    from fjmpc_lab.app.infra.viser_adapter import download_busy, send_download
     from fjmpc_lab.app.server import serve
-    from fjmpc_lab.app.viser_adapter import download_busy, send_download
 
     server = serve(port=0, block=False)
     tab = SlowTab(server.port, None)

@@ -51,9 +51,11 @@ def test_a_wildcard_host_prints_addresses_a_student_can_open(monkeypatch, capsys
 
     from fjmpc_lab.app import server as srv
 
-    infos = [(socket.AF_INET, socket.SOCK_STREAM, 6, "", ("127.0.1.1", 0)),
-             (socket.AF_INET, socket.SOCK_STREAM, 6, "", ("192.0.2.7", 0)),
-             (socket.AF_INET6, socket.SOCK_STREAM, 6, "", ("2001:db8::7", 0, 0, 0))]  # fmt: skip
+    infos = [
+        (socket.AF_INET, socket.SOCK_STREAM, 6, "", ("127.0.1.1", 0)),
+        (socket.AF_INET, socket.SOCK_STREAM, 6, "", ("192.0.2.7", 0)),
+        (socket.AF_INET6, socket.SOCK_STREAM, 6, "", ("2001:db8::7", 0, 0, 0)),
+    ]
     monkeypatch.setattr(srv.socket, "getaddrinfo", lambda *a, **k: infos)
     assert srv.browser_addresses("0.0.0.0", 8080) == ("http://127.0.0.1:8080", ["http://192.0.2.7:8080"])
     assert srv.browser_addresses("::", 8080)[1] == ["http://192.0.2.7:8080", "http://[2001:db8::7]:8080"]
@@ -82,9 +84,14 @@ def test_out_of_range_values_over_the_wire_are_refused(lab_server: LabServer) ->
         # one at a time: viser's callbacks read the handle's latest value, so values sent
         # in a burst may be seen only as the last one (each still validated)
         for i, (uuid, bad) in enumerate(
-            [(k._impl.uuid, 1e9), (k._impl.uuid, float("nan")), (k._impl.uuid, -1.0),
-             (lab.panel.inputs["controller"]._impl.uuid, "rm -rf /")], start=1,
-        ):  # fmt: skip
+            [
+                (k._impl.uuid, 1e9),
+                (k._impl.uuid, float("nan")),
+                (k._impl.uuid, -1.0),
+                (lab.panel.inputs["controller"]._impl.uuid, "rm -rf /"),
+            ],
+            start=1,
+        ):
             rc.send_gui_value(uuid, bad)
             _wait(lambda i=i: len(lab.panel.refused) >= i)
         assert "1000000000" in lab.panel.refused[0] and "nan" in lab.panel.refused[1]
@@ -182,8 +189,13 @@ def _free_port() -> int:
 
 def _serve_process(port: int) -> subprocess.Popen[str]:
     script = Path(sys.executable).with_name("fjmpc-lab")
-    return subprocess.Popen([str(script), "serve", "--port", str(port)], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ})  # fmt: skip
+    return subprocess.Popen(
+        [str(script), "serve", "--port", str(port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ},
+    )
 
 
 def _page_served(p: subprocess.Popen[str], port: int) -> bool:

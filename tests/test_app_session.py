@@ -8,12 +8,12 @@ import time
 import numpy as np
 import pytest
 
-from fjmpc_lab.app.live_reference import LiveReference
-from fjmpc_lab.app.ring import RingBuffer
-from fjmpc_lab.app.scheduler import Scheduler
-from fjmpc_lab.app.session import LabSession
+from fjmpc_lab.app.infra.scheduler import Scheduler
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.trajectory import CSV_COLUMNS
+from fjmpc_lab.runs.trajectory import CSV_COLUMNS
+from fjmpc_lab.session.lab_session import LabSession
+from fjmpc_lab.session.live_reference import LiveReference
+from fjmpc_lab.session.ring import RingBuffer
 
 
 def _run(session: LabSession, seconds: float) -> None:
@@ -28,12 +28,28 @@ def _run(session: LabSession, seconds: float) -> None:
 @pytest.mark.parametrize(
     ("name", "value"),
     [
-        ("K", 1e9), ("K", float("nan")), ("K", float("inf")), ("K", -5.0), ("K", "362"), ("K", True),
-        ("K", [362.0]), ("N_P", 2.5), ("N_P", 10_000), ("N_C", 0), ("controller", "pid"),
-        ("reference", 3), ("solver", "qpsolvers:nonexistent"), ("Q_y", "1, nan"), ("Q_y", "x" * 500),
-        ("Q_u", "-1"), ("speed", 0.0), ("safety", "off"), ("amplitude", 1e300), ("no_such_control", 1.0),
+        ("K", 1e9),
+        ("K", float("nan")),
+        ("K", float("inf")),
+        ("K", -5.0),
+        ("K", "362"),
+        ("K", True),
+        ("K", [362.0]),
+        ("N_P", 2.5),
+        ("N_P", 10_000),
+        ("N_C", 0),
+        ("controller", "pid"),
+        ("reference", 3),
+        ("solver", "qpsolvers:nonexistent"),
+        ("Q_y", "1, nan"),
+        ("Q_y", "x" * 500),
+        ("Q_u", "-1"),
+        ("speed", 0.0),
+        ("safety", "off"),
+        ("amplitude", 1e300),
+        ("no_such_control", 1.0),
     ],
-)  # fmt: skip
+)
 def test_bad_values_are_refused_and_nothing_changes(name: str, value: object) -> None:
     """A hostile value raises ParameterError and leaves the parameters and the loop as they were."""
     s = LabSession()
@@ -237,9 +253,9 @@ def test_a_slow_session_is_held_to_its_time_budget() -> None:
 
 def test_the_repeating_chirp_turns_back_without_a_jump() -> None:
     """At t = T and 2T the lab's chirp keeps q_d and q̇_d continuous (a restart dropped q̇_d by 3.77 rad/s)."""
-    from fjmpc_lab.app.live_reference import LiveReference
-    from fjmpc_lab.controllers import make_controller
-    from fjmpc_lab.simulate import Runner
+    from fjmpc_lab.engine.controllers import make_controller
+    from fjmpc_lab.runs.simulate import Runner
+    from fjmpc_lab.session.live_reference import LiveReference
 
     ref = LiveReference("chirp", 0.15, 0.0)
     t = np.arange(0.0, 45.0, 1e-3)
@@ -261,7 +277,7 @@ def test_the_scheduler_steps_sessions_of_one_structure_as_a_batch_with_their_own
     a session on the measured loop and one in compare mode step alone beside them."""
     from types import SimpleNamespace
 
-    from fjmpc_lab.app.session import COL
+    from fjmpc_lab.session.lab_session import COL
 
     def sessions() -> list[LabSession]:
         out = [LabSession() for _ in range(5)]
@@ -316,7 +332,7 @@ def test_viser_wakeup_race_in_a_frame_is_no_session_error() -> None:
     """The race cuts one frame short and the session runs on; any other error in a frame pauses it."""
     from types import SimpleNamespace
 
-    from fjmpc_lab.app.viser_adapter import is_wakeup_race
+    from fjmpc_lab.app.infra.viser_adapter import is_wakeup_race
 
     race = _wakeup_race()
     assert is_wakeup_race(race) and not is_wakeup_race(RuntimeError("deque mutated during iteration"))
@@ -388,7 +404,7 @@ def test_the_servers_heap_policy_frees_closed_tabs_cycles_and_restores_the_colle
     import gc
     import weakref
 
-    from fjmpc_lab.app.heap import YOUNG, Heap
+    from fjmpc_lab.app.infra.heap import YOUNG, Heap
 
     class Node:
         pass
@@ -420,14 +436,15 @@ def test_a_frame_on_the_event_loop_holds_the_sender_and_wakes_it_once() -> None:
     import threading
     from types import SimpleNamespace
 
-    from fjmpc_lab.app.viser_adapter import frame
+    from fjmpc_lab.app.infra.viser_adapter import frame
 
     loop = asyncio.new_event_loop()
     thread = threading.Thread(target=loop.run_forever, daemon=True)
     thread.start()
     try:
-        buf = SimpleNamespace(event_loop=loop, buffer_lock=threading.Lock(), atomic_counter=0,
-                              message_event=asyncio.Event())  # fmt: skip
+        buf = SimpleNamespace(
+            event_loop=loop, buffer_lock=threading.Lock(), atomic_counter=0, message_event=asyncio.Event()
+        )
         atomics: list[str] = []
 
         @contextlib.contextmanager

@@ -29,16 +29,21 @@ def test_a_2d_sweep_from_the_tab_equals_the_batch_runs_of_the_session_setup(lab)
     error of the true joint, the step at 0.3 rad): each point's metric is what simulate_controllers
     gives for that controller, reference and realism to 1e-9, computed in another process, and the
     image is the worker's figure."""
-    from fjmpc_lab.batch import simulate_controllers
-    from fjmpc_lab.controllers import make_controller
-    from fjmpc_lab.params import apply_overrides
-    from fjmpc_lab.references import make_reference
-    from fjmpc_lab.safety import SafetyEnvelope
+    from fjmpc_lab.engine.controllers import make_controller
+    from fjmpc_lab.engine.params import apply_overrides
+    from fjmpc_lab.engine.references import make_reference
+    from fjmpc_lab.engine.safety import SafetyEnvelope
+    from fjmpc_lab.runs.batch import simulate_controllers
 
     rc, lab = lab
     s, panel = lab.session, lab.analysis.sweep
-    for name, value in (("controller", "sp"), ("zeta", 0.8), ("error.K", 10.0), ("reference", "step"),
-                        ("amplitude", 0.3)):  # fmt: skip
+    for name, value in (
+        ("controller", "sp"),
+        ("zeta", 0.8),
+        ("error.K", 10.0),
+        ("reference", "step"),
+        ("amplitude", 0.3),
+    ):
         s.set_value(name, value)
     _axis(rc, panel, 0, "K", 300.0, 420.0, 3)
     _axis(rc, panel, 1, "gamma_rf", 1.0, 2.0, 2)
@@ -55,8 +60,11 @@ def test_a_2d_sweep_from_the_tab_equals_the_batch_runs_of_the_session_setup(lab)
     with s.lock:
         joint, gains, realism = s.joint, s.gains, s.realism
     assert realism.K == pytest.approx(362.0 * 1.1)  # the true joint keeps the session's error
-    ctrls = [make_controller("sp", *apply_overrides(joint, gains, {"K": k, "gamma_rf": g}))
-             for k in (300.0, 360.0, 420.0) for g in (1.0, 2.0)]  # fmt: skip
+    ctrls = [
+        make_controller("sp", *apply_overrides(joint, gains, {"K": k, "gamma_rf": g}))
+        for k in (300.0, 360.0, 420.0)
+        for g in (1.0, 2.0)
+    ]
     ref = make_reference("step", amplitude=0.3)
     want = simulate_controllers(ctrls, [ref] * 6, [realism] * 6, duration=0.5, safety=SafetyEnvelope())
     np.testing.assert_allclose(out.values.ravel(), want.metrics["vel_rmse"], rtol=1e-9, atol=1e-12)
@@ -140,7 +148,7 @@ def test_one_sweep_at_a_time_the_largest_allowed_and_a_closed_tab_frees_its_wait
 
 def test_the_sweep_worker_is_one_lowered_process_that_stop_ends() -> None:
     """Every tab's sweeps queue on one spawned process, niced; ``stop()`` terminates it mid-job."""
-    from fjmpc_lab.app.maps import NICE, AnalysisMaps
+    from fjmpc_lab.app.infra.maps import NICE, AnalysisMaps
 
     maps = AnalysisMaps()
     try:
@@ -171,7 +179,7 @@ def test_a_worker_process_ends_when_its_server_is_killed(tmp_path) -> None:  # n
     script = tmp_path / "server.py"
     script.write_text(
         "import os, time\n"
-        "from fjmpc_lab.app.maps import AnalysisMaps\n"
+        "from fjmpc_lab.app.infra.maps import AnalysisMaps\n"
         "if __name__ == '__main__':\n"
         "    maps = AnalysisMaps()\n"
         "    print(maps.submit('sweep', os.getpid).result(120), flush=True)\n"

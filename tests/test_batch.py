@@ -8,21 +8,45 @@ import math
 import numpy as np
 import pytest
 
-from fjmpc_lab.batch import METRICS, simulate_batch
-from fjmpc_lab.controllers import CONTROLLERS, PRESETS
-from fjmpc_lab.disturbances import PendulumImpact
+from fjmpc_lab.engine.controllers import CONTROLLERS, PRESETS
+from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.params import JointParams
+from fjmpc_lab.engine.realism import Realism
+from fjmpc_lab.engine.references import Chirp, Septic, Step
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.params import JointParams
-from fjmpc_lab.realism import Realism
-from fjmpc_lab.references import Chirp, Septic, Step
-from fjmpc_lab.simulate import simulate
+from fjmpc_lab.runs.batch import METRICS, simulate_batch
+from fjmpc_lab.runs.simulate import simulate
 
 TIMINGS = ("qp_solve_median_s", "qp_solve_p99_s", "qp_deadline_misses")  # wall times: not comparable
-COLUMNS = ("q", "dq", "theta", "dtheta", "tau_m_cmd", "tau_m", "tau_m_slow", "tau_m_fast", "qp_status",
-           "tau_meas", "dtau_meas", "q_meas", "dq_meas", "tau_ext")  # fmt: skip
+COLUMNS = (
+    "q",
+    "dq",
+    "theta",
+    "dtheta",
+    "tau_m_cmd",
+    "tau_m",
+    "tau_m_slow",
+    "tau_m_fast",
+    "qp_status",
+    "tau_meas",
+    "dtau_meas",
+    "q_meas",
+    "dq_meas",
+    "tau_ext",
+)
 #: a model error, friction and every sensor effect at once
-MEASURED = Realism(K=320.0, coulomb=1.0, d_theta=0.3, encoder_bits=18, tau_noise=0.05, tau_offset=0.1,
-                   dtau="filtered", dtau_cutoff=80.0, delay=1, seed=7)  # fmt: skip
+MEASURED = Realism(
+    K=320.0,
+    coulomb=1.0,
+    d_theta=0.3,
+    encoder_bits=18,
+    tau_noise=0.05,
+    tau_offset=0.1,
+    dtau="filtered",
+    dtau_cutoff=80.0,
+    delay=1,
+    seed=7,
+)
 
 
 def _same(batch_tr, tr, name: str) -> None:
@@ -92,8 +116,9 @@ def test_gravity_references_and_impact_per_run() -> None:
     realisms = [Realism(), Realism(impact="collision")]
     impact = PendulumImpact(t_impact=0.4)
     for name in ("mpc-full", "motor-pd"):
-        batch = simulate_batch(name, refs, joints=joint, realisms=realisms, duration=0.7, disturbance=impact,
-                               keep_logs=True)  # fmt: skip
+        batch = simulate_batch(
+            name, refs, joints=joint, realisms=realisms, duration=0.7, disturbance=impact, keep_logs=True
+        )
         assert batch.trajectories is not None
         for i in range(2):
             tr = simulate(name, refs[i], joint=joint, realism=realisms[i], duration=0.7, disturbance=impact)
@@ -136,9 +161,9 @@ def test_box_qp_is_the_daqp_minimiser(name: str) -> None:
     """box_qp on the presets' QPs with active bounds: DAQP's solution (an independent solver) where it
     reports a row solved, with a Hessian per row and with one shared (the inverses kept by active set);
     most rows solved."""
-    from fjmpc_lab.boxqp import box_qp
-    from fjmpc_lab.controllers import make_controller
-    from fjmpc_lab.solvers import make_backend
+    from fjmpc_lab.engine.boxqp import box_qp
+    from fjmpc_lab.engine.controllers import make_controller
+    from fjmpc_lab.engine.solvers import make_backend
 
     mpc = make_controller(name, JointParams()).mpc
     rng = np.random.default_rng(3)
@@ -164,7 +189,7 @@ def test_box_qp_is_the_daqp_minimiser(name: str) -> None:
 
 def test_own_backend_path(monkeypatch: pytest.MonkeyPatch) -> None:
     """With box_qp given no iterations every QP goes to the run's own backend: the rows still equal simulate."""
-    from fjmpc_lab import batch
+    from fjmpc_lab.runs import batch
 
     monkeypatch.setattr(batch._QP, "BOX_ITERATIONS", 0)
     joints = [JointParams(tau_max=20.0), JointParams(tau_max=30.0)]

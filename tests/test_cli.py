@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from fjmpc_lab.cli import main
-from fjmpc_lab.controllers import controller_names
-from fjmpc_lab.trajectory import CSV_COLUMNS
+from fjmpc_lab.engine.controllers import controller_names
+from fjmpc_lab.runs.trajectory import CSV_COLUMNS
 
 BAD = [
     (["run", "--set", "M=0"], "'M'"),
@@ -59,7 +59,7 @@ def _never_start(monkeypatch) -> None:  # noqa: ANN001
         raise AssertionError("started: the bad input was not refused first")
 
     monkeypatch.setattr("viser.ViserServer", started)
-    monkeypatch.setattr("fjmpc_lab.bench.loop_speed", started)
+    monkeypatch.setattr("fjmpc_lab.devtools.bench.loop_speed", started)
 
 
 @pytest.mark.parametrize("argv,name", BAD, ids=[" ".join(a) for a, _ in BAD])
@@ -107,8 +107,25 @@ def test_no_traceback_from_the_installed_command():
 def test_run_writes_the_documented_csv(tmp_path, capsys):
     """`run --out` writes every documented column, one row per 1 ms step."""
     out = tmp_path / "run.csv"
-    assert main(["run", "--controller", "mpc-fast", "--reference", "septic", "--duration", "0.5",
-                 "--set", "K=500", "Q_y=1,5e-3", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "run",
+                "--controller",
+                "mpc-fast",
+                "--reference",
+                "septic",
+                "--duration",
+                "0.5",
+                "--set",
+                "K=500",
+                "Q_y=1,5e-3",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "pos_rmse" in printed
     rows = list(csv.DictReader(out.open()))

@@ -64,7 +64,11 @@ def test_a_joint_too_soft_for_the_terminal_cost_is_one_line() -> None:
     import subprocess
     import sys
 
-    p = subprocess.run([sys.executable, "-m", "fjmpc_lab.cli", "run", "--duration", "0.01", "--set", "K=1e-300"],
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    p = subprocess.run(
+        [sys.executable, "-m", "fjmpc_lab.cli", "run", "--duration", "0.01", "--set", "K=1e-300"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 2
     assert p.stderr.count("\n") == 1 and "parameter 'terminal_cost' must be false" in p.stderr  # no numpy warnings

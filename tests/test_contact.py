@@ -9,10 +9,10 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from fjmpc_lab import JointParams, PendulumImpact, simulate
-from fjmpc_lab.contact import CAUGHT, HOLD, SWING, Collision, swing_time
-from fjmpc_lab.disturbances import G
-from fjmpc_lab.plant import Plant
-from fjmpc_lab.realism import Realism
+from fjmpc_lab.engine.contact import CAUGHT, HOLD, SWING, Collision, swing_time
+from fjmpc_lab.engine.disturbances import G
+from fjmpc_lab.engine.plant import Plant
+from fjmpc_lab.engine.realism import Realism
 
 COLLISION = Realism(impact="collision")
 
@@ -34,8 +34,14 @@ def _strike(impact: PendulumImpact, substeps: int = 20, steps: int = 800) -> tup
 def test_the_swing_time_is_the_pendulums_quarter_period() -> None:
     """K(sin²(φ₀/2))/√(g/l) against integrating φ̈ = −(g/l) sin φ from rest at φ₀ to φ = 0."""
     p = PendulumImpact(release_angle=1.2, l_p=0.7)
-    hit = solve_ivp(lambda t, s: [s[1], -G / p.l_p * math.sin(s[0])], (0, 5), [p.release_angle, 0.0],
-                    events=lambda t, s: s[0], rtol=1e-12, atol=1e-12)  # fmt: skip
+    hit = solve_ivp(
+        lambda t, s: [s[1], -G / p.l_p * math.sin(s[0])],
+        (0, 5),
+        [p.release_angle, 0.0],
+        events=lambda t, s: s[0],
+        rtol=1e-12,
+        atol=1e-12,
+    )
     assert swing_time(p) == pytest.approx(hit.t_events[0][0], rel=1e-9)
 
 

@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 
 from fjmpc_lab import PRESETS, Gains, JointParams, PendulumImpact, make_controller, simulate
-from fjmpc_lab.compare import run_comparison
-from fjmpc_lab.controllers.singular_perturbation import (
+from fjmpc_lab.engine.controllers.singular_perturbation import (
     SPLaw,
     desired_torque,
     quasi_steady_torque,
     sp_gains,
     torque_loop,
 )
+from fjmpc_lab.runs.compare import run_comparison
 
 ALL = list(PRESETS)
 

@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 from fjmpc_lab import lessons
-from fjmpc_lab.app.session import LabSession
 from fjmpc_lab.cli import main
-from fjmpc_lab.controllers import PRESETS, make_controller
+from fjmpc_lab.engine.controllers import PRESETS, make_controller
+from fjmpc_lab.engine.params import JointParams
+from fjmpc_lab.engine.references import make_reference
 from fjmpc_lab.errors import FjmpcLabError
 from fjmpc_lab.lessons import LessonError, MeasureError, load_lesson, load_lessons, measure, run, setup, verdict
 from fjmpc_lab.lessons.measures import MEASURES, zero_crossing_hz
-from fjmpc_lab.params import JointParams
-from fjmpc_lab.references import make_reference
-from fjmpc_lab.simulate import simulate
+from fjmpc_lab.runs.simulate import simulate
+from fjmpc_lab.session.lab_session import LabSession
 
 SHIPPED = load_lessons()
 BY_ID = {les.id: les for les in SHIPPED}
@@ -98,8 +98,11 @@ def test_measures_agree_with_the_same_run_through_simulate(session):
     for step, name in ((BY_ID["torque-limits"].steps[0], "sp"), (BY_ID["torque-limits"].steps[3], "mpc-fast")):
         setup(session, step)
         run(session, step)
-        tr = simulate(make_controller(name, JointParams(), PRESETS[name]), make_reference("chirp", amplitude=0.15),
-                      duration=step.duration)  # fmt: skip
+        tr = simulate(
+            make_controller(name, JointParams(), PRESETS[name]),
+            make_reference("chirp", amplitude=0.15),
+            duration=step.duration,
+        )
         m = tr.metrics
         assert lessons.measures.measure_session(session, "pos_rmse") == pytest.approx(m["pos_rmse"], rel=1e-12)
         tau = lessons.measures.measure_session(session, "max_abs_tau_m_cmd")
@@ -227,13 +230,22 @@ def test_the_documented_example_loads_and_teaches_what_runs(tmp_path, session):
 
 
 BROKEN = [
-    ("missing field", ('run = 1.0\nrelease', 'release'), "bad.toml: step 2: missing field 'run'"),
-    ("unknown parameter", ('controller = "sp", reference', 'controller = "sp", Kx = 3, reference'),
-     "bad.toml: step 1: setup.Kx: unknown parameter"),
-    ("out of range", ('controller = "mpc-fast",', 'controller = "mpc-fast", K = 5.0,'),
-     "bad.toml: step 2: setup.K: parameter 'K' must be a number in [10, 3000] N·m/rad, got 5.0"),
-    ("pacing is not a setting", ('controller = "sp",', 'controller = "sp", paused = true,'),
-     "bad.toml: step 1: setup.paused: not a lesson setting"),
+    ("missing field", ("run = 1.0\nrelease", "release"), "bad.toml: step 2: missing field 'run'"),
+    (
+        "unknown parameter",
+        ('controller = "sp", reference', 'controller = "sp", Kx = 3, reference'),
+        "bad.toml: step 1: setup.Kx: unknown parameter",
+    ),
+    (
+        "out of range",
+        ('controller = "mpc-fast",', 'controller = "mpc-fast", K = 5.0,'),
+        "bad.toml: step 2: setup.K: parameter 'K' must be a number in [10, 3000] N·m/rad, got 5.0",
+    ),
+    (
+        "pacing is not a setting",
+        ('controller = "sp",', 'controller = "sp", paused = true,'),
+        "bad.toml: step 1: setup.paused: not a lesson setting",
+    ),
     ("bad choice", ("b if x > 100 else a", "b if x > 100 else z"), "bad.toml: step 1: check: bad check"),
     ("bad syntax", ("b if x > 100 else a", "b when x > 100 else a"), "bad.toml: step 1: check: bad check"),
     ("bool on a number", ("b if x > 100 else a", "b if x else a"), "the measure is a number"),
@@ -241,33 +253,62 @@ BROKEN = [
     ("missing tolerance", ("tolerance = 0.05", ""), "bad.toml: step 2: prediction: missing field 'tolerance'"),
     ("answer not a choice", ('answer = "a"', 'answer = "c"'), "bad.toml: step 1: prediction: field 'answer'"),
     ("window past the run", ("from = 0.2", "from = 2.0"), "bad.toml: step 2: field 'measure.from'"),
-    ("unknown step field", ("run = 1.0\nmeasure", "run = 1.0\nduration = 3\nmeasure"),
-     "bad.toml: step 1: unknown field 'duration'"),
+    (
+        "unknown step field",
+        ("run = 1.0\nmeasure", "run = 1.0\nduration = 3\nmeasure"),
+        "bad.toml: step 1: unknown field 'duration'",
+    ),
     ("missing title", ('title = "A small lesson"\n', ""), "bad.toml: missing field 'title'"),
     ("not TOML", ('id = "mini"', 'id = "mini'), "bad.toml: must be valid TOML"),
-    ("misspelled question", ('question = "Within', 'questoin = "Within'),
-     "bad.toml: step 1: prediction: unknown field 'questoin' in a multiple-choice prediction, did you mean "
-     "'question'?"),
-    ("misspelled choices", ("choices = {", "chioces = {"), "unknown field 'chioces' in a number prediction, did you "
-     "mean 'choices'?"),
-    ("misspelled step field", ("release = 0.1", "relase = 0.1"), "bad.toml: step 2: unknown field 'relase' in a "
-     "step, did you mean 'release'?"),
-    ("misspelled prediction", ("[step.prediction]", "[step.predicton]"), "unknown field 'predicton' in a step, did "
-     "you mean 'prediction'?"),
-    ("misspelled lesson field", ('paper = "Fig. 8"', 'papr = "Fig. 8"'), "bad.toml: unknown field 'papr' in the "
-     "lesson, did you mean 'paper'?"),
-    ("misspelled measure field", ("from = 0.2", "form = 0.2"), "unknown field 'form' in measure, did you mean "
-     "'from'?"),
-    ("misspelled setup", ('controller = "sp", reference', 'contoller = "sp", reference'),
-     "bad.toml: step 1: setup.contoller: unknown parameter, did you mean 'controller'?"),
+    (
+        "misspelled question",
+        ('question = "Within', 'questoin = "Within'),
+        "bad.toml: step 1: prediction: unknown field 'questoin' in a multiple-choice prediction, did you mean "
+        "'question'?",
+    ),
+    (
+        "misspelled choices",
+        ("choices = {", "chioces = {"),
+        "unknown field 'chioces' in a number prediction, did you mean 'choices'?",
+    ),
+    (
+        "misspelled step field",
+        ("release = 0.1", "relase = 0.1"),
+        "bad.toml: step 2: unknown field 'relase' in a step, did you mean 'release'?",
+    ),
+    (
+        "misspelled prediction",
+        ("[step.prediction]", "[step.predicton]"),
+        "unknown field 'predicton' in a step, did you mean 'prediction'?",
+    ),
+    (
+        "misspelled lesson field",
+        ('paper = "Fig. 8"', 'papr = "Fig. 8"'),
+        "bad.toml: unknown field 'papr' in the lesson, did you mean 'paper'?",
+    ),
+    ("misspelled measure field", ("from = 0.2", "form = 0.2"), "unknown field 'form' in measure, did you mean 'from'?"),
+    (
+        "misspelled setup",
+        ('controller = "sp", reference', 'contoller = "sp", reference'),
+        "bad.toml: step 1: setup.contoller: unknown parameter, did you mean 'controller'?",
+    ),
     ("key with a line break", ('paper = "Fig. 8"', 'paper = "Fig. 8"\n"a\\nb" = 1'), r"unknown field 'a\nb'"),
-    ("deep nesting", ("run = 1.0\nrelease", "x = " + "[" * 5000 + "]" * 5000 + "\nrun = 1.0\nrelease"),
-     "bad.toml: must nest tables and arrays at most 32 deep"),
-    ("deep tables", ("run = 1.0\nrelease", "x = " + "{ a = " * 40 + "1" + " }" * 40 + "\nrun = 1.0\nrelease"),
-     "bad.toml: must nest tables and arrays at most 32 deep"),
-    ("oversize", ("tolerance = 0.05", "tolerance = 0.05\n# " + "x" * 1_000_000), "bad.toml: must be at most 1000000 "
-     "bytes"),
-]  # fmt: skip
+    (
+        "deep nesting",
+        ("run = 1.0\nrelease", "x = " + "[" * 5000 + "]" * 5000 + "\nrun = 1.0\nrelease"),
+        "bad.toml: must nest tables and arrays at most 32 deep",
+    ),
+    (
+        "deep tables",
+        ("run = 1.0\nrelease", "x = " + "{ a = " * 40 + "1" + " }" * 40 + "\nrun = 1.0\nrelease"),
+        "bad.toml: must nest tables and arrays at most 32 deep",
+    ),
+    (
+        "oversize",
+        ("tolerance = 0.05", "tolerance = 0.05\n# " + "x" * 1_000_000),
+        "bad.toml: must be at most 1000000 bytes",
+    ),
+]
 
 
 @pytest.mark.parametrize(("what", "edit", "message"), BROKEN, ids=[b[0] for b in BROKEN])
@@ -416,10 +457,13 @@ REFUSED = [
     ("fifo", "bad.toml: must be a regular file, this is a pipe"),
     ("device", "bad.toml: must be a regular file, this is a character device"),
     ("oversize", "bad.toml: must be at most 1000000 bytes"),
-    ("misspelled", "bad.toml: step 1: prediction: unknown field 'questoin' in a multiple-choice prediction, did you "
-     "mean 'question'?"),
+    (
+        "misspelled",
+        "bad.toml: step 1: prediction: unknown field 'questoin' in a multiple-choice prediction, did you "
+        "mean 'question'?",
+    ),
     ("many", f"more than {lessons.MAX_LESSONS} lesson files (*.toml)"),
-]  # fmt: skip
+]
 
 
 @pytest.mark.parametrize(("kind", "message"), REFUSED, ids=[r[0] for r in REFUSED])
@@ -451,7 +495,8 @@ def test_the_installed_command_refuses_a_deeply_nested_lesson_without_a_tracebac
     import sys
 
     script = Path(sys.executable).with_name("fjmpc-lab")
-    p = subprocess.run([str(script), "lessons", "list", str(_bad_dir(tmp_path, "deep"))], capture_output=True,
-                       text=True, timeout=120)  # fmt: skip
+    p = subprocess.run(
+        [str(script), "lessons", "list", str(_bad_dir(tmp_path, "deep"))], capture_output=True, text=True, timeout=120
+    )
     assert p.returncode == 2 and p.stdout == "" and "Traceback" not in p.stderr
     assert p.stderr.count("\n") == 1 and "bad.toml: must nest tables and arrays at most 32 deep" in p.stderr

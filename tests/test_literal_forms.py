@@ -11,13 +11,13 @@ import pytest
 
 from fjmpc_lab.analysis import eigen
 from fjmpc_lab.cli import main
-from fjmpc_lab.controllers import PRESETS, make_controller
-from fjmpc_lab.controllers.mpc import CondensedMPC
-from fjmpc_lab.params import JointParams
-from fjmpc_lab.plant import zoh
-from fjmpc_lab.safety import SafetyEnvelope
-from fjmpc_lab.sensors import ideal_measurement
-from fjmpc_lab.simulate import simulate
+from fjmpc_lab.engine.controllers import PRESETS, make_controller
+from fjmpc_lab.engine.controllers.mpc import CondensedMPC
+from fjmpc_lab.engine.params import JointParams
+from fjmpc_lab.engine.plant import zoh
+from fjmpc_lab.engine.safety import SafetyEnvelope
+from fjmpc_lab.engine.sensors import ideal_measurement
+from fjmpc_lab.runs.simulate import simulate
 
 FAST = PRESETS["mpc-fast"]
 
@@ -77,8 +77,9 @@ def test_eq16_literal_poles_are_those_of_the_simulated_motion() -> None:
     sep = eigen.mpc_fast_separation(joint, gains)
     c = np.real(np.poly(np.exp(sep.closed_loop * joint.Ts)))
     ctrl = make_controller("mpc-fast", joint, gains)
-    tr = simulate(ctrl, "hold", duration=0.3, x0=np.array([0.01, 0.0, 0.012, 0.0]),
-                  safety=SafetyEnvelope(enabled=False))  # fmt: skip
+    tr = simulate(
+        ctrl, "hold", duration=0.3, x0=np.array([0.01, 0.0, 0.012, 0.0]), safety=SafetyEnvelope(enabled=False)
+    )
     X = np.column_stack([tr.q, tr.dq, tr.theta, tr.dtheta])
     deflection = np.abs(X[:, 2] - X[:, 0])
     assert np.max(deflection[-50:]) > 1.5 * np.max(deflection[:50])  # the vibration grows
@@ -120,8 +121,15 @@ def test_held_reference_equals_the_previewed_one_when_the_reference_is_constant(
     A = np.array([[0.0, 1.0], [0.0, 0.0]])
     E = np.array([[0.0], [1.0 / (joint.M + joint.B)]])
     Ad, Bd = zoh(A, E, joint.Ts)
-    kw = dict(Q_y=(5.0, 1e-2), Q_u=(1e-5,), N_P=50, N_C=5, S=np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
-              terminal=False, solver="daqp")  # fmt: skip
+    kw = dict(
+        Q_y=(5.0, 1e-2),
+        Q_u=(1e-5,),
+        N_P=50,
+        N_C=5,
+        S=np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+        terminal=False,
+        solver="daqp",
+    )
     held, seen = CondensedMPC(Ad, Bd, np.eye(2), hold=True, **kw), CondensedMPC(Ad, Bd, np.eye(2), **kw)
     z, r0 = np.array([0.1, -0.3]), np.array([0.26, 0.0, 0.0])
     np.testing.assert_allclose(held.linear_term(z, r0), seen.linear_term(z, np.tile(r0, 50)), rtol=1e-12)
@@ -161,8 +169,13 @@ def test_full_outputs_weigh_the_torque_or_the_motor_velocity() -> None:
     assert tr.stop is None and tr.metrics["pos_rmse"] < 0.05
 
 
-BAD = [("preview=maybe", "'preview'"), ("preview=", "'preview'"), ("fast_rate=exact", "'fast_rate'"),
-       ("fast_rate=LITERAL", "'fast_rate'"), ("full_outputs=theta", "'full_outputs'")]  # fmt: skip
+BAD = [
+    ("preview=maybe", "'preview'"),
+    ("preview=", "'preview'"),
+    ("fast_rate=exact", "'fast_rate'"),
+    ("fast_rate=LITERAL", "'fast_rate'"),
+    ("full_outputs=theta", "'full_outputs'"),
+]
 
 
 @pytest.mark.parametrize("setting,name", BAD)

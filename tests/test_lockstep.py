@@ -7,19 +7,20 @@ import dataclasses
 import numpy as np
 import pytest
 
-from fjmpc_lab.controllers import PRESETS, make_controller
+from fjmpc_lab.engine.controllers import PRESETS, make_controller
+from fjmpc_lab.engine.params import JointParams
+from fjmpc_lab.engine.realism import Realism, make_realism
+from fjmpc_lab.engine.references import make_reference
+from fjmpc_lab.engine.schema import LOG_COLUMNS, LOG_INDEX, Block
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.lockstep import Lockstep, RunningMetrics
-from fjmpc_lab.params import JointParams
-from fjmpc_lab.realism import Realism, make_realism
-from fjmpc_lab.references import make_reference
-from fjmpc_lab.schema import LOG_COLUMNS, LOG_INDEX, Block
-from fjmpc_lab.simulate import Runner, simulate
+from fjmpc_lab.runs.lockstep import Lockstep, RunningMetrics
+from fjmpc_lab.runs.simulate import Runner, simulate
 
 #: the figures that do not depend on the host's speed
 DETERMINISTIC = ("steps", "pos_rmse", "vel_rmse", "max_abs_tau_m_cmd", "saturated_fraction", "safety_stop_t")
-NOISY = make_realism("ideal", {"sensor.tau_noise": 0.05, "sensor.dtau": "filtered", "sensor.encoder_bits": 18,
-                               "seed": 7})  # fmt: skip
+NOISY = make_realism(
+    "ideal", {"sensor.tau_noise": 0.05, "sensor.dtau": "filtered", "sensor.encoder_bits": 18, "seed": 7}
+)
 
 
 @pytest.mark.parametrize("realism", [Realism(), NOISY], ids=["ideal", "noise-seed-7"])
@@ -112,8 +113,12 @@ def test_running_median_and_max_are_numpy_s_for_odd_and_even_counts():
 
 @pytest.mark.parametrize(
     "names,param",
-    [(["sp"], "controllers"), (["sp", "sp"], "controllers"), (["motor-pd", "sp", "mpc-full", "mpc-slow",
-      "mpc-fast", "sp"], "controllers"), (["sp", "lqr"], "controller")],  # fmt: skip
+    [
+        (["sp"], "controllers"),
+        (["sp", "sp"], "controllers"),
+        (["motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast", "sp"], "controllers"),
+        (["sp", "lqr"], "controller"),
+    ],
     ids=["one", "twice", "six", "unknown"],
 )
 def test_bad_controller_lists_are_refused(names, param):

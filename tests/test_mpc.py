@@ -7,13 +7,13 @@ import pytest
 import qpsolvers
 
 from fjmpc_lab import PRESETS, JointParams, make_controller, simulate
-from fjmpc_lab.controllers import STATUS_FALLBACK
-from fjmpc_lab.controllers.mpc import CondensedMPC, gain_rows, prediction_matrices
+from fjmpc_lab.engine.controllers import STATUS_FALLBACK
+from fjmpc_lab.engine.controllers.mpc import CondensedMPC, gain_rows, prediction_matrices
+from fjmpc_lab.engine.plant import Plant
+from fjmpc_lab.engine.references import Chirp, Step
+from fjmpc_lab.engine.sensors import ideal_measurement
+from fjmpc_lab.engine.solvers import QPResult
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.plant import Plant
-from fjmpc_lab.references import Chirp, Step
-from fjmpc_lab.sensors import ideal_measurement
-from fjmpc_lab.solvers import QPResult
 
 MPCS = ["mpc-fast", "mpc-slow", "mpc-full"]
 
@@ -170,7 +170,7 @@ def test_osqp_agrees_with_daqp_on_the_mpc_fast_qps(capfd):
     sample out of order (other warm starts). Where a bound is active OSQP polishes: 1e-9 N·m
     (measured 1e-13). OSQP must print nothing (verbose off, no polishing notes).
     """
-    from fjmpc_lab.solvers import make_backend
+    from fjmpc_lab.engine.solvers import make_backend
 
     mpc, qps = _posed_qps("mpc-fast", n=10**6)  # every QP, in the order the loop posed them
     osqp = make_backend("osqp", mpc.H)
@@ -186,8 +186,8 @@ def test_osqp_agrees_with_daqp_on_the_mpc_fast_qps(capfd):
 
 
 def test_osqp_is_selectable_and_runs_the_loop():
-    """"osqp" is listed, builds for every MPC and keeps the torque limit; unknown names fail at build time."""
-    from fjmpc_lab.solvers import available_solvers
+    """ "osqp" is listed, builds for every MPC and keeps the torque limit; unknown names fail at build time."""
+    from fjmpc_lab.engine.solvers import available_solvers
 
     assert available_solvers()[:2] == ("daqp", "osqp")
     for name in MPCS:
@@ -205,7 +205,8 @@ def test_gains_do_not_probe_the_installed_solvers():
     import sys
 
     code = (
-        "import sys; from fjmpc_lab.params import Gains; Gains(solver='qpsolvers:quadprog'); Gains(solver='osqp'); "
+        "import sys; from fjmpc_lab.engine.params import Gains; "
+        "Gains(solver='qpsolvers:quadprog'); Gains(solver='osqp'); "
         "print(sorted(m for m in ('qpsolvers', 'osqp', 'quadprog') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
@@ -235,5 +236,15 @@ def test_wrong_number_of_weights_is_refused():
     with pytest.raises(ParameterError, match="'Q_y'.*3 weights"):
         make_controller("mpc-full", JointParams(), dataclasses.replace(PRESETS["mpc-full"], Q_y=(1.0, 2.0)))
     with pytest.raises(ParameterError, match="'Q_u'"):
-        CondensedMPC(np.eye(2), np.ones((2, 1)), np.eye(2), Q_y=(1, 1), Q_u=(1, 2), N_P=5, N_C=3,
-                     S=None, terminal=False, solver="daqp")  # fmt: skip
+        CondensedMPC(
+            np.eye(2),
+            np.ones((2, 1)),
+            np.eye(2),
+            Q_y=(1, 1),
+            Q_u=(1, 2),
+            N_P=5,
+            N_C=3,
+            S=None,
+            terminal=False,
+            solver="daqp",
+        )

@@ -5,8 +5,8 @@ import math
 
 import pytest
 
+from fjmpc_lab.engine.params import PRESETS, SPECS, Gains, JointParams, apply_overrides, parse_value
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.params import PRESETS, SPECS, Gains, JointParams, apply_overrides, parse_value
 
 
 def test_defaults_are_the_papers_joint_and_table_i():
@@ -33,12 +33,23 @@ def test_joint_fields_refuse_bad_values(name, bad):
 
 @pytest.mark.parametrize(
     "change,name",
-    [({"N_C": 0}, "N_C"), ({"N_C": 51}, "N_C"), ({"N_P": 0}, "N_P"), ({"N_P": 10**9}, "N_P"),
-     ({"Q_y": (1.0, -1.0)}, "Q_y"), ({"Q_u": (0.0,)}, "Q_u"), ({"Q_y": ()}, "Q_y"), ({"omega_n": -1}, "omega_n"),
-     ({"zeta": math.nan}, "zeta"), ({"gamma_rf": 1e6}, "gamma_rf"), ({"solver": "gurobi"}, "solver"),
-     ({"terminal_cost": "yes"}, "terminal_cost"), ({"slow_inertia": "heavy"}, "slow_inertia"),
-     ({"N_P": 2.5}, "N_P")],
-)  # fmt: skip
+    [
+        ({"N_C": 0}, "N_C"),
+        ({"N_C": 51}, "N_C"),
+        ({"N_P": 0}, "N_P"),
+        ({"N_P": 10**9}, "N_P"),
+        ({"Q_y": (1.0, -1.0)}, "Q_y"),
+        ({"Q_u": (0.0,)}, "Q_u"),
+        ({"Q_y": ()}, "Q_y"),
+        ({"omega_n": -1}, "omega_n"),
+        ({"zeta": math.nan}, "zeta"),
+        ({"gamma_rf": 1e6}, "gamma_rf"),
+        ({"solver": "gurobi"}, "solver"),
+        ({"terminal_cost": "yes"}, "terminal_cost"),
+        ({"slow_inertia": "heavy"}, "slow_inertia"),
+        ({"N_P": 2.5}, "N_P"),
+    ],
+)
 def test_gain_fields_refuse_bad_values(change, name):
     """Each gain is checked against its range; N_C is checked against N_P."""
     with pytest.raises(ParameterError, match=f"'{name}'"):

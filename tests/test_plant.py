@@ -6,9 +6,9 @@ import control
 import numpy as np
 import pytest
 
-from fjmpc_lab.disturbances import PendulumImpact
-from fjmpc_lab.params import JointParams
-from fjmpc_lab.plant import Plant, continuous_model
+from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.params import JointParams
+from fjmpc_lab.engine.plant import Plant, continuous_model
 
 
 def free_run(plant: Plant, x0, n: int) -> np.ndarray:

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from fjmpc_lab.cli import main
-from fjmpc_lab.controllers import PRESETS, make_controller
+from fjmpc_lab.engine.controllers import PRESETS, make_controller
+from fjmpc_lab.engine.params import JointParams
+from fjmpc_lab.engine.solvers import available_solvers, check_solver, make_backend
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.params import JointParams
-from fjmpc_lab.simulate import simulate
-from fjmpc_lab.solvers import available_solvers, check_solver, make_backend
+from fjmpc_lab.runs.simulate import simulate
 
 if importlib.util.find_spec("casadi") is None:
     if os.environ.get("CI", "").lower() == "true":  # CI installs the test extra, which has it
@@ -60,8 +60,9 @@ def test_qpoases_agrees_with_daqp_on_the_mpc_fast_qps(N_C: int) -> None:
 def test_qpoases_in_the_loop_gives_daqps_run() -> None:
     """``solver=qpoases`` runs the 1 kHz loop; the chirp's commands are DAQP's to 1e-6 N·m."""
     ref = simulate("mpc-fast", "chirp", duration=3.0)
-    tr = simulate(make_controller("mpc-fast", JointParams(), dataclasses.replace(FAST, solver="qpoases")),
-                  "chirp", duration=3.0)  # fmt: skip
+    tr = simulate(
+        make_controller("mpc-fast", JointParams(), dataclasses.replace(FAST, solver="qpoases")), "chirp", duration=3.0
+    )
     np.testing.assert_allclose(tr.tau_m, ref.tau_m, rtol=0.0, atol=1e-6)
     assert np.all(tr.qp_solve_s > 0.0)
 
@@ -110,8 +111,7 @@ def test_feasibility_map_reports_qpoases_iterations() -> None:
     """The Fig. 4 map gives qpOASES's iterations beside its times, and NaN for DAQP (no count)."""
     from fjmpc_lab.analysis.feasibility import feasibility_map
 
-    fm = feasibility_map(("mpc-fast", "mpc-full"), (20,), (1, 5), ("daqp", "qpoases"), record_steps=40,
-                         budget_s=0.002)  # fmt: skip
+    fm = feasibility_map(("mpc-fast", "mpc-full"), (20,), (1, 5), ("daqp", "qpoases"), record_steps=40, budget_s=0.002)
     assert fm.iterations_median is not None and fm.iterations_max is not None
     assert np.all(np.isnan(fm.iterations_max[:, 0]))
     its = fm.iterations_max[:, 1]

@@ -10,13 +10,13 @@ import pytest
 
 from fjmpc_lab import JointParams, PendulumImpact, make_controller, make_reference, simulate
 from fjmpc_lab.cli import main
+from fjmpc_lab.engine.params import PRESETS
+from fjmpc_lab.engine.plant import V_S, Plant
+from fjmpc_lab.engine.realism import NAMES, REALISM, Realism, make_realism
+from fjmpc_lab.engine.schema import CSV_COLUMNS, LOG_INDEX
+from fjmpc_lab.engine.sensors import Sensors
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.params import PRESETS
-from fjmpc_lab.plant import V_S, Plant
-from fjmpc_lab.realism import NAMES, REALISM, Realism, make_realism
-from fjmpc_lab.schema import CSV_COLUMNS, LOG_INDEX
-from fjmpc_lab.sensors import Sensors
-from fjmpc_lab.simulate import Runner
+from fjmpc_lab.runs.simulate import Runner
 
 
 def _table(tr) -> np.ndarray:  # noqa: ANN001
@@ -200,11 +200,26 @@ def test_the_hardware_preset_is_registry_names_and_overrides_come_after_it() -> 
 
 @pytest.mark.parametrize(
     "item",
-    ["plant.K=-1", "plant.M=0", "plant.B=nan", "plant.d_theta=-0.1", "plant.d_q=1e9", "plant.mgl=x",
-     "plant.coulomb=-2", "sensor.encoder_bits=2.5", "sensor.encoder_bits=40", "sensor.tau_noise=-0.1",
-     "sensor.tau_offset=1e6", "sensor.dtau=fancy", "sensor.dtau_cutoff=0", "sensor.delay=-1", "seed=-3",
-     "impact=soft", "contact_stiffness=0"],
-)  # fmt: skip
+    [
+        "plant.K=-1",
+        "plant.M=0",
+        "plant.B=nan",
+        "plant.d_theta=-0.1",
+        "plant.d_q=1e9",
+        "plant.mgl=x",
+        "plant.coulomb=-2",
+        "sensor.encoder_bits=2.5",
+        "sensor.encoder_bits=40",
+        "sensor.tau_noise=-0.1",
+        "sensor.tau_offset=1e6",
+        "sensor.dtau=fancy",
+        "sensor.dtau_cutoff=0",
+        "sensor.delay=-1",
+        "seed=-3",
+        "impact=soft",
+        "contact_stiffness=0",
+    ],
+)
 def test_every_new_set_name_refuses_a_bad_value_in_one_line(item: str, capsys) -> None:  # noqa: ANN001
     assert main(["run", "--reference", "step", "--duration", "0.01", "--set", item]) == 2
     err = capsys.readouterr().err.strip()
@@ -219,8 +234,21 @@ def test_the_cli_refuses_an_unknown_realism(capsys) -> None:  # noqa: ANN001
 
 def test_run_with_a_model_error_prints_it_and_writes_the_measured_columns(tmp_path, capsys) -> None:  # noqa: ANN001
     out = tmp_path / "r.csv"
-    args = ["run", "--controller", "sp", "--reference", "step", "--duration", "0.2", "--realism", "hardware",
-            "--set", "plant.K=300", "--out", str(out)]  # fmt: skip
+    args = [
+        "run",
+        "--controller",
+        "sp",
+        "--reference",
+        "step",
+        "--duration",
+        "0.2",
+        "--realism",
+        "hardware",
+        "--set",
+        "plant.K=300",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     assert "plant.K=300" in capsys.readouterr().out
     head = out.read_text().splitlines()[0].split(",")

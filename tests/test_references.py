@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
+from fjmpc_lab.engine.references import Chirp, Septic, Sine, Step, make_reference
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.references import Chirp, Septic, Sine, Step, make_reference
 
 
 @pytest.mark.parametrize("ref", [Septic(), Chirp(), Sine(frequency=2.0)])

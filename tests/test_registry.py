@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 
 from fjmpc_lab import simulate
-from fjmpc_lab.app import specs  # imported before any test registers: its tuples are fixed at import
 from fjmpc_lab.cli import main
-from fjmpc_lab.controllers import (
+from fjmpc_lab.engine.controllers import (
     CONTROLLERS,
     STATUS_OK,
     Controller,
@@ -22,8 +21,9 @@ from fjmpc_lab.controllers import (
     registry,
     unregister,
 )
+from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.params import Gains, JointParams
+from fjmpc_lab.session import controls as specs  # imported before any test registers: its tuples are fixed at import
 
 
 class _SoftSP(Controller):
@@ -40,7 +40,7 @@ class _SoftSP(Controller):
         self.law = SPLaw(joint, gains)
 
     def compute(self, x, r):  # noqa: ANN001, ANN201
-        q, dq, _, _, tau, dtau = x  # the measurement (fjmpc_lab.sensors)
+        q, dq, _, _, tau, dtau = x  # the measurement (fjmpc_lab.engine.sensors)
         qd, dqd, ddqd = r[0]
         slow, fast = self.law.split(self.law.tau_d(q, dq, qd, dqd, ddqd), q, tau, dtau)
         return ControlOutput(slow + fast, slow, fast, 0.0, STATUS_OK)
@@ -84,8 +84,8 @@ def test_a_registered_controller_runs_from_the_command_line(soft_sp: str, tmp_pa
 
 def test_a_registered_controller_is_offered_by_the_lab(soft_sp: str) -> None:
     """The lab's lists (controllers, presets, gains in use, SP users) all read the registry."""
-    from fjmpc_lab.app.eigen_view import SP_USERS
-    from fjmpc_lab.params import PRESETS
+    from fjmpc_lab.app.views.eigen_view import SP_USERS
+    from fjmpc_lab.engine.params import PRESETS
 
     assert NAME in controller_names() and NAME in specs.options("controller")  # what the dropdown offers
     assert specs.check_value("controller", NAME) == NAME  # what a tab accepts

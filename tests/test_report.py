@@ -13,15 +13,15 @@ from pathlib import Path
 import pytest
 
 from fjmpc_lab.cli import main
-from fjmpc_lab.contact import swing_time
-from fjmpc_lab.controllers import PRESETS
-from fjmpc_lab.disturbances import PendulumImpact
+from fjmpc_lab.engine.contact import swing_time
+from fjmpc_lab.engine.controllers import PRESETS
+from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.params import JOINT_FIELDS, JointParams
+from fjmpc_lab.engine.realism import NAMES as REALISM_NAMES
+from fjmpc_lab.engine.realism import make_realism
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.lockstep import Lockstep
-from fjmpc_lab.params import JOINT_FIELDS, JointParams
-from fjmpc_lab.realism import NAMES as REALISM_NAMES
-from fjmpc_lab.realism import make_realism
-from fjmpc_lab.report import render, report_lockstep, write_report
+from fjmpc_lab.runs.lockstep import Lockstep
+from fjmpc_lab.runs.report import render, report_lockstep, write_report
 
 
 class _Page(HTMLParser):
@@ -96,9 +96,25 @@ def test_cli_report_has_setup_table_images_and_reproduces_itself(tmp_path, capsy
     """sp (own γ_rf) and mpc-fast on the chirp with noise, a seed and the impact: the report lists the
     setup, the table beside Table II and four PNGs, nothing external; its command prints the same table."""
     first = tmp_path / "report.html"
-    argv = ["compare", "--controllers", "sp,mpc-fast", "--reference", "chirp", "--disturbance", "impact",
-            "--set", "sp.gamma_rf=2.5", "K=350", "sensor.tau_noise=0.05", "seed=11", "t_impact=3",
-            "--report", str(first), "--out", str(tmp_path / "csv")]  # fmt: skip
+    argv = [
+        "compare",
+        "--controllers",
+        "sp,mpc-fast",
+        "--reference",
+        "chirp",
+        "--disturbance",
+        "impact",
+        "--set",
+        "sp.gamma_rf=2.5",
+        "K=350",
+        "sensor.tau_noise=0.05",
+        "seed=11",
+        "t_impact=3",
+        "--report",
+        str(first),
+        "--out",
+        str(tmp_path / "csv"),
+    ]
     assert main(argv) == 0
     printed = capsys.readouterr().out
     page = _Page(first.read_text(encoding="utf-8"))
@@ -127,8 +143,13 @@ def test_lab_report_of_a_lockstep_reproduces_its_table(tmp_path, capsys):
     """A report written from a Lockstep (as the lab's button would: changed joint, one run's own gains,
     the hardware realism, a pendulum released mid-run to strike at 0.7 s, 1.5 s run) reruns to the same table."""
     g = dataclasses.replace(PRESETS["mpc-fast"], N_C=4, Q_u=(0.9,))
-    ls = Lockstep(["motor-pd", "sp", "mpc-fast"], gains={"mpc-fast": g}, joint=JointParams(K=400.0, tau_max=90.0),
-                  reference="septic", realism=make_realism("hardware", {"seed": 5}))  # fmt: skip
+    ls = Lockstep(
+        ["motor-pd", "sp", "mpc-fast"],
+        gains={"mpc-fast": g},
+        joint=JointParams(K=400.0, tau_max=90.0),
+        reference="septic",
+        realism=make_realism("hardware", {"seed": 5}),
+    )
     ls.advance(300)
     pendulum = PendulumImpact(t_impact=0.7, release_angle=0.9)
     assert 0.3 < 0.7 - swing_time(pendulum)  # released (as a body) after now: as if it had been there all along
@@ -138,9 +159,20 @@ def test_lab_report_of_a_lockstep_reproduces_its_table(tmp_path, capsys):
     path = write_report(tmp_path / "lab.html", ls.setup(), ls.trajectories(), changes=ls.changes)
     page = _Page(path.read_text(encoding="utf-8"))
     cmd = page.pre["command"]
-    for part in ("--controllers motor-pd,sp,mpc-fast", "--reference septic", "--duration 1.5", "K=400.0",
-                 "tau_max=90.0", "mpc-fast.N_C=4", "mpc-fast.Q_u=0.9", "plant.K=344.0", "seed=5",
-                 "impact=collision", "t_impact=0.7", "release_angle=0.9"):  # fmt: skip
+    for part in (
+        "--controllers motor-pd,sp,mpc-fast",
+        "--reference septic",
+        "--duration 1.5",
+        "K=400.0",
+        "tau_max=90.0",
+        "mpc-fast.N_C=4",
+        "mpc-fast.Q_u=0.9",
+        "plant.K=344.0",
+        "seed=5",
+        "impact=collision",
+        "t_impact=0.7",
+        "release_angle=0.9",
+    ):
         assert part in cmd, part
     assert "paper pos RMSE [rad]" not in page.heads  # Table II is the chirp's
     out, again = _rerun(page, tmp_path / "again.html", capsys)
@@ -173,8 +205,10 @@ BAD = [
     (["--controllers", "sp"], "'controllers'"),
     (["--controllers", "sp,sp"], "'controllers'"),
     (["--controllers", "sp,lqr"], "'controller'"),
-    (["--controllers", "sp,mpc-fast", "--set", "sp.K=300"], "'--set' must be sp.GAIN=VALUE with GAIN one of omega_n, "
-     "zeta, gamma_rf, zeta_f,"),  # the gains SP reads, in Table I's order
+    (
+        ["--controllers", "sp,mpc-fast", "--set", "sp.K=300"],
+        "'--set' must be sp.GAIN=VALUE with GAIN one of omega_n, zeta, gamma_rf, zeta_f,",
+    ),  # the gains SP reads, in Table I's order
     (["--controllers", "sp,mpc-fast", "--set", "sp.N_P=10"], "'--set'"),
     (["--controllers", "sp,mpc-fast", "--set", "mpc-full.N_P=10"], "'--set'"),
     (["--controllers", "sp,mpc-fast", "--set", "mpc-fast.gamma_rf=0"], "'gamma_rf'"),

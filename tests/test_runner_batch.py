@@ -11,15 +11,15 @@ import dataclasses
 import numpy as np
 import pytest
 
-from fjmpc_lab.controllers import CONTROLLERS, PRESETS, make_controller
-from fjmpc_lab.disturbances import PendulumImpact
-from fjmpc_lab.params import JointParams
-from fjmpc_lab.realism import Realism
-from fjmpc_lab.references import Chirp, Septic, Step
-from fjmpc_lab.runner_batch import RunnerBatch, batchable
-from fjmpc_lab.safety import SafetyEnvelope
-from fjmpc_lab.schema import LOG_COLUMNS
-from fjmpc_lab.simulate import Runner
+from fjmpc_lab.engine.controllers import CONTROLLERS, PRESETS, make_controller
+from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.params import JointParams
+from fjmpc_lab.engine.realism import Realism
+from fjmpc_lab.engine.references import Chirp, Septic, Step
+from fjmpc_lab.engine.safety import SafetyEnvelope
+from fjmpc_lab.engine.schema import LOG_COLUMNS
+from fjmpc_lab.runs.runner_batch import RunnerBatch, batchable
+from fjmpc_lab.runs.simulate import Runner
 
 #: every logged column but the QP's wall time (the batch's, shared among its runs)
 COMPARED = [i for i, c in enumerate(LOG_COLUMNS) if c != "qp_solve_s"]
@@ -35,8 +35,10 @@ def _runners(name: str) -> list[Runner]:
         (JointParams(mgl=5.0), g, Step(0.3), PendulumImpact(t_impact=0.3), Realism(K=320.0, coulomb=1.0), False),
         (JointParams(K=200.0), g, Step(0.26), None, Realism(), True),
     ]
-    return [Runner(make_controller(name, j, gains), ref, disturbance=d, realism=re,
-                   safety=SafetyEnvelope(enabled=on)) for j, gains, ref, d, re, on in setups]  # fmt: skip
+    return [
+        Runner(make_controller(name, j, gains), ref, disturbance=d, realism=re, safety=SafetyEnvelope(enabled=on))
+        for j, gains, ref, d, re, on in setups
+    ]
 
 
 @pytest.mark.parametrize("name", list(CONTROLLERS))

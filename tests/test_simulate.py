@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 import fjmpc_lab
-from fjmpc_lab import PRESETS, JointParams, PendulumImpact, Runner, SafetyEnvelope, make_controller, schema, simulate
-from fjmpc_lab.controllers import Controller, ControlOutput
-from fjmpc_lab.references import Chirp, Septic, Step
-from fjmpc_lab.trajectory import CSV_COLUMNS, Trajectory
+from fjmpc_lab import PRESETS, JointParams, PendulumImpact, Runner, SafetyEnvelope, make_controller, simulate
+from fjmpc_lab.engine import schema
+from fjmpc_lab.engine.controllers import Controller, ControlOutput
+from fjmpc_lab.engine.references import Chirp, Septic, Step
+from fjmpc_lab.runs.trajectory import CSV_COLUMNS, Trajectory
 
 
 @pytest.mark.parametrize("name", ["sp", "mpc-fast", "mpc-full"])
@@ -81,7 +82,7 @@ def test_csv_is_the_text_savetxt_writes(tmp_path):
     """to_csv writes the bytes np.savetxt(fmt="%.10g") wrote, for a run and for awkward values."""
     import io
 
-    from fjmpc_lab.csvio import format_rows
+    from fjmpc_lab.runs.csvio import format_rows
 
     tr = simulate("mpc-fast", "chirp", duration=2.0)
     data = np.column_stack([tr.columns[c] for c in CSV_COLUMNS])
@@ -89,15 +90,40 @@ def test_csv_is_the_text_savetxt_writes(tmp_path):
     np.savetxt(buf, data, delimiter=",", header=",".join(CSV_COLUMNS), comments="", fmt="%.10g")
     assert tr.to_csv(tmp_path / "r.csv").read_bytes() == buf.getvalue().encode()
     rng = np.random.default_rng(0)
-    awkward = [0.0, -0.0, np.nan, np.inf, -np.inf, 5e-324, 1e-300, 1e300, 9999999999.5, 0.5, 2.5, 12345678905.0,
-               0.00099999999995, 999.9999999999999, 1e-5, 1e16, 1e23, 0.1, 1 / 3, 2**53, -1e-4, 1e10, 99999.99999]
-    values = np.concatenate([
-        rng.normal(size=30000) * 10.0 ** rng.integers(-30, 30, 30000),  # every exponent, fixed and e±XX
-        np.round(rng.normal(size=3000), 3),  # trailing zeros
-        (rng.integers(1, 10**10, 3000) + 0.5) * 10.0 ** rng.integers(-12, 3, 3000),  # halfway cases
-        np.nextafter(10.0 ** rng.integers(-20, 20, 3000), np.inf),  # next to powers of ten
-        np.array(awkward * 3),
-    ])  # fmt: skip
+    awkward = [
+        0.0,
+        -0.0,
+        np.nan,
+        np.inf,
+        -np.inf,
+        5e-324,
+        1e-300,
+        1e300,
+        9999999999.5,
+        0.5,
+        2.5,
+        12345678905.0,
+        0.00099999999995,
+        999.9999999999999,
+        1e-5,
+        1e16,
+        1e23,
+        0.1,
+        1 / 3,
+        2**53,
+        -1e-4,
+        1e10,
+        99999.99999,
+    ]
+    values = np.concatenate(
+        [
+            rng.normal(size=30000) * 10.0 ** rng.integers(-30, 30, 30000),  # every exponent, fixed and e±XX
+            np.round(rng.normal(size=3000), 3),  # trailing zeros
+            (rng.integers(1, 10**10, 3000) + 0.5) * 10.0 ** rng.integers(-12, 3, 3000),  # halfway cases
+            np.nextafter(10.0 ** rng.integers(-20, 20, 3000), np.inf),  # next to powers of ten
+            np.array(awkward * 3),
+        ]
+    )
     table = values[: values.size // 3 * 3].reshape(-1, 3)
     expected = [",".join("%.10g" % v for v in row) for row in table]  # noqa: UP031 (what savetxt does)
     assert format_rows(table).decode().splitlines() == expected
@@ -143,7 +169,7 @@ def test_no_garbage_collection_inside_the_steps() -> None:
     """The collector is off while steps run (its full passes stretched steps to 14-24 ms) and restored after."""
     import gc
 
-    from fjmpc_lab.references import make_reference
+    from fjmpc_lab.engine.references import make_reference
 
     seen = []
     ctrl = make_controller("sp")
@@ -171,12 +197,18 @@ def test_csv_rows_hold_the_csv_columns_of_a_block(measured: bool) -> None:
     """The history's rows (``csv_rows``) and the CSV file's columns (``csv_columns``) hold each
     column as the schema defines it: the log's own, q_d and q̇_d from the reference, τ = K(θ − q),
     and the measurement as measured or, ideally, the state with τ and τ̇ = K(θ̇ − q̇)."""
-    from fjmpc_lab.schema import CSV_COLUMNS, LOG_COLUMNS, MEASURED, Block, csv_columns, csv_rows
+    from fjmpc_lab.engine.schema import CSV_COLUMNS, LOG_COLUMNS, MEASURED, Block, csv_columns, csv_rows
 
     rng = np.random.default_rng(7)
     meas = rng.random((17, 6)) if measured else None
-    block = Block(t=rng.random(17), r=rng.random((17, 2)), tau_ext=rng.random(17),
-                  log=rng.random((17, len(LOG_COLUMNS))), stop=None, meas=meas)  # fmt: skip
+    block = Block(
+        t=rng.random(17),
+        r=rng.random((17, 2)),
+        tau_ext=rng.random(17),
+        log=rng.random((17, len(LOG_COLUMNS))),
+        stop=None,
+        meas=meas,
+    )
     K = 362.0
     log = {name: block.log[:, i] for i, name in enumerate(LOG_COLUMNS)}
     tau = K * (log["theta"] - log["q"])
@@ -184,8 +216,14 @@ def test_csv_rows_hold_the_csv_columns_of_a_block(measured: bool) -> None:
     if measured:
         want |= {c.name: block.meas[:, i] for i, c in enumerate(MEASURED)}
     else:
-        want |= {"q_meas": log["q"], "dq_meas": log["dq"], "theta_meas": log["theta"], "dtheta_meas": log["dtheta"],
-                 "tau_meas": tau, "dtau_meas": K * (log["dtheta"] - log["dq"])}  # fmt: skip
+        want |= {
+            "q_meas": log["q"],
+            "dq_meas": log["dq"],
+            "theta_meas": log["theta"],
+            "dtheta_meas": log["dtheta"],
+            "tau_meas": tau,
+            "dtau_meas": K * (log["dtheta"] - log["dq"]),
+        }
     rows, cols = csv_rows(block, K), csv_columns(block, K)
     assert list(cols) == list(CSV_COLUMNS)
     for i, name in enumerate(CSV_COLUMNS):

@@ -7,10 +7,10 @@ import math
 
 import pytest
 
-from fjmpc_lab.app.specs import CONTROLS, check_value
+from fjmpc_lab.engine.params import Gains, JointParams
+from fjmpc_lab.engine.specs import SPECS, check, parse_value
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.params import Gains, JointParams
-from fjmpc_lab.specs import SPECS, check, parse_value
+from fjmpc_lab.session.controls import CONTROLS, check_value
 
 
 @pytest.mark.parametrize("name", [n for n, s in SPECS.items() if s.slider])
@@ -36,9 +36,19 @@ def test_every_field_and_control_has_one_spec() -> None:
 
 @pytest.mark.parametrize(
     ("name", "value"),
-    [("N_P", 40.5), ("N_P", "40"), ("terminal_cost", "false"), ("terminal_cost", 0), ("terminal_cost", None),
-     ("K", math.nan), ("K", True), ("Q_y", [1.0] * 9), ("Q_y", "1, x"), ("slow_inertia", "heavy")],
-)  # fmt: skip
+    [
+        ("N_P", 40.5),
+        ("N_P", "40"),
+        ("terminal_cost", "false"),
+        ("terminal_cost", 0),
+        ("terminal_cost", None),
+        ("K", math.nan),
+        ("K", True),
+        ("Q_y", [1.0] * 9),
+        ("Q_y", "1, x"),
+        ("slow_inertia", "heavy"),
+    ],
+)
 def test_one_rule_refuses_the_same_values_everywhere(name: str, value: object) -> None:
     """The engine and the lab refuse what viser's casts would have turned into something else."""
     with pytest.raises(ParameterError, match=f"'{name}'"):

@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 
 from fjmpc_lab.cli import main
-from fjmpc_lab.controllers import PRESETS
-from fjmpc_lab.params import JointParams
-from fjmpc_lab.realism import Realism
-from fjmpc_lab.references import make_reference
-from fjmpc_lab.simulate import simulate
-from fjmpc_lab.sweep import load_spec, run_sweep
+from fjmpc_lab.engine.controllers import PRESETS
+from fjmpc_lab.engine.params import JointParams
+from fjmpc_lab.engine.realism import Realism
+from fjmpc_lab.engine.references import make_reference
+from fjmpc_lab.runs.simulate import simulate
+from fjmpc_lab.runs.sweep import load_spec, run_sweep
 
 if importlib.util.find_spec("distributed") is None or importlib.util.find_spec("pyarrow") is None:
     if os.environ.get("CI", "").lower() == "true":  # CI installs the test extra, which has them
@@ -31,7 +31,7 @@ if importlib.util.find_spec("distributed") is None or importlib.util.find_spec("
 
 import pyarrow.parquet as pq  # noqa: E402
 
-from fjmpc_lab.sweep import MAX_RUNS, SweepError, chunks, parse_spec  # noqa: E402
+from fjmpc_lab.runs.sweep import MAX_RUNS, SweepError, chunks, parse_spec  # noqa: E402
 
 EXAMPLE = """\
 controllers = ["sp", "mpc-fast"]
@@ -100,8 +100,18 @@ def test_example_spec_as_written(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert main(["sweep", str(_spec(tmp_path, EXAMPLE)), "--out", str(out), "--workers", "0", "--csv"]) == 0
     assert "180 runs" in capsys.readouterr().out
     t = pq.read_table(out / "results.parquet")
-    assert t.column_names == ["run_id", "controller", "gamma_rf", "omega_n", "plant.K", "pos_rmse", "vel_rmse",
-                              "max_abs_tau_m_cmd", "status", "seed"]  # fmt: skip
+    assert t.column_names == [
+        "run_id",
+        "controller",
+        "gamma_rf",
+        "omega_n",
+        "plant.K",
+        "pos_rmse",
+        "vel_rmse",
+        "max_abs_tau_m_cmd",
+        "status",
+        "seed",
+    ]
     rows = t.to_pylist()
     assert [r["run_id"] for r in rows] == list(range(180))
     assert {r["controller"] for r in rows} == {"sp", "mpc-fast"}
@@ -113,8 +123,9 @@ def test_example_spec_as_written(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert (out / "spec.toml").read_text() == EXAMPLE and (out / "summary.png").stat().st_size > 10_000
     for r in (rows[0], rows[57], rows[131], rows[179]):  # independent reference: the same run through simulate
         gains = dataclasses.replace(PRESETS[r["controller"]], gamma_rf=r["gamma_rf"], omega_n=r["omega_n"], N_P=50)
-        tr = simulate(r["controller"], make_reference("step"), gains=gains, duration=2.0,
-                      realism=Realism(K=r["plant.K"]))  # fmt: skip
+        tr = simulate(
+            r["controller"], make_reference("step"), gains=gains, duration=2.0, realism=Realism(K=r["plant.K"])
+        )
         for m in ("pos_rmse", "vel_rmse", "max_abs_tau_m_cmd"):
             assert np.isclose(r[m], tr.metrics[m], rtol=1e-9, atol=1e-12), (r, m)
         assert r["status"] == ("ok" if tr.stop is None else r["status"])
@@ -131,8 +142,14 @@ def test_sensor_seeds_per_sample(tmp_path: Path) -> None:
     assert len({r["seed"] for r in rows}) == 3
     r = rows[4]
     gains = dataclasses.replace(PRESETS[r["controller"]], omega_n=r["omega_n"])
-    tr = simulate(r["controller"], "septic", gains=gains, duration=0.4,
-                  realism=Realism(K=r["plant.K"], tau_noise=0.05, seed=r["seed"]), joint=JointParams())  # fmt: skip
+    tr = simulate(
+        r["controller"],
+        "septic",
+        gains=gains,
+        duration=0.4,
+        realism=Realism(K=r["plant.K"], tau_noise=0.05, seed=r["seed"]),
+        joint=JointParams(),
+    )
     assert np.isclose(r["pos_rmse"], tr.metrics["pos_rmse"], rtol=1e-9)
 
 
@@ -167,11 +184,14 @@ def test_bad_specs_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture
 
 def test_bad_options_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     spec = str(_spec(tmp_path, SMALL))
-    for args, key in ((["--scheduler", "localhost"], "--scheduler"), (["--chunk", "0"], "--chunk"),
-                      (["--scheduler", "tcp://127.0.0.1:99999"], "--scheduler"),
-                      (["--scheduler", "tcp://127.0.0.1:0"], "--scheduler"),
-                      (["--scheduler", "tcp://:8786"], "--scheduler"),
-                      (["--workers", "-1"], "--workers")):  # fmt: skip
+    for args, key in (
+        (["--scheduler", "localhost"], "--scheduler"),
+        (["--chunk", "0"], "--chunk"),
+        (["--scheduler", "tcp://127.0.0.1:99999"], "--scheduler"),
+        (["--scheduler", "tcp://127.0.0.1:0"], "--scheduler"),
+        (["--scheduler", "tcp://:8786"], "--scheduler"),
+        (["--workers", "-1"], "--workers"),
+    ):
         assert main(["sweep", spec, "--out", str(tmp_path / "o"), *args]) == 2
         assert f"parameter '{key}'" in capsys.readouterr().err
     assert main(["sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")]) == 2
@@ -222,20 +242,48 @@ class _Cluster:
         file = tmp / "scheduler.json"
         bindir = Path(sys.executable).parent
         dask = str(bindir / "dask") if (bindir / "dask").exists() else "dask"
-        self.procs.append(subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
-                                            "--no-dashboard", "--scheduler-file", str(file)],
-                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                           start_new_session=True))  # fmt: skip
+        self.procs.append(
+            subprocess.Popen(
+                [
+                    dask,
+                    "scheduler",
+                    "--host",
+                    "127.0.0.1",
+                    "--port",
+                    "0",
+                    "--no-dashboard",
+                    "--scheduler-file",
+                    str(file),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+        )
         deadline = time.monotonic() + 60
         while not file.exists() or not file.read_text().strip():
             assert time.monotonic() < deadline, "the dask scheduler did not start"
             time.sleep(0.1)
         self.address = json.loads(file.read_text())["address"]
         for _ in range(2):
-            self.procs.append(subprocess.Popen([dask, "worker", self.address, "--nthreads", "1", "--no-nanny",
-                                                "--no-dashboard", "--host", "127.0.0.1"],
-                                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                               start_new_session=True))  # fmt: skip
+            self.procs.append(
+                subprocess.Popen(
+                    [
+                        dask,
+                        "worker",
+                        self.address,
+                        "--nthreads",
+                        "1",
+                        "--no-nanny",
+                        "--no-dashboard",
+                        "--host",
+                        "127.0.0.1",
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    start_new_session=True,
+                )
+            )
         from distributed import Client
 
         with Client(self.address, timeout="30s") as c:
@@ -272,8 +320,10 @@ def test_cluster_gives_the_local_table_and_survives_a_killed_worker(tmp_path: Pa
     run_sweep(spec, local, workers=0, chunk=2, progress=False, figure=False)
     reference = _rows(local / "results.parquet")
     out = tmp_path / "cluster"
-    assert main(["sweep", str(spec_path), "--out", str(out), "--scheduler", cluster.address, "--chunk", "2",
-                 "--quiet"]) == 0  # fmt: skip
+    assert (
+        main(["sweep", str(spec_path), "--out", str(out), "--scheduler", cluster.address, "--chunk", "2", "--quiet"])
+        == 0
+    )
     _same_tables(_rows(out / "results.parquet"), reference)
 
     killed: list[int] = []
@@ -344,8 +394,12 @@ def test_user_files_survive_a_sweep_and_its_resume(tmp_path: Path, capsys: pytes
     with pytest.raises(KeyboardInterrupt):
         run_sweep(load_spec(spec_path), out, workers=0, chunk=3, progress=False, figure=False, on_chunk=_stop_after(1))
     assert (out / ".fjmpc-sweep").is_file() and len(list((out / "parts").glob("runs-*.parquet"))) == 1
-    user = {tmp_path / "beside.txt": "mine", out / "notes.txt": "my notes", out / "parts" / "ch1.tex": "x",
-            out / "parts" / "runs-draft.parquet": "not a part"}  # fmt: skip
+    user = {
+        tmp_path / "beside.txt": "mine",
+        out / "notes.txt": "my notes",
+        out / "parts" / "ch1.tex": "x",
+        out / "parts" / "runs-draft.parquet": "not a part",
+    }
     for f, text in user.items():
         f.write_text(text)
     assert main(["sweep", str(spec_path), "--out", str(out), "--workers", "0", "--quiet"]) == 0
@@ -385,8 +439,9 @@ TYPOS = [
 
 
 @pytest.mark.parametrize(("text", "key", "near"), TYPOS)
-def test_a_misspelled_key_names_the_nearest(tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, key: str,
-                                            near: str) -> None:  # fmt: skip
+def test_a_misspelled_key_names_the_nearest(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, key: str, near: str
+) -> None:
     """Any unknown key in a spec: one line naming it and the nearest valid one, exit 2 (was a KeyError traceback)."""
     assert main(["sweep", str(_spec(tmp_path, text)), "--out", str(tmp_path / "out"), "--workers", "0"]) == 2
     line = _one_line(capsys.readouterr().err)
@@ -400,9 +455,14 @@ def _bad_files(tmp_path: Path) -> list[tuple[str, str]]:
     big = _spec(tmp_path, 'controllers = ["sp"]\n' + "#" * 1_000_001 + "\n", "big.toml")
     folder = tmp_path / "folder.toml"
     folder.mkdir()
-    return [(str(deep), "at most 32 deep"), (str(inline), "at most 32 deep"), (str(dotted), "at most 32 deep"),
-            (str(big), "at most 1000000 bytes"), (str(folder), "must be a regular file"),
-            ("/dev/zero", "must be a regular file")]  # fmt: skip
+    return [
+        (str(deep), "at most 32 deep"),
+        (str(inline), "at most 32 deep"),
+        (str(dotted), "at most 32 deep"),
+        (str(big), "at most 1000000 bytes"),
+        (str(folder), "must be a regular file"),
+        ("/dev/zero", "must be a regular file"),
+    ]
 
 
 def test_spec_files_are_bounded_before_parsing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -419,14 +479,21 @@ def test_spec_files_are_bounded_before_parsing(tmp_path: Path, capsys: pytest.Ca
 
 def test_a_huge_spec_is_refused_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The issue's 9,996,980 runs: refused at once, naming the limit; at the limit the chunks are made lazily."""
-    text = ('controllers = ["sp", "mpc-fast"]\n[grid]\nomega_n = { linspace = [10.0, 20.0, 49985] }\n'
-            '[random]\nsamples = 100\n"plant.K" = { uniform = [300.0, 400.0] }\n')  # fmt: skip
+    text = (
+        'controllers = ["sp", "mpc-fast"]\n[grid]\nomega_n = { linspace = [10.0, 20.0, 49985] }\n'
+        '[random]\nsamples = 100\n"plant.K" = { uniform = [300.0, 400.0] }\n'
+    )
     assert main(["sweep", str(_spec(tmp_path, text)), "--out", str(tmp_path / "out"), "--workers", "0"]) == 2
     line = _one_line(capsys.readouterr().err)
     assert f"at most {MAX_RUNS} runs" in line and "got 9997000" in line
     assert not (tmp_path / "out").exists()
-    at_limit = parse_spec({"controllers": ["sp"], "grid": {"omega_n": {"linspace": [10.0, 20.0, 10_000]}},
-                           "random": {"samples": 100, "plant.K": {"uniform": [300.0, 400.0]}}})  # fmt: skip
+    at_limit = parse_spec(
+        {
+            "controllers": ["sp"],
+            "grid": {"omega_n": {"linspace": [10.0, 20.0, 10_000]}},
+            "random": {"samples": 100, "plant.K": {"uniform": [300.0, 400.0]}},
+        }
+    )
     assert len(at_limit) == MAX_RUNS
     todo = chunks(at_limit, {1, 2}, 4)
     assert iter(todo) is todo  # an iterator: nothing made before it is asked for
@@ -439,8 +506,20 @@ def test_ctrl_c_on_a_local_cluster_keeps_the_parts_in_one_line(tmp_path: Path) -
     text = SMALL.replace("samples = 3", "samples = 100")
     spec_path = _spec(tmp_path, text)
     out = tmp_path / "out"
-    argv = [sys.executable, "-m", "fjmpc_lab.cli", "sweep", str(spec_path), "--out", str(out), "--workers", "2",
-            "--chunk", "2", "--quiet"]  # fmt: skip
+    argv = [
+        sys.executable,
+        "-m",
+        "fjmpc_lab.cli",
+        "sweep",
+        str(spec_path),
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+        "--chunk",
+        "2",
+        "--quiet",
+    ]
     p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 180
@@ -466,8 +545,9 @@ def test_ctrl_c_on_a_local_cluster_keeps_the_parts_in_one_line(tmp_path: Path) -
     _same_tables(_rows(out / "results.parquet"), _rows(ref / "results.parquet"))
 
 
-def test_a_cluster_that_cannot_start_is_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                                 capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+def test_a_cluster_that_cannot_start_is_one_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     """LocalCluster failing (e.g. an unprivileged user): one line for ``sweep`` and for ``bench --batch``."""
     import distributed
 
@@ -508,8 +588,16 @@ def test_a_frozen_cluster_is_reported_and_parts_kept(tmp_path: Path, cluster: _C
 
     out = tmp_path / "out"
     with pytest.raises(SweepError) as e:
-        run_sweep(load_spec(spec_path), out, scheduler=cluster.address, chunk=1, progress=False, figure=False,
-                  on_chunk=kill_all, stall=2.0)  # fmt: skip
+        run_sweep(
+            load_spec(spec_path),
+            out,
+            scheduler=cluster.address,
+            chunk=1,
+            progress=False,
+            figure=False,
+            on_chunk=kill_all,
+            stall=2.0,
+        )
     msg = str(e.value)
     # the stall found (no worker alive), or the scheduler's own verdict on the chunk its dead workers held
     assert "\n" not in msg and ("no Dask worker alive" in msg or "failed on Dask" in msg), msg

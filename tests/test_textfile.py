@@ -52,12 +52,15 @@ def test_only_regular_files(tmp_path: Path) -> None:
         _refused(tmp_path / "pipe", "this is a pipe")
 
 
-@pytest.mark.parametrize("text", [
-    "x = " + "[" * 3000 + "]" * 3000,  # tomllib: a RecursionError of 3000 frames
-    "x = " + "{a = " * 3000 + "1" + "}" * 3000,
-    "[" + "a." * 3000 + "a]\nx = 1",  # no brackets nest: the parsed tables do
-    "a" + ".a" * 40 + " = 1",
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "text",
+    [
+        "x = " + "[" * 3000 + "]" * 3000,  # tomllib: a RecursionError of 3000 frames
+        "x = " + "{a = " * 3000 + "1" + "}" * 3000,
+        "[" + "a." * 3000 + "a]\nx = 1",  # no brackets nest: the parsed tables do
+        "a" + ".a" * 40 + " = 1",
+    ],
+)
 def test_nesting_limit(tmp_path: Path, text: str) -> None:
     _refused(_file(tmp_path, text + "\n"), "must nest tables and arrays at most 32 deep (the limit)")
 
@@ -66,8 +69,10 @@ def test_depth_at_the_limit_and_brackets_in_strings_and_comments(tmp_path: Path)
     ok = "x = " + "[" * 32 + "]" * 32 + "\n"
     assert bracket_depth(ok) == 32 and load_toml(_file(tmp_path, ok), "spec")
     _refused(_file(tmp_path, "x = " + "[" * 33 + "]" * 33 + "\n", "deeper.toml"), "at most 32 deep")
-    text = ("a = \"[[[[ {{ \\\" [[[\"\nb = '[[[[['\nc = '''\n[[[[\n'''\nd = \"\"\"\n{{{{\n\"\"\"\n"
-            "e = [[1], [2]]  # [[[[[[[[\n")  # fmt: skip
+    text = (
+        'a = "[[[[ {{ \\" [[["\nb = \'[[[[[\'\nc = \'\'\'\n[[[[\n\'\'\'\nd = """\n{{{{\n"""\n'
+        "e = [[1], [2]]  # [[[[[[[[\n"
+    )
     assert bracket_depth(text) == 2
     assert load_toml(_file(tmp_path, text, "strings.toml"), "spec", max_depth=2)["e"] == [[1], [2]]
 

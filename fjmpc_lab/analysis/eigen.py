@@ -52,7 +52,7 @@ from typing import TYPE_CHECKING, Any
 import control
 import numpy as np
 
-from fjmpc_lab.controllers.singular_perturbation import (
+from fjmpc_lab.engine.controllers.singular_perturbation import (
     SPGains,
     SPLaw,
     desired_torque,
@@ -60,12 +60,12 @@ from fjmpc_lab.controllers.singular_perturbation import (
     sp_gains,
     torque_loop,
 )
-from fjmpc_lab.params import Gains, JointParams
-from fjmpc_lab.plant import continuous_model, zoh
-from fjmpc_lab.sensors import ideal_measurement
+from fjmpc_lab.engine.params import Gains, JointParams
+from fjmpc_lab.engine.plant import continuous_model, zoh
+from fjmpc_lab.engine.sensors import ideal_measurement
 
 if TYPE_CHECKING:
-    from fjmpc_lab.controllers.base import Controller
+    from fjmpc_lab.engine.controllers.base import Controller
 
 #: minimum separation ratio min|λ_fast| / max|λ_slow| for "separated" (calibrated, see module doc)
 RATIO_MIN = 2.0
@@ -309,7 +309,7 @@ def mpc_slow_separation(joint: JointParams, gains: Gains) -> Separation:
     −[H⁻¹F_z]₀ on A_d,slow, B_d,slow); ``fast``: the ideal torque loop of ``sp_separation``.
     ``omega_ratio`` is max|slow| / ω_f. Gravity is not linearised here (mgl ignored).
     """
-    from fjmpc_lab.controllers.mpc_slow import MPCSlow, slow_model
+    from fjmpc_lab.engine.controllers.mpc_slow import MPCSlow, slow_model
 
     j = dataclasses.replace(joint, mgl=0.0)
     ctrl = MPCSlow(j, gains)
@@ -329,7 +329,7 @@ def mpc_fast_separation(joint: JointParams, gains: Gains) -> Separation:
     ``slow``: eq. (9) under (10), s² + 2ζω_n s + ω_n²; ``fast``: the MPC's own loop on its
     model (19). ``omega_ratio`` is ω_n / min|fast|.
     """
-    from fjmpc_lab.controllers.mpc_fast import MPCFast, fast_model
+    from fjmpc_lab.engine.controllers.mpc_fast import MPCFast, fast_model
 
     j = dataclasses.replace(joint, mgl=0.0)
     ctrl = MPCFast(j, gains)

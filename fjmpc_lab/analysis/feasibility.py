@@ -5,7 +5,7 @@ For each MPC structure (the registered controllers with an ``mpc_structure``, in
 ``make_controller`` (the QP's Hessian H is fixed per parameter set), run on a short step
 response so that its QPs are realistic (bounds active during the transient, inactive
 later), and the linear terms f with bounds (lb, ub) it handed to its backend are recorded.
-Each installed solver (``fjmpc_lab.solvers.available_solvers()``) is then built for the same
+Each installed solver (``fjmpc_lab.engine.solvers.available_solvers()``) is then built for the same
 H and timed on those recorded problems with ``backend.solve(f, lb, ub)``: the wall time the
 backend reports (that is, what the lab shows against the 1 ms deadline). The time of one
 whole controller step (``compute``, with the default solver) is recorded too. A solver that
@@ -35,14 +35,14 @@ from typing import Protocol, cast
 
 import numpy as np
 
-from fjmpc_lab.controllers import PRESETS, ControlOutput, make_controller
-from fjmpc_lab.controllers.base import RefRows
-from fjmpc_lab.controllers.registry import mpc_structures
-from fjmpc_lab.params import Gains, JointParams
-from fjmpc_lab.references import Step
-from fjmpc_lab.safety import SafetyEnvelope
-from fjmpc_lab.simulate import Runner
-from fjmpc_lab.solvers import QPResult, available_solvers, counts_iterations, make_backend
+from fjmpc_lab.engine.controllers import PRESETS, ControlOutput, make_controller
+from fjmpc_lab.engine.controllers.base import RefRows
+from fjmpc_lab.engine.controllers.registry import mpc_structures
+from fjmpc_lab.engine.params import Gains, JointParams
+from fjmpc_lab.engine.references import Step
+from fjmpc_lab.engine.safety import SafetyEnvelope
+from fjmpc_lab.engine.solvers import QPResult, available_solvers, counts_iterations, make_backend
+from fjmpc_lab.runs.simulate import Runner
 
 #: the MPC structures registered when this module was imported (``mpc_structures()`` is read at use)
 STRUCTURES: tuple[str, ...] = mpc_structures()
@@ -52,7 +52,7 @@ MARGIN = 0.5  #: feasible if p99 solve time ≤ MARGIN · Ts
 
 
 class _Backend(Protocol):
-    """What ``CondensedMPC`` asks of its QP backend (``fjmpc_lab.solvers``' backends, or a ``_Recorder``)."""
+    """What ``CondensedMPC`` asks of its QP backend (``fjmpc_lab.engine.solvers``' backends, or a ``_Recorder``)."""
 
     def solve(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> QPResult: ...
 
@@ -225,15 +225,22 @@ class FeasibilityMap:
                     for b, n_c in enumerate(self.N_C):
                         if np.isnan(self.median[s, v, a, b]):
                             continue
-                        out.append({
-                            "structure": st, "solver": solver, "N_P": n_p, "N_C": n_c,
-                            "median_us": self.median[s, v, a, b] * 1e6, "p99_us": self.p99[s, v, a, b] * 1e6,
-                            "failures": self.failures[s, v, a, b],
-                            "step_median_us": self.step_median[s, a, b] * 1e6,
-                            "step_p99_us": self.step_p99[s, a, b] * 1e6,
-                            "iterations_median": it_med[s, v, a, b], "iterations_max": it_max[s, v, a, b],
-                            "feasible": bool(ok[s, v, a, b]),
-                        })  # fmt: skip
+                        out.append(
+                            {
+                                "structure": st,
+                                "solver": solver,
+                                "N_P": n_p,
+                                "N_C": n_c,
+                                "median_us": self.median[s, v, a, b] * 1e6,
+                                "p99_us": self.p99[s, v, a, b] * 1e6,
+                                "failures": self.failures[s, v, a, b],
+                                "step_median_us": self.step_median[s, a, b] * 1e6,
+                                "step_p99_us": self.step_p99[s, a, b] * 1e6,
+                                "iterations_median": it_med[s, v, a, b],
+                                "iterations_max": it_max[s, v, a, b],
+                                "feasible": bool(ok[s, v, a, b]),
+                            }
+                        )
         return out
 
 
@@ -266,8 +273,7 @@ def feasibility_map(
     med, p99, fail, it_med, it_max = (np.full(shape, np.nan) for _ in range(5))
     smed, sp99 = np.full(shape[:1] + shape[2:], np.nan), np.full(shape[:1] + shape[2:], np.nan)
     order = np.argsort(N_C)
-    cells = [(s, a, int(b)) for s in range(len(structures)) for a in range(len(N_P)) for b in order
-             if N_C[b] <= N_P[a]]  # fmt: skip
+    cells = [(s, a, int(b)) for s in range(len(structures)) for a in range(len(N_P)) for b in order if N_C[b] <= N_P[a]]
     limit = MARGIN * j.Ts
     skip: set[tuple[int, int, int]] = set()
     for done, (s, a, b) in enumerate(cells):
@@ -292,8 +298,20 @@ def feasibility_map(
                 skip.add((s, v, a))
         if progress is not None:
             progress((done + 1) / len(cells))
-    return FeasibilityMap(tuple(structures), solvers, tuple(N_P), tuple(N_C), med, p99, fail, smed, sp99, j.Ts,
-                          iterations_median=it_med, iterations_max=it_max)  # fmt: skip
+    return FeasibilityMap(
+        tuple(structures),
+        solvers,
+        tuple(N_P),
+        tuple(N_C),
+        med,
+        p99,
+        fail,
+        smed,
+        sp99,
+        j.Ts,
+        iterations_median=it_med,
+        iterations_max=it_max,
+    )
 
 
 __all__ = [

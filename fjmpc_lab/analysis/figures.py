@@ -15,9 +15,9 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from fjmpc_lab.analysis.feasibility import FeasibilityMap  # noqa: E402
 from fjmpc_lab.analysis.validity import ValidityMap  # noqa: E402
-from fjmpc_lab.controllers import MPCFast  # noqa: E402
-from fjmpc_lab.controllers.registry import color  # noqa: E402
-from fjmpc_lab.trajectory import Trajectory  # noqa: E402
+from fjmpc_lab.engine.controllers import MPCFast  # noqa: E402
+from fjmpc_lab.engine.controllers.registry import color  # noqa: E402
+from fjmpc_lab.runs.trajectory import Trajectory  # noqa: E402
 
 W_COLORS = ("tab:green", "tab:blue", "tab:red", "tab:purple", "tab:brown")
 
@@ -52,8 +52,11 @@ def plot_fig4(fm: FeasibilityMap) -> Figure:
     below, where a solver counts them (qpOASES), its most working-set iterations per QP: a
     measure of the model-size effect that the load of a shared machine does not move."""
     n = len(fm.structures)
-    counted = [v for v in range(len(fm.solvers)) if fm.iterations_max is not None
-               and np.any(np.isfinite(fm.iterations_max[:, v]))]  # fmt: skip
+    counted = [
+        v
+        for v in range(len(fm.solvers))
+        if fm.iterations_max is not None and np.any(np.isfinite(fm.iterations_max[:, v]))
+    ]
     rows = 2 if counted else 1
     fig, axes = plt.subplots(rows, n, figsize=(4.6 * n, 4.2 * rows), constrained_layout=True, squeeze=False)
     ok = fm.feasible()
@@ -99,8 +102,9 @@ def plot_fig4(fm: FeasibilityMap) -> Figure:
             ax.set_xlabel("N_C")
             ax.set_ylabel("N_P")
             ax.set_title(f"{fm.structures[s]}: most iterations per QP, {fm.solvers[v]}")
-        fig.colorbar(im2, ax=axes[1].tolist(), label="working-set iterations (max per cell)", shrink=0.8,
-                     location="bottom")  # fmt: skip
+        fig.colorbar(
+            im2, ax=axes[1].tolist(), label="working-set iterations (max per cell)", shrink=0.8, location="bottom"
+        )
     limit = f"p99 ≤ {fm.margin * fm.Ts * 1e3:g} ms of the {fm.Ts * 1e3:g} ms period"
     fig.suptitle(f"Fig. 4: real-time feasibility (border: {limit})")
     return fig

@@ -4,7 +4,7 @@
 and ``<name>.csv`` into ``out`` and returns the paths. The experiments:
 
 * table2: all five controllers (Table I presets) on the chirp 0 → 4 Hz, 20 s; our RMSE
-  beside the paper's hardware figures (``fjmpc_lab.compare``).
+  beside the paper's hardware figures (``fjmpc_lab.runs.compare``).
 * fig4: real-time feasibility over N_P × N_C per MPC structure and solver (``feasibility``).
 * fig5: SP validity over K × γ_rf for ω_n ∈ {10, 15, 20} rad/s, 40 × 40 (``validity``).
 * fig6: step 0 → 0.26 rad, 3 s; fig7: septic 0 → 0.26 rad (MPC-fast torque split);
@@ -14,7 +14,7 @@ and ``<name>.csv`` into ``out`` and returns the paths. The experiments:
 Trajectory CSVs are long format (one ``controller`` column, then ``Trajectory``'s columns);
 fig8's is decimated to every 5th step (200 Hz). A progress bar goes to stderr.
 
-``realism="hardware"`` (a preset of ``fjmpc_lab.realism.REALISM``) runs the experiments on
+``realism="hardware"`` (a preset of ``fjmpc_lab.engine.realism.REALISM``) runs the experiments on
 the hardware-like joint and writes into the subfolder ``out/hardware/``, so both sets sit
 side by side under the same file names. fig4 (the QP's solve time over N_P × N_C) and fig5
 (the SP validity map of the model) do not depend on the plant or the sensors and are written
@@ -32,9 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
+from fjmpc_lab.engine.realism import Realism
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.realism import Realism
-from fjmpc_lab.trajectory import CSV_COLUMNS, Trajectory
+from fjmpc_lab.runs.trajectory import CSV_COLUMNS, Trajectory
 
 WHICH = ("table2", "fig4", "fig5", "fig6", "fig7", "fig8", "fig9")
 MODEL_ONLY = ("fig4", "fig5")  #: figures of the model and the solver, the same for every realism
@@ -91,8 +91,8 @@ def _save(fig, path: Path) -> Path:  # noqa: ANN001
 
 
 def _runs(reference: str, bar: Progress, realism: Realism, **kwargs) -> dict[str, Trajectory]:  # noqa: ANN003
-    from fjmpc_lab.controllers import CONTROLLERS
-    from fjmpc_lab.simulate import simulate
+    from fjmpc_lab.engine.controllers import CONTROLLERS
+    from fjmpc_lab.runs.simulate import simulate
 
     out = {}
     for i, name in enumerate(CONTROLLERS):
@@ -105,18 +105,23 @@ def reproduce(which: str, out: Path, progress: bool = True, realism: str = "idea
     """Compute ``which`` (table2, fig4 … fig9 or all) and write PNG + CSV into ``out``
     (into ``out/<realism>/`` for a realism preset other than "ideal")."""
     from fjmpc_lab.analysis import figures
-    from fjmpc_lab.realism import make_realism
+    from fjmpc_lab.engine.realism import make_realism
 
     if which not in WHICH + ("all",):
         raise ParameterError("which", "one of " + ", ".join(WHICH + ("all",)), which)
     real = make_realism(realism)
     if not real.ideal and which in MODEL_ONLY:
-        raise ParameterError("which", "table2, fig6, fig7, fig8, fig9 or all with a realism other than ideal "
-                             f"({which} depends on the model and the solver only)", which)  # fmt: skip
+        raise ParameterError(
+            "which",
+            "table2, fig6, fig7, fig8, fig9 or all with a realism other than ideal "
+            f"({which} depends on the model and the solver only)",
+            which,
+        )
     out = Path(out) if real.ideal else Path(out) / realism
     out.mkdir(parents=True, exist_ok=True)
-    todo: Iterable[str] = (WHICH if real.ideal else tuple(w for w in WHICH if w not in MODEL_ONLY)) if which == "all" \
-        else (which,)  # fmt: skip
+    todo: Iterable[str] = (
+        (WHICH if real.ideal else tuple(w for w in WHICH if w not in MODEL_ONLY)) if which == "all" else (which,)
+    )
     written: list[Path] = []
     chirp: dict[str, Trajectory] | None = None
     for name in todo:
@@ -128,7 +133,7 @@ def reproduce(which: str, out: Path, progress: bool = True, realism: str = "idea
             else:
                 bar(1.0)
             if name == "table2":
-                from fjmpc_lab.compare import table_rows
+                from fjmpc_lab.runs.compare import table_rows
 
                 rows = table_rows(chirp)
                 written += [_write_rows(csv_path, rows), _save(figures.plot_table2(rows), png)]
@@ -154,7 +159,7 @@ def reproduce(which: str, out: Path, progress: bool = True, realism: str = "idea
 
 
 def _experiment(name: str, bar: Progress, realism: Realism) -> dict[str, Trajectory]:
-    from fjmpc_lab.disturbances import PendulumImpact
+    from fjmpc_lab.engine.disturbances import PendulumImpact
 
     if name == "fig6":
         return _runs("step", bar, realism)
@@ -169,12 +174,18 @@ def validity_rows(vm) -> list[dict]:  # noqa: ANN001
     for w, omega in enumerate(vm.omega_n):
         for g, gamma in enumerate(vm.gamma_rf):
             for k, K in enumerate(vm.K):
-                rows.append({
-                    "omega_n": float(omega), "gamma_rf": float(gamma), "K": float(K),
-                    "mean_abs_error": float(vm.mean_abs_error[w, g, k]), "invalid": bool(vm.invalid[w, g, k]),
-                    "stable": bool(vm.stable[w, g, k]), "separated": bool(vm.separated[w, g, k]),
-                    "ratio": float(vm.ratio[w, g, k]),
-                })  # fmt: skip
+                rows.append(
+                    {
+                        "omega_n": float(omega),
+                        "gamma_rf": float(gamma),
+                        "K": float(K),
+                        "mean_abs_error": float(vm.mean_abs_error[w, g, k]),
+                        "invalid": bool(vm.invalid[w, g, k]),
+                        "stable": bool(vm.stable[w, g, k]),
+                        "separated": bool(vm.separated[w, g, k]),
+                        "ratio": float(vm.ratio[w, g, k]),
+                    }
+                )
     return rows
 
 

@@ -1,7 +1,7 @@
 """Where singular perturbation is valid (paper Fig. 5): a map over K × γ_rf for several ω_n.
 
 Each grid point is the SP-controlled joint (``SingularPerturbation``: torque loop (3) under
-the link-side PD (10)) stepped at Ts with the exact ZOH plant of ``fjmpc_lab.plant.Plant``
+the link-side PD (10)) stepped at Ts with the exact ZOH plant of ``fjmpc_lab.engine.plant.Plant``
 and the drive's torque limit ±τ_max (commands clipped, as in ``simulate.Runner``). All grid
 points are stepped together as numpy arrays, one Python loop over time only.
 
@@ -34,11 +34,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from fjmpc_lab.analysis.eigen import closed_loop_poles_batch, separated_batch
-from fjmpc_lab.controllers.singular_perturbation import desired_torque, quasi_steady_torque, sp_gains, torque_loop
+from fjmpc_lab.engine.controllers.singular_perturbation import (
+    desired_torque,
+    quasi_steady_torque,
+    sp_gains,
+    torque_loop,
+)
+from fjmpc_lab.engine.params import JointParams
+from fjmpc_lab.engine.plant import continuous_model, zoh
+from fjmpc_lab.engine.references import Step
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.params import JointParams
-from fjmpc_lab.plant import continuous_model, zoh
-from fjmpc_lab.references import Step
 
 THRESHOLD = 0.26  #: mean absolute link error above which SP is invalid [rad]
 DURATION = 5.0  #: window of the criterion [s]

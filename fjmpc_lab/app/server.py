@@ -30,13 +30,11 @@ import warnings
 
 import viser
 
-from fjmpc_lab.app.classroom import Classroom
-from fjmpc_lab.app.heap import Heap
-from fjmpc_lab.app.lab import BuildCancelled, ClientLab
-from fjmpc_lab.app.maps import AnalysisMaps
-from fjmpc_lab.app.panels import MAX_UPLOAD
-from fjmpc_lab.app.scheduler import Scheduler
-from fjmpc_lab.app.viser_adapter import (
+from fjmpc_lab.app.infra.classroom import Classroom
+from fjmpc_lab.app.infra.heap import Heap
+from fjmpc_lab.app.infra.maps import AnalysisMaps
+from fjmpc_lab.app.infra.scheduler import Scheduler
+from fjmpc_lab.app.infra.viser_adapter import (
     MessageGate,
     ShareRefused,
     bounded_loop_errors,
@@ -45,7 +43,9 @@ from fjmpc_lab.app.viser_adapter import (
     event_loop,
     quiet_transport_logs,
 )
-from fjmpc_lab.app.workers import Workers
+from fjmpc_lab.app.infra.workers import Workers
+from fjmpc_lab.app.views.lab import BuildCancelled, ClientLab
+from fjmpc_lab.app.views.panels import MAX_UPLOAD
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.lessons import lab_lessons
 
@@ -73,8 +73,10 @@ def _check_port_free(host: str, port: int) -> None:
     while on Linux a port with a live listener still is (EADDRINUSE).
     """
     try:
-        addrs = {(a[0], a[4]) for a in socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM,
-                                                          flags=socket.AI_PASSIVE)}  # fmt: skip
+        addrs = {
+            (a[0], a[4])
+            for a in socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+        }
     except (OSError, UnicodeError):  # gaierror: no such name or address (999.1.1.1)
         raise ParameterError("--host", HOST_ALLOWED, host) from None
     for family, sockaddr in sorted(addrs, key=str):
@@ -130,8 +132,14 @@ class LabServer:
         share_requests_refused: share-URL requests refused so far.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8080, *, maps: AnalysisMaps | None = None,
-                 lecturer_code: str | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        *,
+        maps: AnalysisMaps | None = None,
+        lecturer_code: str | None = None,
+    ) -> None:
         self.classroom = Classroom(lecturer_code)  # a bad --lecturer-code is refused before anything starts
         lab_lessons()  # the lessons are read now, once (``serve --lessons`` read its DIR before): no tab reads a file
         _check_port_free(host, port)
@@ -155,8 +163,9 @@ class LabServer:
         self._closed_since_trim = False
         self.scheduler = Scheduler(every=(TRIM_S, self._maybe_release_memory))
         disable_share_tunnel(self.server)
-        self.gate = MessageGate(self.server, on_refused=self._on_refused, on_share=self._on_share_request,
-                                max_upload=MAX_UPLOAD)  # fmt: skip
+        self.gate = MessageGate(
+            self.server, on_refused=self._on_refused, on_share=self._on_share_request, max_upload=MAX_UPLOAD
+        )
         quiet_transport_logs(self.gate.warn)
         bounded_loop_errors(self.server, self.gate.warn)
         self.server.gui.configure_theme(show_share_button=False)
@@ -197,8 +206,9 @@ class LabServer:
         mailbox = self.workers.mailbox()
         phase = (next(self._phase) * 0.618) % 1.0  # spread the UI work of many sessions
         try:
-            lab = ClientLab(client, maps=self.maps, mailbox=mailbox, phase=phase, cancelled=cancel.is_set,
-                            classroom=self.classroom)  # fmt: skip
+            lab = ClientLab(
+                client, maps=self.maps, mailbox=mailbox, phase=phase, cancelled=cancel.is_set, classroom=self.classroom
+            )
         except Exception as exc:
             mailbox.close()
             with self._lock:
@@ -284,8 +294,9 @@ class LabServer:
         self.heap.stop()
 
 
-def serve(host: str = "127.0.0.1", port: int = 8080, *, block: bool = True,
-          lecturer_code: str | None = None) -> LabServer:  # fmt: skip
+def serve(
+    host: str = "127.0.0.1", port: int = 8080, *, block: bool = True, lecturer_code: str | None = None
+) -> LabServer:
     """Start the lab at ``http://host:port`` and print the URL.
 
     Args:
@@ -302,12 +313,16 @@ def serve(host: str = "127.0.0.1", port: int = 8080, *, block: bool = True,
     lab = LabServer(host, port, lecturer_code=lecturer_code)
     local, others = browser_addresses(lab.host, lab.port)
     if others:  # every interface: 0.0.0.0 is no address a student's browser can open
-        print(f"fjmpc-lab: open {local} in a browser on this machine, {' or '.join(others)} from another "
-              "(Ctrl-C to stop)", flush=True)  # fmt: skip
+        print(
+            f"fjmpc-lab: open {local} in a browser on this machine, {' or '.join(others)} from another "
+            "(Ctrl-C to stop)",
+            flush=True,
+        )
     else:
         print(f"fjmpc-lab: open {local} in a browser (Ctrl-C to stop)", flush=True)
-    print(f"fjmpc-lab: lecturer code {lab.classroom.code} (Lessons tab → Lecturer; keep it off the projector)",
-          flush=True)  # fmt: skip
+    print(
+        f"fjmpc-lab: lecturer code {lab.classroom.code} (Lessons tab → Lecturer; keep it off the projector)", flush=True
+    )
     if not block:
         return lab
     done = threading.Event()

@@ -43,10 +43,17 @@ class RawClient:
         self._thread.start()
         # viser registers a client once its first camera message arrives, as a browser sends
         self.send(
-            "ViewerCameraMessage", wxyz=(1.0, 0.0, 0.0, 0.0), position=(2.0, 2.0, 1.5), fov=1.0,
-            near=0.01, far=100.0, image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.3),
+            "ViewerCameraMessage",
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+            position=(2.0, 2.0, 1.5),
+            fov=1.0,
+            near=0.01,
+            far=100.0,
+            image_height=720,
+            image_width=1280,
+            look_at=(0.0, 0.0, 0.3),
             up_direction=(0.0, 0.0, 1.0),
-        )  # fmt: skip
+        )
 
     def _drain(self) -> None:
         try:
@@ -135,8 +142,12 @@ def _watch(port: int, seconds: float) -> dict[str, Any]:
     # from the second frame (the first is the page) to the end of the watch, the last gap included
     edges = stamps[1:] + [time.monotonic()]
     gaps = sorted(b - a for a, b in zip(edges, edges[1:], strict=False)) or [seconds]
-    return {"frames": len(stamps), "max_gap_s": gaps[-1], "p99_gap_s": gaps[int(0.99 * (len(gaps) - 1))],
-            "clicked_at": clicked}  # fmt: skip
+    return {
+        "frames": len(stamps),
+        "max_gap_s": gaps[-1],
+        "p99_gap_s": gaps[int(0.99 * (len(gaps) - 1))],
+        "clicked_at": clicked,
+    }
 
 
 def _flood(port: int, kind: str, count: int) -> dict[str, Any]:
@@ -153,9 +164,18 @@ def _flood(port: int, kind: str, count: int) -> dict[str, Any]:
         if kind == "garbage":
             c._ws.send(b"\xc1\xff" + i.to_bytes(4, "little"))  # (0xc1 is never used in msgpack)
         elif kind == "camera":
-            c.send("ViewerCameraMessage", wxyz=(1.0, 0.0, 0.0, 0.0), position=(2.0 + i % 7 * 0.01, 2.0, 1.5), fov=1.0,
-                   near=0.01, far=100.0, image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.3),
-                   up_direction=(0.0, 0.0, 1.0))  # fmt: skip
+            c.send(
+                "ViewerCameraMessage",
+                wxyz=(1.0, 0.0, 0.0, 0.0),
+                position=(2.0 + i % 7 * 0.01, 2.0, 1.5),
+                fov=1.0,
+                near=0.01,
+                far=100.0,
+                image_height=720,
+                image_width=1280,
+                look_at=(0.0, 0.0, 0.3),
+                up_direction=(0.0, 0.0, 1.0),
+            )
         else:
             c.send_gui_value(uuid, FLOODS[kind](i))
     sent = time.monotonic() - t0
@@ -166,8 +186,12 @@ def _flood(port: int, kind: str, count: int) -> dict[str, Any]:
 
 #: what a flood of each kind sends as the value (``_flood``)
 FLOODS: dict[str, Any] = {
-    "slider": lambda i: 100.0 + i % 2000, "dropdown": lambda i: ("daqp", "osqp")[i % 2],
-    "text": lambda i: f"x{i}", "checkbox": lambda i: bool(i % 2), "camera": None, "garbage": None,
+    "slider": lambda i: 100.0 + i % 2000,
+    "dropdown": lambda i: ("daqp", "osqp")[i % 2],
+    "text": lambda i: f"x{i}",
+    "checkbox": lambda i: bool(i % 2),
+    "camera": None,
+    "garbage": None,
 }
 
 

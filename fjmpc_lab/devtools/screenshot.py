@@ -18,9 +18,14 @@ from pathlib import Path
 from typing import Any
 
 CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--no-first-run",
-]  # fmt: skip
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
 
 
 @contextlib.contextmanager
@@ -46,8 +51,14 @@ def _lab_page(executable: str, width: int, height: int) -> Iterator[tuple[Any, A
         lab.stop()
 
 
-def take_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", width: int = 1600,
-                    height: int = 1250, settle_s: float = 6.0) -> Path:  # fmt: skip
+def take_screenshot(
+    path: str | Path,
+    *,
+    executable: str = "/usr/bin/chromium",
+    width: int = 1600,
+    height: int = 1250,
+    settle_s: float = 6.0,
+) -> Path:
     """Save a screenshot of a fresh lab page to ``path`` (PNG) and return the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -61,8 +72,9 @@ def take_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", 
     return path
 
 
-def take_lesson_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", width: int = 1280,
-                           height: int = 900) -> Path:  # fmt: skip
+def take_lesson_screenshot(
+    path: str | Path, *, executable: str = "/usr/bin/chromium", width: int = 1280, height: int = 900
+) -> Path:
     """Save a lesson step (torque limits, step 1) after its check to ``path``."""
     path = Path(path)
     with _lab_page(executable, width, height) as (lab, page):
@@ -83,8 +95,9 @@ def take_lesson_screenshot(path: str | Path, *, executable: str = "/usr/bin/chro
     return path
 
 
-def take_lecturer_screenshot(path: str | Path, *, executable: str = "/usr/bin/chromium", width: int = 1280,
-                             height: int = 900) -> Path:  # fmt: skip
+def take_lecturer_screenshot(
+    path: str | Path, *, executable: str = "/usr/bin/chromium", width: int = 1280, height: int = 900
+) -> Path:
     """Save the lecturer's panel after a pushed step and two students' answers to ``path``."""
     from fjmpc_lab.devtools.rawclient import RawClient
 

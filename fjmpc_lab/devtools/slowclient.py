@@ -172,8 +172,11 @@ def _main(argv: list[str] | None = None) -> None:
     tab = SlowTab(port, rate)
     tab.wait_page()
     speed = "full speed" if rate is None else f"{rate / 1e6:g} MB/s"
-    print(f"slowclient: server RSS {base:.0f} MB before, page arrived at {rss_mb(pid):.0f} MB; reading at {speed}, "
-          f"{clicks:g} Export CSV clicks a second for {seconds:g} s", flush=True)  # fmt: skip
+    print(
+        f"slowclient: server RSS {base:.0f} MB before, page arrived at {rss_mb(pid):.0f} MB; reading at {speed}, "
+        f"{clicks:g} Export CSV clicks a second for {seconds:g} s",
+        flush=True,
+    )
     t0 = time.monotonic()
     peak, next_print = 0.0, 0.0
     while (t := time.monotonic() - t0) < seconds:
@@ -181,14 +184,20 @@ def _main(argv: list[str] | None = None) -> None:
         tab.scan()
         peak = max(peak, rss := rss_mb(pid))
         if t >= next_print:
-            print(f"  t = {t:5.1f} s  server RSS {rss:6.0f} MB  received {tab.client.received_bytes / 1e6:6.1f} MB  "
-                  f"downloads {len(tab.downloads)}  refusals {len(tab.refusals())}", flush=True)  # fmt: skip
+            print(
+                f"  t = {t:5.1f} s  server RSS {rss:6.0f} MB  received {tab.client.received_bytes / 1e6:6.1f} MB  "
+                f"downloads {len(tab.downloads)}  refusals {len(tab.refusals())}",
+                flush=True,
+            )
             next_print += 5.0
         time.sleep(1.0 / clicks)
     tab.close()
     time.sleep(15.0)
-    print(f"slowclient: peak {peak:.0f} MB (+{peak - base:.0f} MB); 15 s after the tab left {rss_mb(pid):.0f} MB; "
-          f"refusals {len(tab.refusals())}" + (f", e.g. {tab.refusals()[0]!r}" if tab.refusals() else ""), flush=True)
+    print(
+        f"slowclient: peak {peak:.0f} MB (+{peak - base:.0f} MB); 15 s after the tab left {rss_mb(pid):.0f} MB; "
+        f"refusals {len(tab.refusals())}" + (f", e.g. {tab.refusals()[0]!r}" if tab.refusals() else ""),
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

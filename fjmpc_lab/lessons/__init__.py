@@ -69,7 +69,26 @@ def lab_lessons() -> list[Lesson]:
 
 
 __all__ = [
-    "MAX_LESSONS", "MEASURES", "SHIPPED", "Lesson", "LessonError", "MeasureError", "Step", "Verdict", "advance",
-    "check_setups", "lab_lessons", "lessons_dir", "load_lesson", "load_lessons", "markdown_text", "measure", "run",
-    "run_lesson", "run_step", "setup", "use_lessons_dir", "verdict",
-]  # fmt: skip
+    "MAX_LESSONS",
+    "MEASURES",
+    "SHIPPED",
+    "Lesson",
+    "LessonError",
+    "MeasureError",
+    "Step",
+    "Verdict",
+    "advance",
+    "check_setups",
+    "lab_lessons",
+    "lessons_dir",
+    "load_lesson",
+    "load_lessons",
+    "markdown_text",
+    "measure",
+    "run",
+    "run_lesson",
+    "run_step",
+    "setup",
+    "use_lessons_dir",
+    "verdict",
+]

@@ -23,7 +23,7 @@ A lesson is a path through the lab towards one result of the paper. Its file hol
 
 Fields of a step:
 
-- ``setup``: values by the lab's control names (``fjmpc_lab.app.specs.LAB_PARAMETERS``,
+- ``setup``: values by the lab's control names (``fjmpc_lab.session.controls.LAB_PARAMETERS``,
   the parameter registry's names: controller, reference, amplitude, K, gamma_rf, N_P,
   terminal_cost, realism, error.K, sensor.dtau, preview, ...; not the pacing and view:
   paused, speed, max_speed, plot_window, plot_back), each checked with the lab's
@@ -184,8 +184,9 @@ def _str(where: str, doc: dict[str, Any], key: str, *, required: bool = True) ->
 def _number(where: str, v: Any, field: str, lo: float, hi: float, *, lo_open: bool = False) -> float:
     ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
     if not ok or (v <= lo if lo_open else v < lo) or v > hi:
-        raise LessonError(where, f"field '{field}' must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}], "
-                                 f"got {v!r}"[:200])  # fmt: skip
+        raise LessonError(
+            where, f"field '{field}' must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {v!r}"[:200]
+        )
     return float(v)
 
 
@@ -199,12 +200,15 @@ def _unknown(where: str, doc: dict[str, Any], allowed: set[str], what: str, near
     extra = sorted(set(doc) - allowed)
     if extra:
         key = extra[0][:60] if extra[0].isprintable() else repr(extra[0][:60])[1:-1]  # one line, always
-        raise LessonError(where, f"unknown field '{key}' in {what}{_did_you_mean(key, near or allowed)} "
-                                 f"(allowed: {', '.join(sorted(allowed))})")  # fmt: skip
+        raise LessonError(
+            where,
+            f"unknown field '{key}' in {what}{_did_you_mean(key, near or allowed)} "
+            f"(allowed: {', '.join(sorted(allowed))})",
+        )
 
 
 def _setup(where: str, doc: Any) -> tuple[tuple[str, Any], ...]:
-    from fjmpc_lab.app.specs import CONTROLS, check_value
+    from fjmpc_lab.session.controls import CONTROLS, check_value
 
     if not isinstance(doc, dict):
         raise LessonError(where, "field 'setup' must be a table of control = value")
@@ -242,8 +246,13 @@ def _prediction(where: str, doc: Any) -> Prediction:
         raise LessonError(where, "missing field 'prediction' (a table: question with choices or a number)")
     w = f"{where}: prediction"
     choice = "choices" in doc
-    _unknown(w, doc, CHOICE_KEYS if choice else NUMBER_KEYS, "a multiple-choice prediction" if choice
-             else "a number prediction", CHOICE_KEYS | NUMBER_KEYS)  # fmt: skip
+    _unknown(
+        w,
+        doc,
+        CHOICE_KEYS if choice else NUMBER_KEYS,
+        "a multiple-choice prediction" if choice else "a number prediction",
+        CHOICE_KEYS | NUMBER_KEYS,
+    )
     question = _str(w, doc, "question")
     if "answer" not in doc:
         raise LessonError(w, "missing field 'answer'")
@@ -277,8 +286,9 @@ def parse_check(where: str, text: Any, choices: tuple[str, ...], boolean: bool) 
         choice, sep, cond = part.partition(" if ")
         m = _COND.match(cond.strip())
         if not sep or not m:
-            raise LessonError(w, f"bad check {text!r}: '{part}' is not CHOICE if COND (COND: x OP NUMBER, x, not x)"
-                              [:240])  # fmt: skip
+            raise LessonError(
+                w, f"bad check {text!r}: '{part}' is not CHOICE if COND (COND: x OP NUMBER, x, not x)"[:240]
+            )
         if m.group(2):
             if boolean:
                 raise LessonError(w, f"bad check {text!r}: the measure is yes/no, compare with 'x' or 'not x'"[:200])
@@ -322,8 +332,9 @@ def _step(where: str, doc: Any, number: int) -> Step:
     elif "check" in doc:
         raise LessonError(f"{where}: check", "a number prediction is checked against the measured value itself")
     elif boolean:
-        raise LessonError(f"{where}: prediction", f"a number prediction needs a numeric measure, "
-                                                  f"'{measure.quantity}' is yes/no")  # fmt: skip
+        raise LessonError(
+            f"{where}: prediction", f"a number prediction needs a numeric measure, '{measure.quantity}' is yes/no"
+        )
     explain = _str(where, doc, "explain")
     return Step(number, text, setup, duration, measure, prediction, check, explain, release)
 
@@ -391,8 +402,11 @@ def lesson_files(d: Path) -> list[Path]:
                 if entry.name.endswith(".toml") and not entry.name.startswith("."):  # as glob("*.toml")
                     files.append(d / entry.name)
                     if len(files) > MAX_LESSONS:
-                        raise LessonError(str(d)[:200], f"more than {MAX_LESSONS} lesson files (*.toml); "
-                                                        f"a lesson directory holds at most {MAX_LESSONS}")  # fmt: skip
+                        raise LessonError(
+                            str(d)[:200],
+                            f"more than {MAX_LESSONS} lesson files (*.toml); "
+                            f"a lesson directory holds at most {MAX_LESSONS}",
+                        )
     except OSError as exc:
         raise LessonError(str(d)[:200], f"cannot list: {exc.strerror}") from None
     if not files:

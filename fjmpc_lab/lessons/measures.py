@@ -40,12 +40,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fjmpc_lab.engine.schema import CSV_INDEX
 from fjmpc_lab.errors import FjmpcLabError
-from fjmpc_lab.schema import CSV_INDEX
 
 if TYPE_CHECKING:
     from fjmpc_lab.analysis.eigen import Separation
-    from fjmpc_lab.app.session import LabSession
+    from fjmpc_lab.session.lab_session import LabSession
 
 SETTLE_BAND = 0.02  #: settling band, a share of the step size
 SAT_TOL = 1e-9  #: relative: a bounded QP's command may pass τ_max by rounding (100.00000000000003)
@@ -146,8 +146,9 @@ def _separation(w: Window) -> Separation:
     from fjmpc_lab.analysis import eigen
 
     s = w.session
-    fn = {"sp": eigen.sp_separation, "mpc-slow": eigen.mpc_slow_separation,
-          "mpc-fast": eigen.mpc_fast_separation}.get(s.controller_name)  # fmt: skip
+    fn = {"sp": eigen.sp_separation, "mpc-slow": eigen.mpc_slow_separation, "mpc-fast": eigen.mpc_fast_separation}.get(
+        s.controller_name
+    )
     if fn is None:
         raise MeasureError(f"the eigen separation is defined for sp, mpc-slow and mpc-fast, not {s.controller_name}")
     return fn(s.joint, s.gains)
@@ -163,12 +164,14 @@ def _spectral_radius(w: Window) -> float:
 MEASURES: dict[str, MeasureSpec] = {
     "pos_rmse": MeasureSpec("rad", "number", "√mean((q − q_d)²)", lambda w: _rms(w["q"] - w["q_d"])),
     "vel_rmse": MeasureSpec("rad/s", "number", "√mean((q̇ − q̇_d)²)", lambda w: _rms(w["dq"] - w["dq_d"])),
-    "mean_abs_error": MeasureSpec("rad", "number", "mean |q − q_d|",
-                                  lambda w: float(np.mean(np.abs(w["q"] - w["q_d"])))),
+    "mean_abs_error": MeasureSpec(
+        "rad", "number", "mean |q − q_d|", lambda w: float(np.mean(np.abs(w["q"] - w["q_d"])))
+    ),
     "max_abs_q": MeasureSpec("rad", "number", "max |q|", _peak("q")),
     "max_abs_dq": MeasureSpec("rad/s", "number", "max |q̇|", _peak("dq")),
-    "max_abs_deflection": MeasureSpec("rad", "number", "max |θ − q|",
-                                      lambda w: float(np.max(np.abs(w["theta"] - w["q"])))),
+    "max_abs_deflection": MeasureSpec(
+        "rad", "number", "max |θ − q|", lambda w: float(np.max(np.abs(w["theta"] - w["q"])))
+    ),
     "max_abs_tau_m_cmd": MeasureSpec("N·m", "number", "max |τ_m,cmd|", _peak("tau_m_cmd")),
     "max_abs_tau_m_slow": MeasureSpec("N·m", "number", "max |τ_m,slow|", _peak("tau_m_slow")),
     "max_abs_tau_m_fast": MeasureSpec("N·m", "number", "max |τ_m,fast|", _peak("tau_m_fast")),
@@ -178,19 +181,34 @@ MEASURES: dict[str, MeasureSpec] = {
     "settling_time": MeasureSpec("s", "number", "when q entered the final q_d's 2 % band for good", _settling),
     "deflection_hz": MeasureSpec("Hz", "number", "oscillation frequency of θ − q", _deflection_hz),
     "q_hz": MeasureSpec("Hz", "number", "oscillation frequency of q", lambda w: zero_crossing_hz(w["q"], w["t"])),
-    "stiffness_from_hz": MeasureSpec("N·m/rad", "number", "K = (2πf)²/(1/M + 1/B) from θ − q's frequency",
-                                     _stiffness),
-    "safety_stop": MeasureSpec("", "bool", "the safety envelope stopped the run",
-                               lambda w: w.session.stop_event is not None),
-    "safety_stop_t": MeasureSpec("s", "number", "time of the safety stop (inf: none)",
-                                 lambda w: math.inf if w.session.stop_event is None else w.session.stop_event.t),
-    "eigen_coupling": MeasureSpec("", "number", "coupling of the closed loop vs the ideal time scales",
-                                  lambda w: float(_separation(w).coupling), needs_rows=False),
-    "eigen_separated": MeasureSpec("", "bool", "the eigen verdict: time scales separated",
-                                   lambda w: bool(_separation(w).separated), needs_rows=False),
-    "spectral_radius": MeasureSpec("", "number", "max |z| of the closed loop on the true plant", _spectral_radius,
-                                   needs_rows=False),
-}  # fmt: skip
+    "stiffness_from_hz": MeasureSpec("N·m/rad", "number", "K = (2πf)²/(1/M + 1/B) from θ − q's frequency", _stiffness),
+    "safety_stop": MeasureSpec(
+        "", "bool", "the safety envelope stopped the run", lambda w: w.session.stop_event is not None
+    ),
+    "safety_stop_t": MeasureSpec(
+        "s",
+        "number",
+        "time of the safety stop (inf: none)",
+        lambda w: math.inf if w.session.stop_event is None else w.session.stop_event.t,
+    ),
+    "eigen_coupling": MeasureSpec(
+        "",
+        "number",
+        "coupling of the closed loop vs the ideal time scales",
+        lambda w: float(_separation(w).coupling),
+        needs_rows=False,
+    ),
+    "eigen_separated": MeasureSpec(
+        "",
+        "bool",
+        "the eigen verdict: time scales separated",
+        lambda w: bool(_separation(w).separated),
+        needs_rows=False,
+    ),
+    "spectral_radius": MeasureSpec(
+        "", "number", "max |z| of the closed loop on the true plant", _spectral_radius, needs_rows=False
+    ),
+}
 
 
 def measure_session(session: LabSession, quantity: str, t_from: float = 0.0, t_to: float | None = None) -> float | bool:

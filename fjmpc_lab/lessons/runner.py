@@ -12,12 +12,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from fjmpc_lab.engine.specs import SPECS
 from fjmpc_lab.lessons.format import Lesson, LessonError, Step
 from fjmpc_lab.lessons.measures import MEASURES, MeasureError, measure_session
-from fjmpc_lab.specs import SPECS
 
 if TYPE_CHECKING:
-    from fjmpc_lab.app.session import LabSession
+    from fjmpc_lab.session.lab_session import LabSession
 
 CHUNK = 500  #: steps per ``Runner.advance`` call when running at full speed [steps]
 #: what setting up restores before a step's own values: everything that changes what runs
@@ -127,8 +127,8 @@ def run_step(session: LabSession, step: Step) -> float | bool:
 
 def check_setups(lessons: list[Lesson], session: LabSession | None = None) -> None:
     """Apply every step's setup to a session (no run): refused combinations as ``LessonError``."""
-    from fjmpc_lab.app.session import LabSession
     from fjmpc_lab.errors import ParameterError
+    from fjmpc_lab.session.lab_session import LabSession
 
     s = session or LabSession()
     for les in lessons:
@@ -141,7 +141,7 @@ def check_setups(lessons: list[Lesson], session: LabSession | None = None) -> No
 
 def run_lesson(lesson: Lesson, session: LabSession | None = None) -> list[tuple[Step, float | bool, Verdict]]:
     """Every step of ``lesson`` run headless, judged with the lesson's own answer."""
-    from fjmpc_lab.app.session import LabSession
+    from fjmpc_lab.session.lab_session import LabSession
 
     s = session or LabSession()
     out = []

@@ -1,0 +1,401 @@
+"""The analysis maps of the lab, owned by the server: computed in worker processes, cached, rendered.
+
+``AnalysisMaps`` is created and stopped by ``LabServer``: one worker *process* (spawned)
+per kind of map ("validity", "feasibility"), so the maps' CPU work never holds the lab's
+GIL, a long feasibility measurement does not delay a new validity map, and QP timings are
+not disturbed by the lab's own threads. Each map is computed once per key
+(``fjmpc_lab.analysis.live``), rendered once with matplotlib (no pyplot), and kept
+(at most ``MAX_CACHED``); moving the session's marker only paints a few pixels into a
+copy of the rendered image. Other background jobs go through ``submit`` (the Analysis tab's
+sweeps: kind "sweep", one process for the whole server at a lowered priority, so the
+sweeps of many tabs queue and never take more than one core).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import multiprocessing
+import os
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from fjmpc_lab.analysis import live
+from fjmpc_lab.analysis.feasibility import FeasibilityMap
+from fjmpc_lab.analysis.validity import ValidityMap
+from fjmpc_lab.engine.params import Gains, JointParams
+
+MAX_CACHED = 32  #: rendered maps kept (oldest dropped first)
+_RENDERING = threading.Lock()  #: held while a map renders (the maps of two kinds finish in two threads)
+log = logging.getLogger("fjmpc_lab.app")
+NICE = {"sweep": 10}  #: niceness added to a kind's worker process (the live loops come first)
+ORPHAN_CHECK_S = 1.0  #: how often a worker process checks that its server is still there [s]
+
+Compute = Callable[[tuple, JointParams, Gains], ValidityMap | FeasibilityMap]
+
+
+class AnalysisMaps:
+    """Cache, worker processes and waiters of the lab's maps and jobs; ``stop()`` ends every worker.
+
+    One worker per kind ("validity", "feasibility", and the jobs of ``submit``, e.g. "sweep").
+
+    Args:
+        compute: the function that computes a map (``live.compute_data``; tests pass a
+            smaller one).
+        processes: run it in spawned processes (else in threads, e.g. for tests).
+    """
+
+    def __init__(self, compute: Compute = live.compute_data, *, processes: bool = True) -> None:
+        self._compute = compute
+        self._processes = processes
+        self._lock = threading.RLock()
+        self._cache: dict[tuple, RenderedMap] = {}
+        self._pending: dict[tuple, Future] = {}
+        self._pools: dict[str, Executor] = {}
+        self._waiters: dict[tuple, dict[int, Callable[..., None]]] = {}  # key -> owner -> done
+        self._failures: dict[tuple, int] = {}  # a map whose computation keeps failing is not retried forever
+        self._asked: dict[tuple[int, str], tuple] = {}  # (owner, kind) -> the map it asked for last, while pending
+        self._jobs = itertools.count()
+        self._stopped = False
+
+    def _executor(self, kind: str) -> Executor:
+        pool = self._pools.get(kind)
+        if pool is None:
+            pool = None
+            if self._processes:
+                try:
+                    start = (NICE.get(kind, 0), os.getpid())  # (its niceness, and the server it ends with)
+                    pool = ProcessPoolExecutor(
+                        max_workers=1,
+                        mp_context=multiprocessing.get_context("spawn"),
+                        initializer=_worker_start,
+                        initargs=start,
+                    )
+                except (OSError, ValueError):  # no process support here
+                    pool = None
+            if pool is None:
+                pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"fjmpc-{kind}")
+            self._pools[kind] = pool
+        return pool
+
+    def _run(self, kind: str, fn: Callable[..., Any], *args: Any) -> Future:
+        """``fn(*args)`` on the worker of ``kind`` (the caller holds the lock)."""
+        try:
+            return self._executor(kind).submit(fn, *args)
+        except RuntimeError:  # a broken pool (BrokenProcessPool is one): start afresh, in a thread
+            self._processes = False  # a process that died once (or could not start) would again
+            self._pools.pop(kind, None)
+            return self._executor(kind).submit(fn, *args)
+
+    def submit(
+        self,
+        kind: str,
+        fn: Callable[..., Any],
+        *args: Any,
+        owner: int = 0,
+        done: Callable[[Future], None] | None = None,
+    ) -> Future:
+        """Run ``fn(*args)`` on the worker process of ``kind`` (jobs of one kind queue on it).
+
+        ``fn`` and ``args`` must pickle (a module-level function). ``done(future)`` (one waiter,
+        of ``owner``, dropped by ``release(owner)``) is called from a pool thread when it ends;
+        the future itself holds no reference to the waiter. Raises RuntimeError once stopped.
+        """
+        with self._lock:
+            if self._stopped:
+                raise RuntimeError("the analysis workers are stopped")
+            fut = self._run(kind, fn, *args)
+            key = ("job", kind, next(self._jobs))
+            if done is not None:
+                self._waiters[key] = {owner: done}
+        if done is not None:
+            fut.add_done_callback(partial(self._job_done, key))
+        return fut
+
+    def _job_done(self, key: tuple, fut: Future) -> None:
+        with self._lock:
+            waiters = list(self._waiters.pop(key, {}).values())
+        for w in waiters:
+            try:
+                w(fut)
+            except Exception:  # a closed client must not break the others
+                pass
+
+    def get_map(
+        self, key: tuple, joint: JointParams, gains: Gains, *, owner: int = 0, done: Callable[[], None] | None = None
+    ) -> RenderedMap | None:
+        """The rendered map for ``key``, or None after queueing its computation; ``done``
+        (one per ``owner``) is then called from a pool thread once it is ready."""
+        with self._lock:
+            if key in self._cache:
+                return self._cache[key]
+            if self._stopped or self._failures.get(key, 0) >= 2:
+                return None
+            last = self._asked.get((owner, key[0]))
+            if last is not None and last != key:  # a newer request replaces the owner's queued one
+                self._withdraw(owner, last)
+            self._asked[(owner, key[0])] = key
+            if done is not None:  # first: a map that is done at once is stored (and its waiters told) below
+                self._waiters.setdefault(key, {})[owner] = done
+            if key not in self._pending:
+                fut = self._run(key[0], self._compute, key, joint, gains)
+                self._pending[key] = fut
+                fut.add_done_callback(partial(self._store, key))
+        return None
+
+    def _withdraw(self, owner: int, key: tuple) -> None:
+        """``owner`` no longer waits for ``key``; a map nobody waits for that has not started is
+        dropped from the queue (the caller holds the lock). So a tab that asks for map after map
+        (a slider dragged across ω_n) has at most one queued and one computing, and another tab's
+        map waits for those, not for all it asked for."""
+        waiters = self._waiters.get(key)
+        if waiters is not None:
+            waiters.pop(owner, None)
+        if self._asked.get((owner, key[0])) == key:
+            del self._asked[(owner, key[0])]
+        if not waiters and key in self._pending and key not in self._asked.values():
+            if self._pending[key].cancel():  # (False once it runs: then it is cached when done)
+                del self._pending[key]
+                self._waiters.pop(key, None)
+
+    def _store(self, key: tuple, fut: Future) -> None:
+        if fut.cancelled():  # withdrawn before it started (``_withdraw``): not a failure
+            return
+        rendered = None
+        if fut.exception() is None:
+            try:
+                with _RENDERING:  # matplotlib's text parser is not thread-safe: one render at a time
+                    rendered = render(fut.result())
+            except Exception:  # a failed render is a failed map: its waiters are told all the same
+                log.exception("rendering the map %s failed", key[0])
+        with self._lock:
+            if rendered is None:
+                self._failures[key] = self._failures.get(key, 0) + 1
+            if self._pending.get(key) is fut:
+                del self._pending[key]
+            for asker in [a for a, k in self._asked.items() if k == key]:
+                del self._asked[asker]
+            waiters = list(self._waiters.pop(key, {}).values())
+            if rendered is not None:
+                self._cache[key] = rendered
+                while len(self._cache) > MAX_CACHED:
+                    self._cache.pop(next(iter(self._cache)))
+        for w in waiters:
+            try:
+                w()
+            except Exception:  # a closed client must not break the others
+                pass
+
+    def forget(self, key: tuple) -> None:
+        """Drop a cached map (e.g. to re-measure feasibility)."""
+        with self._lock:
+            self._cache.pop(key, None)
+
+    def release(self, owner: int) -> None:
+        """Drop every waiter of ``owner`` (its tab closed): nothing keeps the tab reachable."""
+        with self._lock:
+            for asker in [a for a in self._asked if a[0] == owner]:
+                self._withdraw(owner, self._asked[asker])
+            for waiters in self._waiters.values():
+                waiters.pop(owner, None)
+
+    def waiting(self, owner: int | None = None) -> int:
+        """Waiters registered now, of ``owner`` or of all (a closed tab must leave none)."""
+        with self._lock:
+            return sum(len(w) if owner is None else int(owner in w) for w in self._waiters.values())
+
+    def stop(self) -> None:
+        """Stop every worker now (pending maps and jobs are dropped, worker processes terminated)."""
+        with self._lock:
+            self._stopped = True
+            pools = list(self._pools.values())
+            self._pools.clear()
+            self._pending.clear()
+            self._waiters.clear()
+            self._asked.clear()
+        for pool in pools:
+            procs = list((getattr(pool, "_processes", None) or {}).values())  # a running map blocks shutdown
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:
+                proc.terminate()
+            for proc in procs:
+                proc.join(timeout=5)
+
+
+def _worker_start(nice: int, server: int) -> None:
+    """A worker process's initializer: run ``nice`` steps below the lab (POSIX; else nothing),
+    and end when the server process ``server`` is gone (killed, not stopped: a pool worker
+    waits on its queue for ever, and two orphans hold each other's pipe ends open)."""
+    if nice:
+        try:
+            os.nice(nice)
+        except (AttributeError, OSError):
+            pass
+    threading.Thread(target=_exit_with, args=(server,), name="fjmpc-orphan-watch", daemon=True).start()
+
+
+def _exit_with(server: int, period: float = ORPHAN_CHECK_S) -> None:
+    while os.getppid() == server:
+        time.sleep(period)
+    os._exit(0)
+
+
+def placeholder(shape: tuple[int, int] = (120, 460)) -> np.ndarray:
+    """A light grey frame of ``shape`` (rows, columns) pixels, shown until an image is ready."""
+    img = np.full(shape + (3,), 245, np.uint8)
+    img[:2], img[-2:], img[:, :2], img[:, -2:] = 200, 200, 200, 200
+    return img
+
+
+def render(data: ValidityMap | FeasibilityMap) -> RenderedMap:
+    """Render a map once (matplotlib, no pyplot)."""
+    if isinstance(data, ValidityMap):
+        return RenderedMap.of_validity(data)
+    return RenderedMap.of_feasibility(data)
+
+
+_ToPixel = Callable[[float, float], tuple[float, float]]  #: data (x, y) → pixel (row, col) of one panel
+
+
+@dataclass
+class RenderedMap:
+    """A rendered map: RGB pixels, and per panel a function data → pixel (row, col)."""
+
+    rgb: np.ndarray
+    to_pixel: list[Callable[[float, float], tuple[float, float]]]
+    data: object
+    lookup: Callable[[float, float], str] | None = None
+    parts: dict[str, RenderedMap] = field(default_factory=dict)  #: one map per MPC structure (feasibility)
+
+    def marked(self, points: list[tuple[float, float]]) -> np.ndarray:
+        """Copy of the image with a ring-and-cross marker at each panel's point (x, y)."""
+        img = self.rgb.copy()
+        for to_px, (x, y) in zip(self.to_pixel, points, strict=True):
+            r, c = to_px(x, y)
+            _paint_marker(img, int(round(r)), int(round(c)))
+        return img
+
+    @classmethod
+    def of_validity(cls, vm: ValidityMap) -> RenderedMap:
+        fig = Figure(figsize=(4.6, 3.6), dpi=100)
+        ax = fig.add_subplot()
+        KK, GG = np.meshgrid(vm.K, vm.gamma_rf)
+        err = np.log10(np.clip(vm.mean_abs_error[0], 1e-3, 1e2))
+        im = ax.pcolormesh(KK, GG, err, cmap="magma_r", vmin=-3, vmax=1, shading="auto")
+        ax.contour(KK, GG, np.minimum(vm.mean_abs_error[0], 10.0), levels=[vm.threshold], colors="c", linewidths=2)
+        ax.contour(KK, GG, vm.stable[0].astype(float), levels=[0.5], colors="w", linestyles="--", linewidths=1)
+        ax.contour(KK, GG, vm.separated[0].astype(float), levels=[0.5], colors="w", linestyles=":", linewidths=1)
+        ax.set_xscale("log")
+        ax.set_xlabel("K [N·m/rad]")
+        ax.set_ylabel("γ_rf")
+        title = f"SP validity, ω_n = {vm.omega_n[0]:g} rad/s\ncyan: mean|e| = 0.26 rad, --: stability, ··: separation"
+        ax.set_title(title, fontsize=8)
+        fig.colorbar(im, ax=ax, label="log10 mean |e| [rad]")
+        fig.tight_layout()
+        rgb, px = _render(fig, [ax])
+        x_lo, x_hi, y_lo, y_hi = vm.K[0], vm.K[-1], vm.gamma_rf[0], vm.gamma_rf[-1]
+
+        def to_px(x: float, y: float, f: Callable = px[0]) -> tuple[float, float]:
+            return f(min(max(x, x_lo), x_hi), min(max(y, y_lo), y_hi))
+
+        def lookup(K: float, gamma: float) -> str:
+            k = int(np.argmin(np.abs(np.log(vm.K) - np.log(K))))
+            g = int(np.argmin(np.abs(vm.gamma_rf - gamma)))
+            e = vm.mean_abs_error[0, g, k]
+            where = "" if x_lo <= K <= x_hi and y_lo <= gamma <= y_hi else " (outside the map: nearest edge)"
+            verdict = "invalid" if e > vm.threshold else "valid"
+            return f"simulated mean |e| ≈ {e:.3g} rad → SP {verdict} (nearest grid point{where})"
+
+        return cls(rgb, [to_px], vm, lookup)
+
+    @classmethod
+    def of_feasibility(cls, fm: FeasibilityMap) -> RenderedMap:
+        """One readable map per MPC structure (``parts``, with a colour bar each); the map
+        itself is the first structure's."""
+        ok = fm.feasible()
+        xs, ys = np.arange(len(fm.N_C)), np.arange(len(fm.N_P))
+
+        def index(v: float, grid: tuple[int, ...]) -> float:
+            return float(np.interp(np.log(max(v, 1e-9)), np.log(grid), np.arange(len(grid))))
+
+        def panel(f: _ToPixel) -> _ToPixel:
+            def to_px(npv: float, ncv: float) -> tuple[float, float]:
+                return f(index(ncv, fm.N_C), index(npv, fm.N_P))
+
+            return to_px
+
+        def lookup(N_P: float, N_C: float) -> str:
+            a = int(np.argmin(np.abs(np.log(fm.N_P) - np.log(N_P))))
+            b = int(np.argmin(np.abs(np.log(fm.N_C) - np.log(N_C))))
+            parts = []
+            for s, st in enumerate(fm.structures):
+                v = fm.p99[s, 0, a, b]
+                parts.append(f"{st} {v * 1e6:.0f} µs" if np.isfinite(v) else f"{st} –")
+            return f"p99 QP at N_P={fm.N_P[a]}, N_C={fm.N_C[b]} (nearest): " + ", ".join(parts)
+
+        maps: dict[str, RenderedMap] = {}
+        for s, name in enumerate(fm.structures):
+            fig = Figure(figsize=(4.6, 3.6), dpi=100)
+            ax = fig.add_subplot()
+            im = ax.imshow(
+                np.log10(fm.p99[s, 0] * 1e6), origin="lower", cmap="viridis", aspect="auto", vmin=0.5, vmax=4.0
+            )
+            top = np.array([np.max(np.flatnonzero(ok[s, 0, a]), initial=-1) for a in ys], float)
+            ax.step(top + 0.5, ys, where="mid", color="r", lw=2)
+            ax.set_xticks(xs, [str(n) for n in fm.N_C], fontsize=7)  # labels as matplotlib would print them
+            ax.set_yticks(ys, [str(n) for n in fm.N_P], fontsize=7)
+            ax.set_xlabel("control horizon N_C [steps]", fontsize=8)
+            ax.set_ylabel("prediction horizon N_P [steps]", fontsize=8)
+            ax.set_title(
+                f"{name}: p99 QP time, {fm.solvers[0]}\nred line: the ≤ {fm.margin * fm.Ts * 1e3:g} ms border",
+                fontsize=8,
+            )
+            fig.colorbar(im, ax=ax, label="log10 p99 QP time [µs] (3 = 1 ms)")
+            fig.tight_layout()
+            rgb, px = _render(fig, [ax])
+            maps[name] = cls(rgb, [panel(px[0])], fm, lookup)
+        first = maps[fm.structures[0]]
+        return cls(first.rgb, first.to_pixel, fm, lookup, maps)
+
+
+def _render(fig: Figure, axes: list) -> tuple[np.ndarray, list[_ToPixel]]:
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    rgb = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+    h = rgb.shape[0]
+    px: list[_ToPixel] = []
+    for ax in axes:
+        trans = ax.transData.frozen()
+
+        def f(x: float, y: float, trans=trans) -> tuple[float, float]:  # noqa: ANN001
+            X, Y = trans.transform((x, y))
+            return h - Y, X
+
+        px.append(f)
+    return rgb, px
+
+
+def _paint_marker(img: np.ndarray, r: int, c: int, radius: int = 7) -> None:
+    h, w = img.shape[:2]
+    rr, cc = np.ogrid[-radius - 2 : radius + 3, -radius - 2 : radius + 3]
+    d = np.sqrt(rr**2 + cc**2)
+    ring = (d >= radius - 1.5) & (d <= radius + 1.0)
+    halo = (d >= radius - 3.0) & (d <= radius + 2.5)
+    cross = ((np.abs(rr) <= 0) | (np.abs(cc) <= 0)) & (d <= radius - 3)
+    for mask, color in ((halo, (255, 255, 255)), (ring, (0, 200, 0)), (cross, (0, 200, 0))):
+        ys, xs = np.nonzero(mask)
+        ys, xs = ys + r - radius - 2, xs + c - radius - 2
+        keep = (ys >= 0) & (ys < h) & (xs >= 0) & (xs < w)
+        img[ys[keep], xs[keep]] = color
+
+
+__all__ = ["AnalysisMaps", "RenderedMap", "placeholder", "render"]

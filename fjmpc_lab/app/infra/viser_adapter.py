@@ -1,0 +1,684 @@
+"""Every use of viser's private API, in one module, for the viser minor versions tested.
+
+The lab needs six things viser's public API does not give:
+
+- **fast pushes** (``push``): several properties of a handle in one update message,
+  without viser's per-assignment type casting (≈200 µs for a uPlot data tuple), and
+  serialised without its walk over the type hints (``_Wire``), and a frame's messages
+  grouped (``frame``) without a cross-thread wake-up when pushed from the event loop;
+- **no public tunnel** (``disable_share_tunnel``): viser opens one on any client's
+  ``ShareUrlRequest``, whatever the page shows;
+- **a gate on every client→server message** (``MessageGate``): viser casts client values
+  with ``int()``/``bool()`` before callbacks see them, relays ``GuiFormDirtyMessage`` to
+  every client (kept in its persistent buffer), and assembles uploads whole. The gate sees
+  each raw message first and passes, rewrites or drops it (see ``MessageGate`` for the
+  policy per message type);
+- **the event loop** (``event_loop``) that sends the frames, for the scheduler to tick on;
+- **paced reads** (``pace_reads``): viser's reader handles every message a connection has
+  buffered without giving the event loop back, so one tab's flood of 10,000 messages held
+  the ticks and frames of every tab for seconds. The paced reader hands the loop back after
+  each message, and a connection's messages (decoding them, the gate, viser's handlers) may
+  take at most ``READ_SHARE`` of the loop's time; past that its next message waits, while
+  websockets stops reading that socket once its queue is full and TCP holds the sender.
+- **bounded output per tab** (``backlog_bytes``, ``send_download``): viser queues every
+  message for a tab until its socket takes it, and a file download's parts never coalesce,
+  so a tab that reads slowly while clicking Export grew the server without bound (+570 MB
+  in 30 s at 0.5 MB/s). The lab skips a congested tab's live frames (the next frame
+  replaces them) and sends a tab one download at a time.
+
+``check_compatible()`` fails loudly (``ViserIncompatible``) if a new viser moved any of
+these internals; the server calls it at start and a test calls it too.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import logging
+import math
+import mimetypes
+import threading
+import time
+import uuid as uuidlib
+import weakref
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import viser
+import websockets.asyncio.connection
+from viser import _messages, infra
+from viser.infra import _infra
+from viser.infra._async_message_buffer import AsyncMessageBuffer
+from viser.infra._messages import _prepare_for_serialization, wire_field_names
+
+TESTED_MINOR = ("1.1",)  #: viser minor versions whose internals this module was checked against
+MAX_FRAME = 1 << 20  #: largest websocket message a client may send [B] (an upload part is 512 KiB)
+UPLOAD_PART = 512 * 1024  #: viser's upload part size [B]
+READ_SHARE = 0.1  #: of the event loop's time one connection's messages may take, sustained (a browser's: ~1 %)
+READ_BURST_S = 0.05  #: of the loop's time one connection's messages may take at once [s]
+#: bytes waiting in a tab's socket write buffer above which its exports are refused [B]
+#: (one window of an export, up to its whole size, may wait there)
+MAX_BACKLOG = 2 << 20
+#: ... and above which its live frames are skipped [B]: websockets' write limit, above which
+#: viser's sender waits for the socket (a frame queued meanwhile only replaces the last one)
+FRAME_BACKLOG = 32 * 1024
+DOWNLOAD_PART = 1 << 20  #: a download's part size [B], as viser's ``send_file_download``
+
+log = logging.getLogger("fjmpc_lab.app")
+
+
+class ViserIncompatible(RuntimeError):
+    """The installed viser lacks an internal this module relies on."""
+
+
+def check_compatible(server: viser.ViserServer | None = None) -> None:
+    """Raise ``ViserIncompatible`` unless viser's internals are as this module expects."""
+    minor = ".".join(viser.__version__.split(".")[:2])
+    problems = [] if minor in TESTED_MINOR else [f"viser {viser.__version__} (tested: {', '.join(TESTED_MINOR)})"]
+    need = {
+        infra.WebsockClientConnection: (
+            "_handle_incoming_message",
+            "register_handler",
+            "queue_message",
+            "get_message_buffer",
+        ),
+        infra.WebsockServer: ("_handle_incoming_message", "on_client_connect", "unregister_handler"),
+    }
+    if not callable(getattr(_infra, "_message_consumer", None)):  # (``pace_reads`` replaces it)
+        problems.append("viser.infra._infra._message_consumer")
+    for cls, attrs in need.items():
+        problems += [f"{cls.__name__}.{a}" for a in attrs if not hasattr(cls, a) and a not in cls.__dict__]
+    for name in (
+        "GuiUpdateMessage",
+        "SceneNodeUpdateMessage",
+        "ShareUrlRequest",
+        "FileTransferStartUpload",
+        "FileTransferPart",
+        "ViewerCameraMessage",
+        "GuiFormDirtyMessage",
+        "FileTransferStartDownload",
+    ):
+        if not hasattr(_messages, name):
+            problems.append(f"viser._messages.{name}")
+    buffer_fields = {f.name for f in dataclasses.fields(AsyncMessageBuffer)}
+    problems += [
+        f"AsyncMessageBuffer.{a}"
+        for a in ("atomic_counter", "buffer_lock", "message_event", "event_loop", "id_from_redundancy_key")
+        if a not in buffer_fields
+    ]
+    # ``backlog_bytes`` reads the asyncio transport websockets keeps (set in connection_made)
+    if "transport" not in websockets.asyncio.connection.Connection.connection_made.__code__.co_names:
+        problems.append("websockets Connection.transport")
+    for name, fields in WIRE_FIELDS.items():  # what ``_Wire`` writes must be all viser would
+        if hasattr(_messages, name) and wire_field_names(getattr(_messages, name)) != fields:
+            problems.append(f"viser._messages.{name} wire fields")
+    if server is not None:
+        problems += [f"ViserServer.{a}" for a in ("_websock_server", "_connected_clients") if not hasattr(server, a)]
+        ws = getattr(server, "_websock_server", None)
+        for a in ("_incoming_handlers", "_live_connections", "_client_connect_cb", "_background_event_loop"):
+            if not hasattr(ws, a):
+                problems.append(f"WebsockServer.{a}")
+    if problems:
+        raise ViserIncompatible("fjmpc_lab needs viser internals that are missing: " + ", ".join(problems))
+
+
+# ---- fast pushes ------------------------------------------------------------------------
+
+
+#: the fields each pushed message type puts on the wire, besides ``updates`` (``_Wire``)
+WIRE_FIELDS = {"GuiUpdateMessage": ("uuid", "updates"), "SceneNodeUpdateMessage": ("name", "updates", "owner")}
+
+
+def push(handle: Any, **props: Any) -> None:
+    """Set ``props`` on a viser GUI or scene handle and send them in one message.
+
+    Values must already have the wire types (float32 arrays for batched poses, float64
+    arrays for uPlot data) and must not be mutated by the caller afterwards.
+    """
+    impl = handle._impl
+    for name, value in props.items():
+        setattr(impl.props, name, value)
+    gui = hasattr(impl, "gui_api")
+    msg = _messages.GuiUpdateMessage(impl.uuid, props) if gui else _messages.SceneNodeUpdateMessage(impl.name, props)
+    msg.as_serializable_dict = _Wire(weakref.ref(msg))  # type: ignore[method-assign]
+    # viser formats the message's coalescing key anew for each message (sorted prop names);
+    # it depends only on the handle and the names, so the handle keeps the first one made
+    keys = impl.__dict__.setdefault("_fjmpc_keys", {})
+    names = tuple(props)
+    if names in keys:
+        msg.__dict__["_cached_redundancy_key"] = keys[names]
+    else:
+        keys[names] = msg.redundancy_key()
+    if gui:
+        impl.gui_api._websock_interface.queue_message(msg)
+    else:
+        impl.api._queue_scene_message(msg)
+
+
+class frame:  # noqa: N801 (a context manager used as a function: ``with frame(client):``)
+    """``client.atomic()``: the messages pushed inside go to the browser in one window.
+
+    On the event loop's own thread (where the scheduler ticks) without viser's cross-thread
+    wake-up at its end (a write to the loop's self-pipe, a system call per frame): the
+    loop's sender cannot run before the tick returns, and is woken directly."""
+
+    __slots__ = ("_buf", "_atomic")
+
+    def __init__(self, client: viser.ClientHandle) -> None:
+        self._buf = client._websock_connection.get_message_buffer()
+        # (asyncio's loop records the thread running it; elsewhere viser's own atomic block)
+        on_loop = getattr(self._buf.event_loop, "_thread_id", None) == threading.get_ident()
+        self._atomic = None if on_loop else client.atomic()
+
+    def __enter__(self) -> None:
+        if self._atomic is not None:
+            self._atomic.__enter__()
+            return
+        with self._buf.buffer_lock:
+            self._buf.atomic_counter += 1
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._atomic is not None:
+            self._atomic.__exit__(*exc)
+            return
+        buf = self._buf
+        with buf.buffer_lock:
+            buf.atomic_counter -= 1
+            flush = buf.atomic_counter == 0
+        if flush:
+            buf.message_event.set()
+
+
+class _Wire:
+    """A pushed message's wire dict, as viser's ``Message.as_serializable_dict`` makes it.
+
+    viser walks every value against the message's type hints (12 µs for a uPlot frame of
+    seven arrays, 6 µs for a pose update, on the event loop that sends every client's
+    frames); the values of a push are arrays or tuples of arrays, placed here directly
+    (4 and 1.5 µs). Anything else goes through viser's own conversion. A test checks that
+    both give the same dict and buffers. It refers to its message weakly: a reference back
+    would make each message a cycle, left for the garbage collector (measured: 12,700 dead
+    messages awaiting it with 100 sessions, and 7 % of the event loop in its collections).
+    """
+
+    __slots__ = ("ref",)
+
+    def __init__(self, ref: weakref.ref[Any]) -> None:
+        self.ref = ref
+
+    def __call__(self, binary_buffers: list[memoryview] | None = None) -> dict[str, Any]:
+        msg: Any = self.ref()  # alive: only the message itself refers to this
+        if binary_buffers is None:  # arrays inlined: viser's path (not the live wire)
+            return type(msg).as_serializable_dict(msg, None)
+        name = type(msg).__name__
+        out: dict[str, Any] = {f: getattr(msg, f) for f in WIRE_FIELDS[name] if f != "updates"}
+        out["updates"] = {k: _wire_value(v, binary_buffers) for k, v in msg.updates.items()}
+        out["type"] = name
+        return out
+
+
+def _wire_value(v: Any, buffers: list[memoryview]) -> Any:
+    if type(v) is tuple:  # uPlot data: a tuple of arrays
+        return tuple([_wire_array(x, buffers) if type(x) is np.ndarray else _wire_value(x, buffers) for x in v])
+    if type(v) is np.ndarray:
+        return _wire_array(v, buffers)
+    return _prepare_for_serialization(v, Any, buffers)
+
+
+def _wire_array(a: np.ndarray, buffers: list[memoryview]) -> dict[str, Any]:
+    buffers.append(a.data if a.flags.c_contiguous else a.copy().data)
+    return {"__binary_index": len(buffers) - 1, "dtype": a.dtype.str}
+
+
+# ---- bounded output per tab -------------------------------------------------------------
+
+
+def backlog_bytes(client: viser.ClientHandle) -> int:
+    """Bytes written for ``client`` that its socket has not taken yet [B] (0 once it closed).
+
+    viser's sender serialises a window of messages, writes it to the connection's asyncio
+    transport and waits there while the transport holds more than websockets' write limit
+    (32 KiB): what a slow tab has not read waits in this buffer, then in viser's message
+    buffer (where live updates coalesce by key; ``send_download`` bounds the rest).
+    """
+    conn = client._viser_server._websock_server._live_connections.get(client.client_id)
+    transport = getattr(conn, "transport", None)
+    return 0 if transport is None else int(transport.get_write_buffer_size())
+
+
+def congested(client: viser.ClientHandle, limit: int = FRAME_BACKLOG) -> bool:
+    """True while more than ``limit`` [B] wait for ``client``'s socket: skip its live frame."""
+    return backlog_bytes(client) > limit
+
+
+_LAST_PART = "_fjmpc_last_download_part"  #: the client's attribute: its last download's last message key
+
+
+def download_busy(client: viser.ClientHandle, limit: int = MAX_BACKLOG) -> str | None:
+    """Why a new download to ``client`` must wait (its last one is not sent yet), or None.
+
+    Pending: the last download's last message is still in viser's buffer for this tab (the
+    sender takes each message out as it sends it), or more than ``limit`` [B] still wait
+    in the socket's write buffer.
+    """
+    key = client.__dict__.get(_LAST_PART)
+    queued = key is not None and key in client._websock_connection.get_message_buffer().id_from_redundancy_key
+    if queued or backlog_bytes(client) > limit:
+        return (
+            f"the last export is still being sent to this tab (one at a time per tab, at most "
+            f"{limit >> 20} MiB waiting for its connection)"
+        )
+    return None
+
+
+def send_download(client: viser.ClientHandle, files: list[tuple[str, bytes]]) -> None:
+    """Send ``files`` (name, content) to ``client`` to save, as ``send_file_download``
+    (``save_immediately=True``), and remember the last message so that ``download_busy``
+    tells when they have left viser's buffer."""
+    conn = client._websock_connection
+    last: Any = None
+    for filename, content in files:
+        mime = mimetypes.guess_type(filename, strict=False)[0] or "application/octet-stream"
+        parts = [content[i : i + DOWNLOAD_PART] for i in range(0, len(content), DOWNLOAD_PART)]
+        tid = str(uuidlib.uuid4())
+        last = _messages.FileTransferStartDownload(
+            save_immediately=True,
+            transfer_uuid=tid,
+            filename=filename,
+            mime_type=mime,
+            part_count=len(parts),
+            size_bytes=len(content),
+        )
+        conn.queue_message(last)
+        for i, part in enumerate(parts):
+            last = _messages.FileTransferPart(None, transfer_uuid=tid, part_index=i, content=part)
+            conn.queue_message(last)
+        client.flush()
+    if last is not None:
+        client.__dict__[_LAST_PART] = last.redundancy_key()
+
+
+# ---- share tunnel -----------------------------------------------------------------------
+
+
+def is_wakeup_race(exc: BaseException) -> bool:
+    """True for viser's cross-thread wake-up race, harmless to the frame's data.
+
+    viser's message buffer sets its ``asyncio.Event`` from the pushing thread as well as
+    through the event loop; when the loop is iterating the event's waiters at that moment,
+    the set raises ``RuntimeError: deque mutated during iteration`` (seen once in a few
+    minutes with 100 sessions). The message is already in the buffer by then, and the
+    loop is woken by the next push or the end of the ``atomic`` block, so a frame that
+    raised it is only cut short: it is no session error.
+    """
+    if not isinstance(exc, RuntimeError) or str(exc) != "deque mutated during iteration":
+        return False
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    return tb is not None and tb.tb_frame.f_code.co_name == "set" and "asyncio" in tb.tb_frame.f_code.co_filename
+
+
+class ShareRefused(RuntimeError):
+    """Raised by the disabled ``request_share_url``: this lab never opens a public tunnel."""
+
+
+def disable_share_tunnel(server: viser.ViserServer) -> None:
+    """Remove viser's share-URL handlers and make ``server.request_share_url`` raise."""
+
+    def refused(*_args: object, **_kwargs: object) -> None:
+        raise ShareRefused("fjmpc-lab does not open public share URLs")
+
+    server.request_share_url = refused  # type: ignore[method-assign]
+    ws = server._websock_server
+    for msg_cls in (_messages.ShareUrlRequest, _messages.ShareUrlDisconnect):
+        if msg_cls in ws._incoming_handlers:
+            ws.unregister_handler(msg_cls)
+
+
+# ---- the message gate -------------------------------------------------------------------
+
+Validator = Callable[[Any], Any]  #: raw client value -> value to pass on; raises to refuse
+
+
+@dataclasses.dataclass
+class _Transfer:
+    client_id: int
+    parts: int
+    size: int
+    received: int = 0
+    seen: int = 0
+
+
+class RateLimitedLog:
+    """At most ``burst`` log lines per ``window_s`` [s] per key; the rest are counted."""
+
+    def __init__(self, burst: int = 5, window_s: float = 10.0) -> None:
+        self.burst, self.window_s = burst, window_s
+        self._seen: dict[str, tuple[float, int]] = {}
+        self.suppressed = 0
+
+    def __call__(self, key: str, text: str, *args: object) -> None:
+        now = time.monotonic()
+        t0, n = self._seen.get(key, (now, 0))
+        if now - t0 > self.window_s:
+            t0, n = now, 0
+        self._seen[key] = (t0, n + 1)
+        if n < self.burst:
+            log.warning(text[:300], *args)
+        else:
+            self.suppressed += 1
+        if len(self._seen) > 1000:  # keys come from clients: keep the table bounded
+            self._seen.clear()
+
+
+class MessageGate:
+    """Sees every client→server message before viser's handlers; passes, rewrites or drops it.
+
+    Policy (each message type the viser 1.1 client can send):
+
+    - ``ViewerCameraMessage``: passed if every field is finite and of the right size (viser
+      registers a client on its first camera message);
+    - ``GuiUpdateMessage``: passed only for an input the lab bound (``bind``) and only a
+      ``value`` update; the raw value goes through the input's validator *before* viser's
+      cast, and the validator's result is what viser sees. A refused value is dropped and
+      reported through ``on_refused(client_id, uuid, text)``;
+    - ``FileTransferStartUpload`` / ``FileTransferPart``: only for a bound upload input, at
+      most ``max_upload`` bytes declared, one transfer per client at a time, parts counted
+      as they arrive; anything beyond is dropped and the transfer discarded;
+    - ``ShareUrlRequest``: dropped, reported through ``on_share(client_id)``;
+    - every other type (``GuiFormDirtyMessage``, ``GuiFormSubmitMessage``,
+      ``GuiButtonHoldMessage``, ``CommandTriggerMessage``, ``ScenePointerMessage``,
+      ``SceneNodeClickMessage``, ``SceneNodeDragMessage``, ``TransformControls*``,
+      ``GetRenderResponseMessage``, ``LocalStorageGetItemResponseMessage``,
+      ``ShareUrlDisconnect``, and server→client types): dropped; the lab uses none of them.
+
+    The server-level handlers (``server.gui``/``server.scene``, shared by all tabs) get no
+    client message at all: the lab builds everything per tab.
+    """
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        *,
+        on_refused: Callable[[int, str, str], None],
+        on_share: Callable[[int], None],
+        max_upload: int,
+    ) -> None:
+        self.server = server
+        self.on_refused, self.on_share = on_refused, on_share
+        self.max_upload = max_upload
+        self._inputs: dict[int, dict[str, Validator]] = {}
+        self._uploads: dict[int, frozenset[str]] = {}
+        self._transfers: dict[str, _Transfer] = {}
+        self.passed = 0
+        self.dropped: dict[str, int] = {}
+        self.warn = RateLimitedLog()
+        pace_reads()
+        ws = server._websock_server
+        ws._handle_incoming_message = self._server_level  # type: ignore[method-assign]
+        ws.on_client_connect(self._on_connection)
+        ws.on_client_disconnect(self._on_connection_closed)
+
+    # ---- what the lab declares ---------------------------------------------------------
+
+    def bind(self, client_id: int, inputs: dict[str, Validator], uploads: frozenset[str] = frozenset()) -> None:
+        """Accept value updates for ``inputs`` (uuid → validator) and uploads to ``uploads``."""
+        self._inputs[client_id] = dict(inputs)
+        self._uploads[client_id] = uploads
+
+    def unbind(self, client_id: int) -> None:
+        """Forget a client (its tab closed)."""
+        self._inputs.pop(client_id, None)
+        self._uploads.pop(client_id, None)
+        for tid in [t for t, tr in self._transfers.items() if tr.client_id == client_id]:
+            self._transfers.pop(tid, None)
+
+    # ---- hooks into viser's infra ------------------------------------------------------
+
+    async def _server_level(self, client_id: int, message: Any) -> None:
+        if isinstance(message, _messages.ShareUrlRequest):
+            self.on_share(client_id)
+
+    async def _on_connection(self, conn: infra.WebsockClientConnection) -> None:
+        connection = self.server._websock_server._live_connections.get(conn.client_id)
+        if connection is not None:  # websockets refuses bigger frames before they are buffered
+            connection.protocol.max_message_size = MAX_FRAME
+        inner = conn._handle_incoming_message
+        budget = read_budget(connection) if connection is not None else ReadBudget()
+
+        async def gated(client_id: int, message: Any) -> None:
+            t0 = time.perf_counter()
+            checked = self._check(client_id, message)
+            if checked is not None:
+                await inner(client_id, checked)  # type: ignore[arg-type]
+                self.passed += 1  # counted once viser (and the lab's callback) handled it
+            budget.tokens -= time.perf_counter() - t0  # the connection pays for its messages' handling
+
+        conn._handle_incoming_message = gated  # type: ignore[method-assign]
+
+    async def _on_connection_closed(self, conn: infra.WebsockClientConnection) -> None:
+        self.unbind(conn.client_id)
+
+    def _drop(self, message: Any, why: str = "") -> None:
+        name = type(message).__name__[:60]
+        self.dropped[name] = self.dropped.get(name, 0) + 1
+        if why:
+            self.warn(name, "client message %s dropped: %s", name, why[:200])
+
+    # ---- the policy --------------------------------------------------------------------
+
+    def _check(self, client_id: int, m: Any) -> Any | None:
+        if isinstance(m, _messages.GuiUpdateMessage):
+            return self._check_gui(client_id, m)
+        if isinstance(m, _messages.ViewerCameraMessage):
+            if _camera_ok(m):
+                return m
+            self._drop(m, "malformed camera")
+            return None
+        if isinstance(m, _messages.FileTransferStartUpload):
+            return self._check_upload_start(client_id, m)
+        if isinstance(m, _messages.FileTransferPart):
+            return self._check_upload_part(client_id, m)
+        self._drop(m)  # the share request is answered at the server level
+        return None
+
+    def _check_gui(self, client_id: int, m: Any) -> Any | None:
+        validators = self._inputs.get(client_id, {})
+        check = validators.get(m.uuid) if isinstance(m.uuid, str) else None
+        if check is None or not isinstance(m.updates, dict) or set(m.updates) != {"value"}:
+            self._drop(m)
+            return None
+        try:
+            m.updates = {"value": check(m.updates["value"])}
+        except Exception as exc:  # ParameterError (one line) or anything a validator raises
+            self._drop(m)
+            self.on_refused(client_id, m.uuid, str(exc)[:300])
+            return None
+        return m
+
+    def _check_upload_start(self, client_id: int, m: Any) -> Any | None:
+        ok_ints = all(isinstance(v, int) and not isinstance(v, bool) for v in (m.size_bytes, m.part_count))
+        if m.source_component_uuid not in self._uploads.get(client_id, frozenset()) or not ok_ints:
+            self._drop(m, "upload to an unknown input")
+            return None
+        if any(tr.client_id == client_id for tr in self._transfers.values()):
+            self._drop(m, "second upload while one is in progress")
+            self.on_refused(client_id, m.source_component_uuid, "one upload at a time")
+            return None
+        if not (0 <= m.size_bytes <= self.max_upload and m.part_count == math.ceil(m.size_bytes / UPLOAD_PART)):
+            self._drop(m, "upload too large or inconsistent")
+            self.on_refused(client_id, m.source_component_uuid, f"parameter file must be at most {self.max_upload} B")
+            return None
+        if m.part_count > 0:
+            self._transfers[m.transfer_uuid] = _Transfer(client_id, m.part_count, m.size_bytes)
+        return m
+
+    def _check_upload_part(self, client_id: int, m: Any) -> Any | None:
+        tr = self._transfers.get(m.transfer_uuid) if isinstance(m.transfer_uuid, str) else None
+        if tr is None or tr.client_id != client_id or not isinstance(m.content, bytes):
+            self._drop(m)
+            return None
+        tr.received += len(m.content)
+        tr.seen += 1
+        if tr.received > tr.size or tr.seen > tr.parts:
+            self._transfers.pop(m.transfer_uuid, None)
+            self._discard_transfer(client_id, m.transfer_uuid)
+            self._drop(m, "upload larger than declared")
+            return None
+        if tr.seen == tr.parts:
+            self._transfers.pop(m.transfer_uuid, None)
+        return m
+
+    def _discard_transfer(self, client_id: int, transfer_uuid: str) -> None:
+        client = self.server._connected_clients.get(client_id)
+        if client is not None:
+            client.gui._current_file_upload_states.pop(transfer_uuid, None)  # type: ignore[call-overload]
+
+
+def _finite(v: Any, n: int) -> bool:
+    return (
+        isinstance(v, (tuple, list))
+        and len(v) == n
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+    )
+
+
+def _camera_ok(m: Any) -> bool:
+    return (
+        _finite(m.wxyz, 4)
+        and _finite(m.position, 3)
+        and _finite(m.look_at, 3)
+        and _finite(m.up_direction, 3)
+        and _finite((m.fov, m.near, m.far), 3)
+        and all(
+            isinstance(v, int) and not isinstance(v, bool) and 0 < v <= 1 << 15 for v in (m.image_height, m.image_width)
+        )
+    )
+
+
+def quiet_transport_logs(limiter: RateLimitedLog) -> None:
+    """One bounded, rate-limited line per transport event instead of tracebacks.
+
+    websockets logs every failed handshake (a bare TCP connect-and-close) with a traceback,
+    and asyncio logs every exception of a handler task with the offending value in it.
+    """
+
+    class _Bound(logging.Filter):
+        def filter(self, record: logging.LogRecord) -> bool:
+            text = record.getMessage()
+            if record.exc_info and record.exc_info[1] is not None:
+                text += f": {type(record.exc_info[1]).__name__}"
+            limiter("ws:" + record.getMessage()[:40], "websocket: %s", text[:200])
+            return False
+
+    for name in ("websockets", "websockets.server", "websockets.asyncio.server"):
+        lg = logging.getLogger(name)
+        if not any(isinstance(f, _Bound) for f in lg.filters):
+            lg.addFilter(_Bound())
+
+
+def event_loop(server: viser.ViserServer) -> Any:
+    """The asyncio loop on which viser serialises and sends every client's messages (None
+    before it runs): the lab's scheduler ticks on it, so building and sending frames never
+    hand the GIL to each other across threads."""
+    return server._websock_server._background_event_loop
+
+
+def bounded_loop_errors(server: viser.ViserServer, limiter: RateLimitedLog) -> None:
+    """Make exceptions of viser's event-loop tasks one bounded line each (no traceback)."""
+    loop = server._websock_server._background_event_loop
+
+    def handler(_loop: Any, context: dict[str, Any]) -> None:
+        exc = context.get("exception")
+        what = f"{type(exc).__name__}: {str(exc)[:120]}" if exc is not None else str(context.get("message"))[:160]
+        limiter("loop:" + what[:30], "viser event loop: %s", what)
+
+    if loop is not None:
+        loop.call_soon_threadsafe(loop.set_exception_handler, handler)
+
+
+__all__ = [
+    "MAX_FRAME",
+    "MessageGate",
+    "RateLimitedLog",
+    "ShareRefused",
+    "ViserIncompatible",
+    "backlog_bytes",
+    "bounded_loop_errors",
+    "check_compatible",
+    "congested",
+    "disable_share_tunnel",
+    "download_busy",
+    "event_loop",
+    "frame",
+    "push",
+    "quiet_transport_logs",
+    "send_download",
+]
+
+
+# ---- paced reads ----------------------------------------------------------------------
+
+#: undecodable client messages dropped so far (every server of this process)
+undecodable = 0
+_read_log = RateLimitedLog()
+
+
+class ReadBudget:
+    """The event loop's time one connection's messages may still take now [s] (a token bucket:
+    ``READ_SHARE`` seconds a second, at most ``READ_BURST_S``), charged by the reader and the gate."""
+
+    __slots__ = ("last", "tokens", "__weakref__")
+
+    def __init__(self) -> None:
+        self.tokens, self.last = READ_BURST_S, time.perf_counter()
+
+    def refill(self) -> float:
+        """The tokens now [s] (negative: in debt)."""
+        now = time.perf_counter()
+        self.tokens = min(READ_BURST_S, self.tokens + (now - self.last) * READ_SHARE)
+        self.last = now
+        return self.tokens
+
+
+_budgets: weakref.WeakKeyDictionary[Any, ReadBudget] = weakref.WeakKeyDictionary()
+
+
+def read_budget(websocket: Any) -> ReadBudget:
+    """The read budget of one websocket connection (made on first use, gone with it)."""
+    b = _budgets.get(websocket)
+    if b is None:
+        b = _budgets[websocket] = ReadBudget()
+    return b
+
+
+def pace_reads() -> None:
+    """Read every connection with ``_paced_consumer`` instead of viser's own (idempotent)."""
+    _infra._message_consumer = _paced_consumer  # type: ignore[assignment]
+
+
+async def _paced_consumer(websocket: Any, handle_message: Callable[[Any], None], message_class: Any) -> None:
+    """viser's ``_message_consumer``, paced: the event loop is handed back after each message,
+    and a connection in debt of its ``read_budget`` waits until it is paid (its decoding here,
+    its gate and handlers where they run); an undecodable message is dropped (viser's own
+    reader ended the connection with a traceback)."""
+    global undecodable
+    budget = read_budget(websocket)
+    while True:
+        raw = await websocket.recv()
+        if budget.refill() < 0.0:  # this connection's unread messages wait (and then its socket)
+            await asyncio.sleep(-budget.tokens / READ_SHARE)
+        t0 = time.perf_counter()
+        try:
+            message = message_class.deserialize(raw) if isinstance(raw, bytes) else None
+        except Exception:
+            message = None
+        if message is None:
+            undecodable += 1
+            _read_log("undecodable", "client message dropped: not a viser message (%d so far)", undecodable)
+        else:
+            handle_message(message)
+        budget.tokens -= time.perf_counter() - t0
+        await asyncio.sleep(0)  # the other connections, the ticks and the frames, between two of its messages

@@ -1,0 +1,350 @@
+"""The Lessons tab: a guided lesson's step, the student's prediction, the verdict and progress.
+
+A step is read from the lesson files (``fjmpc_lab.lessons``). *Set up* puts the tab's own
+session in the step's state (the lab's controls follow), the student commits to a
+prediction, *Run* runs the step's seconds at full speed and pauses, and *Check* measures the
+outcome from the session's own data and says whether the prediction held, with the
+lesson's explanation. The student may change anything in between: the check reads the
+session as it is. Every checked step is kept in ``progress`` (shown in the tab, downloaded
+as JSON, and put into the lab report's zip). With "Follow lecturer" on, the lecturer's
+pushes (``classroom``) replace this tab's setup or step; with it off nothing does.
+
+Every input is validated raw at the server's gate (``validators``); the buttons' jobs and
+the lecturer's pushes run on the tab's own work queue, never on the 1 kHz loop.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import viser
+
+from fjmpc_lab.app.infra.classroom import Classroom
+from fjmpc_lab.app.infra.workers import Mailbox
+from fjmpc_lab.app.views.lecturer_panel import LecturerPanel
+from fjmpc_lab.errors import FjmpcLabError, ParameterError
+from fjmpc_lab.lessons import Lesson, Step, lab_lessons, measure, setup, verdict
+from fjmpc_lab.lessons import markdown_text as md  # every lesson string put into markdown: its raw HTML as text
+from fjmpc_lab.session.controls import check_click, one_of
+from fjmpc_lab.session.lab_session import LabSession
+from fjmpc_lab.version import __version__
+
+NUMBER_LIMIT = 1e9  #: largest |prediction| accepted for a number step
+PROGRESS_FORMAT = "fjmpc-lab-progress-1"
+
+
+def _number(raw: Any) -> float:
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw) or abs(raw) > NUMBER_LIMIT:
+        raise ParameterError("prediction", f"a finite number within ±{NUMBER_LIMIT:g}", str(raw)[:40])
+    return float(raw)
+
+
+def _flag(raw: Any) -> bool:
+    if not isinstance(raw, bool):
+        raise ParameterError("Follow lecturer", "true or false", str(raw)[:40])
+    return raw
+
+
+@dataclass(frozen=True)
+class Answered:
+    """One checked step of a student's progress."""
+
+    lesson: str  #: the lesson's id
+    step: int
+    question: str
+    answer: str | float  #: a choice's key, or the number
+    right_answer: str | float  #: the choice the run shows, or the measured number
+    measured: float | bool
+    held: bool
+    t: float  #: the session's time at the check [s]
+    controller: str
+
+
+class LessonsTab:
+    """The lesson controls of one tab, in the current GUI container of ``client``.
+
+    Args:
+        session: the tab's session, which the lesson sets up and measures.
+        mailbox: the tab's work queue.
+        on_change: called after a set-up (the control panel shows the new values).
+        refuse: shows a one-line refusal in this tab.
+        classroom: the server's class (None: no lecturer, e.g. a lab outside a server).
+    """
+
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        session: LabSession,
+        mailbox: Mailbox,
+        on_change: Callable[[], None],
+        refuse: Callable[[str], None],
+        classroom: Classroom | None = None,
+    ) -> None:
+        self.client, self.session, self.mailbox = client, session, mailbox
+        self.on_change, self.refuse = on_change, refuse
+        self.lessons: list[Lesson] = lab_lessons()
+        self.progress: dict[tuple[str, int], Answered] = {}  # (lesson id, step) -> the last check
+        self._classroom = classroom
+        gui = client.gui
+        gui.add_markdown(
+            "<small>Each lesson step: read, <b>Set up</b>, predict, <b>Run</b>, <b>Check</b>. "
+            "You may change anything in between; the check reads the run as it is.</small>"
+        )
+        self.follow: Any = gui.add_checkbox(
+            "Follow lecturer",
+            initial_value=False,
+            visible=classroom is not None,
+            hint="let the lecturer's pushes replace this tab's setup or step",
+        )
+        self.followed = gui.add_markdown("")
+        self.lesson: Any = gui.add_dropdown("Lesson", self._titles(), initial_value=self._titles()[0])
+        self.step: Any = gui.add_dropdown("Step", self._step_names(), initial_value="1")
+        self.text = gui.add_markdown("")
+        self.choice: Any = gui.add_dropdown("Your prediction", ("–",), initial_value="–")
+        self.number = gui.add_number("Your prediction (number)", initial_value=0.0, visible=False)
+        self.setup_button = gui.add_button("Set up")
+        self.run_button = gui.add_button("Run")
+        self.check_button = gui.add_button("Check my prediction")
+        self.verdict = gui.add_markdown("")
+        with gui.add_folder("My progress", expand_by_default=False):
+            self.progress_md = gui.add_markdown("*No step checked yet.*")
+            self.download = gui.add_button("Download my progress (JSON)")
+        self.lecturer: LecturerPanel | None = None
+        if classroom is not None:
+            with gui.add_folder("Lecturer", expand_by_default=False):
+                self.lecturer = LecturerPanel(client, self, classroom, mailbox, refuse)
+        self.validators: dict[str, Callable[[Any], Any]] = {
+            self.lesson._impl.uuid: one_of("lesson", self._titles),
+            self.step._impl.uuid: one_of("step", self._step_names),
+            self.choice._impl.uuid: one_of("prediction", lambda: tuple(self.choice.options)),
+            self.number._impl.uuid: _number,
+            self.follow._impl.uuid: _flag,
+            **{
+                b._impl.uuid: check_click
+                for b in (self.setup_button, self.run_button, self.check_button, self.download)
+            },
+            **(self.lecturer.validators if self.lecturer else {}),
+        }
+        self._wire()
+        self._show()
+
+    # ---- what is shown -------------------------------------------------------------------
+
+    def _titles(self) -> tuple[str, ...]:
+        return tuple(f"{i + 1}. {les.title}" for i, les in enumerate(self.lessons))
+
+    def current_lesson(self) -> Lesson:
+        """The lesson shown now."""
+        return self.lessons[self._titles().index(self.lesson.value)]
+
+    def _step_names(self) -> tuple[str, ...]:
+        return tuple(str(s.number) for s in self.current_lesson().steps) if hasattr(self, "lesson") else ("1",)
+
+    def current_step(self) -> Step:
+        """The step shown now."""
+        lesson = self.current_lesson()
+        return lesson.steps[min(int(self.step.value), len(lesson.steps)) - 1]
+
+    def _show(self) -> None:
+        lesson, step = self.current_lesson(), self.current_step()
+        p = step.prediction
+        lines = [
+            f"**{md(lesson.title)}** · step {step.number} of {len(lesson.steps)} · compare with the paper's "
+            f"{md(lesson.paper)}",
+            md(step.text),
+            f"**Predict:** {md(p.question)}",
+        ]
+        if p.kind == "choice":
+            lines.append("  \n".join(f"*{md(k)}*: {md(text)}" for k, text in p.choices))
+            options = tuple(f"{k}: {text}"[:80] for k, text in p.choices)  # a dropdown shows its options as text
+            self.choice.options = options
+            self.choice.value = options[0]
+        else:
+            lines.append(f"(a number{', in ' + md(p.unit) if p.unit else ''})")
+        self.choice.visible = p.kind == "choice"
+        self.number.visible = p.kind == "number"
+        self.text.content = "\n\n".join(lines)
+        self.verdict.content = ""
+
+    def show(self, lesson_id: str, number: int) -> None:
+        """Show step ``number`` of the lesson ``lesson_id`` (ParameterError if there is none)."""
+        i = next((i for i, les in enumerate(self.lessons) if les.id == lesson_id), None)
+        if i is None or not 1 <= number <= len(self.lessons[i].steps):
+            raise ParameterError("lesson step", "a step of a lesson this lab offers", f"{lesson_id} {number}"[:60])
+        self.lesson.value = self._titles()[i]  # (server-side: the handlers below ignore it)
+        self.step.options = self._step_names()
+        self.step.value = str(number)
+        self._show()
+
+    # ---- actions (on the tab's work queue) --------------------------------------------------
+
+    def _wire(self) -> None:
+        def queued(key: str, job: Callable[[], None]) -> Callable[[Any], Any]:
+            async def handler(event: Any) -> None:
+                if event.client is not None:  # a student's input, not the server setting the value
+                    self.mailbox.put("lesson:" + key, lambda: self.guarded(job))
+
+            return handler
+
+        self.lesson.on_update(queued("lesson", self._on_lesson))
+        self.step.on_update(queued("step", self._show))
+        self.setup_button.on_click(queued("setup", self.set_up))
+        self.run_button.on_click(queued("run", self.run))
+        self.check_button.on_click(queued("check", self.check))
+        self.download.on_click(queued("download", self._on_download))
+        self.follow.on_update(queued("follow", self._on_follow))
+
+    def guarded(self, job: Callable[[], None]) -> None:
+        """Run ``job``; a refusal (no data yet, a bad value) is said in this tab, the session goes on."""
+        try:
+            job()
+        except FjmpcLabError as exc:
+            self.refuse(str(exc))
+
+    def _on_lesson(self) -> None:
+        names = self._step_names()
+        self.step.options = names
+        self.step.value = names[0]
+        self._show()
+
+    def _on_follow(self) -> None:
+        self.followed.content = (
+            "<small>Following the lecturer: a push replaces this tab's setup.</small>" if self.follow.value else ""
+        )
+        if self._classroom is not None:
+            self._classroom.changed()
+
+    def set_up(self) -> None:
+        """Put the session in the shown step's state."""
+        setup(self.session, self.current_step())
+        self.verdict.content = "*Set up: predict, then Run.*"
+        self.on_change()
+
+    def run(self) -> None:
+        """Run the step's seconds at full speed from where the session is, then pause there.
+
+        The scheduler steps the run in slices of this tab's share of the server (as it steps a
+        flat-out session), so a slow setup's run holds no worker and delays no other tab."""
+        step = self.current_step()
+        self.session.start_script(step.duration, step.release, self._ran)
+        self.verdict.content = "*Running the step at full speed …*"
+
+    def _ran(self, completed: bool) -> None:
+        """The run ended (the scheduler's thread, the session locked): the tab's queue says so."""
+
+        def job() -> None:
+            self.verdict.content = (
+                f"*Ran to t = {self.session.t:.2f} s and paused: now Check.*"
+                if completed
+                else "*The run was stopped by a reset: Set up, then Run again.*"
+            )
+            self.on_change()
+
+        self.mailbox.put("lesson:ran", job)
+
+    def answer(self) -> str | float:
+        """The student's prediction: a choice's key, or the number."""
+        step = self.current_step()
+        if step.prediction.kind == "choice":
+            return str(self.choice.value).split(":", 1)[0]
+        return float(self.number.value)
+
+    def check(self) -> None:
+        """Measure the step's outcome from the session, show the verdict and keep it in the progress."""
+        lesson, step = self.current_lesson(), self.current_step()
+        answer = self.answer()
+        v = verdict(step, answer, measure(self.session, step))
+        self.progress[(lesson.id, step.number)] = Answered(
+            lesson.id,
+            step.number,
+            step.prediction.question,
+            answer,
+            v.right_answer,
+            v.measured,
+            v.correct,
+            round(self.session.t, 6),
+            self.session.controller_name,
+        )
+        right = md(v.right_answer) if isinstance(v.right_answer, str) else f"{v.right_answer:.3g}"
+        head = "✔ **Your prediction held.**" if v.correct else f"✘ **It did not:** the run shows *{right}*."
+        self.verdict.content = f"{head} {md(v.explanation)}\n\nCompare with the paper's {md(lesson.paper)}."
+        self._show_progress()
+        if self._classroom is not None:
+            self._classroom.changed()
+
+    # ---- progress ------------------------------------------------------------------------
+
+    def _show_progress(self) -> None:
+        titles = {les.id: les.title for les in self.lessons}
+        held = sum(a.held for a in self.progress.values())
+        rows = [
+            f"{'✔' if a.held else '✘'} {md(titles.get(a.lesson, a.lesson))}, step {a.step}: answered "
+            f"*{md(a.answer) if isinstance(a.answer, str) else f'{a.answer:g}'}*"
+            for a in sorted(self.progress.values(), key=lambda a: (a.lesson, a.step))
+        ]
+        self.progress_md.content = f"**{len(self.progress)} steps checked, {held} held.**  \n" + "  \n".join(rows)
+
+    def progress_json(self) -> str:
+        """The progress as JSON to hand in: every checked step, with the date and version."""
+        titles = {les.id: les.title for les in self.lessons}
+        doc = {
+            "format": PROGRESS_FORMAT,
+            "version": __version__,
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "checked": len(self.progress),
+            "held": sum(a.held for a in self.progress.values()),
+            "steps": [{**asdict(a), "title": titles.get(a.lesson, a.lesson)} for _, a in sorted(self.progress.items())],
+        }
+        return json.dumps(doc, indent=2)
+
+    def report_files(self) -> dict[str, bytes]:
+        """What the lab report's zip gets from this tab: the progress, once a step is checked."""
+        return {"lessons_progress.json": self.progress_json().encode()} if self.progress else {}
+
+    def _on_download(self) -> None:
+        self.client.send_file_download(
+            "fjmpc_lab_lessons_progress.json", self.progress_json().encode(), save_immediately=True
+        )
+
+    # ---- the class (``classroom.Member``) ---------------------------------------------------
+
+    @property
+    def following(self) -> bool:
+        return bool(self.follow.value)
+
+    def answer_to(self, lesson: str, step: int) -> tuple[str, bool] | None:
+        a = self.progress.get((lesson, step))
+        if a is None:
+            return None
+        return (a.answer if isinstance(a.answer, str) else f"{a.answer:.2g}"), a.held
+
+    def follow_setup(self, setup_json: str) -> None:
+        def job() -> None:
+            if not self.following:  # unticked since the push: nothing changes
+                return
+            self.session.load_json(setup_json)
+            self.session.reset()
+            self.followed.content = "<small>The lecturer pushed a setup: this tab now runs it from rest.</small>"
+            self.on_change()
+
+        self.mailbox.put("lesson:follow-setup", lambda: self.guarded(job))
+
+    def follow_step(self, lesson: str, step: int) -> None:
+        def job() -> None:
+            if not self.following:
+                return
+            self.show(lesson, step)
+            self.set_up()
+            self.followed.content = "<small>The lecturer pushed this step: predict, then Run.</small>"
+
+        self.mailbox.put("lesson:follow-step", lambda: self.guarded(job))
+
+    def class_changed(self) -> None:
+        panel = self.lecturer
+        if panel is not None:
+            self.mailbox.put("lesson:class", lambda: self.guarded(panel.show_counts))

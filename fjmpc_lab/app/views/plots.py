@@ -1,0 +1,409 @@
+"""Live uPlot charts of one session: a sliding window of the history, decimated.
+
+Four time plots over the session's last ``plot_window`` seconds (5 s by default, up to the
+30 s kept), ``POINTS`` points each: link position
+q against q_d; tracking error q_d − q; the motor torque split into τ_m,slow and τ_m,fast
+with the applied total τ_m, the command τ_m,cmd and ±τ_max (the paper's Fig. 7 bottom), or
+the two components alone, autoscaled (``torque_view``: MPC-fast's ≈3 N·m and ≈0.07 N·m lie
+flat on zero at the ±100 N·m scale);
+the QP solve time per step against the 1 ms deadline (bucket maxima, so no slow step is
+hidden by decimation). A fifth plot, the s-plane of the SP loop, is drawn by
+``EigenView``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Any
+
+import numpy as np
+import viser
+import viser.uplot as U
+
+from fjmpc_lab.app.infra.viser_adapter import push
+from fjmpc_lab.session.lab_session import COL, LabSession
+
+POINTS = 200  # points per series after decimation
+
+_X = {"x": U.Scale(time=False, auto=True)}
+# one cursor across the time plots (the same t on each); no drag-to-zoom: a zoomed plot left
+# the others' time axis and trailed them once the data moved on (the window is set instead)
+_CURSOR = U.Cursor(
+    sync=U.Cursor_Sync(key="fjmpc-t", scales=("x", None)), drag=U.Cursor_Drag(x=False, y=False, setScale=False)
+)
+
+#: what to look at in each plot, in the order they appear (shown in a collapsible folder)
+GUIDE = (
+    (
+        "Link position",
+        "q follows q_d. A lag or overshoot here is the slow (link) time scale's response; "
+        "ringing around q_d is the fast joint vibration that reached the link.",
+    ),
+    ("Tracking error", "q_d − q in mrad: the paper's RMSE figures (Table II) are the root mean square of this."),
+    (
+        "Motor torque",
+        "The command split as in Fig. 7: τ_m,slow moves the link, τ_m,fast damps the spring's "
+        "vibration. Watch τ_m hit ±τ_max (SP on the chirp); 'components' in View scales to the split alone.",
+    ),
+    (
+        "QP solve time",
+        "Each step's QP against the 1 ms period (log scale). Points above the red line are "
+        "missed deadlines: at 1 kHz on hardware the command would be late.",
+    ),
+    (
+        "SP eigenvalues",
+        "The closed loop's four eigenvalues (black) beside the ideal slow and fast subsystems: "
+        "the two time scales exist while black sits near blue (slow) and orange (fast), far apart.",
+    ),
+)
+
+
+def _series(label: str, stroke: str, width: float = 1.5, dash: tuple[float, ...] | None = None) -> U.Series:
+    s = U.Series(label=label, stroke=stroke, width=width)
+    if dash:
+        s["dash"] = dash
+    return s
+
+
+#: [top, right, bottom, left] px around a plot: 10 on top so the top tick label is never cut
+#: (viser's default top padding is 0, which halved "0.4" on the chirp)
+PADDING = (10, 24, 0, 0)
+_TICKS = U.Axis_Ticks(size=4)  # short tick marks: uPlot's 10 px took a third of the x axis' height
+
+
+def compact_axes(x_label: str, y_label: str, **y: Any) -> tuple[U.Axis, U.Axis]:
+    """x and y axes that leave the plot area most of a short plot, with enough tick labels.
+
+    The x axis takes 24 px for its values and 16 for its label, against uPlot's 50 + 30 (the
+    plot area gains 40 px); y ticks are 16 px apart at least (uPlot's default 30 left only
+    "0" labelled on a 140 px plot). ``y`` adds or overrides y-axis options (e.g. ``splits``).
+    """
+    x_axis = U.Axis(label=x_label, size=24, labelSize=16, gap=3, ticks=_TICKS)
+    options: Any = {"space": 16} | y  # (checked by uPlot's own keys; mypy cannot see into the union)
+    return x_axis, U.Axis(label=y_label, size=50, labelSize=20, gap=3, ticks=_TICKS, **options)
+
+
+def _axes(y_label: str, **y: Any) -> tuple[U.Axis, U.Axis]:
+    return compact_axes("t [s]", y_label, **y)
+
+
+def ranking_table(rows: list[dict[str, Any]]) -> str:
+    """The compared runs ranked by position RMSE so far, as a markdown table (paper's metrics)."""
+    from matplotlib.colors import to_hex
+
+    from fjmpc_lab.engine.controllers.registry import color
+
+    def key(r: dict[str, Any]) -> float:
+        v = r["pos_rmse"]
+        return v if v == v else float("inf")
+
+    lines = ["| run | pos RMSE | vel RMSE | peak τ_m,cmd | saturated | QP med / max |", "|---|---|---|---|---|---|"]
+    for r in sorted(rows, key=key):
+        name = f"<span style='color:{to_hex(color(r['controller']))}'>■</span>&nbsp;{r['controller']}"
+        if r["safety_stop_reason"]:  # frozen there, while the others go on
+            name += f"<br><span style='color:#c60'>**stopped at {r['safety_stop_t']:.2f} s**</span>"
+        qp = (
+            "–"
+            if r["qp_solve_median_s"] != r["qp_solve_median_s"]
+            else f"{r['qp_solve_median_s'] * 1e6:.1f} / {r['qp_solve_max_s'] * 1e6:.0f}"
+        )
+        lines.append(
+            f"| {name} | {r['pos_rmse']:.4f} | {r['vel_rmse']:.3f} | {r['max_abs_tau_m_cmd']:.1f} | "
+            f"{100 * r['saturated_fraction']:.1f} % | {qp} |"
+        )
+    lines.append(
+        "\n<small>Ranked by position RMSE so far: [rad], [rad/s], [N·m], share of steps at ±τ_max, QP "
+        "solve time [µs]; the paper's metrics (Table II).</small>"
+    )
+    return "\n".join(lines)
+
+
+NO_COMPARE = "*Tick controllers under Compare (lockstep) to run them side by side.*"
+
+
+class LivePlots:
+    """The four time plots, built in the current GUI container of ``client``."""
+
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        timing_tab: Any = None,
+        sensor_tab: Any = None,
+        compare_tab: Any = None,
+        tracking_tab: Any = None,
+        height: int = 140,
+    ) -> None:
+        """The position, error and torque plots go into ``tracking_tab``, the solve-time plot
+        into ``timing_tab``, the joint-torque sensor's two plots into ``sensor_tab``, the compare
+        mode's ranking and plots into ``compare_tab`` (tab handles; the current container if
+        None): on a 1280×720 projector a tab of three plots fits without scrolling.
+
+        A plot whose curves change (the torque view, the compared runs) is built again with
+        just those series, in its place: hiding a series by NaN data leaves uPlot's autoscaled
+        axis with no range at all, and changing a built plot's series freezes its data."""
+        gui = client.gui
+        self._gui, self._height = gui, height
+        self._tabs = {"tracking": tracking_tab, "compare": compare_tab}
+        with gui.add_folder("What the plots show", expand_by_default=False):
+            self.guide = gui.add_markdown("\n\n".join(f"**{title}.** {text}" for title, text in GUIDE))
+        z = np.zeros(2)
+        t = _series("t [s]", "#000")
+        self.position = gui.add_uplot(
+            padding=PADDING,
+            data=(z, z, z),
+            title="Link position q vs desired q_d [rad]",
+            height=height,
+            scales=_X,
+            cursor=_CURSOR,
+            series=(t, _series("q_d", "#2ca02c", dash=(6, 4)), _series("q", "#1f77b4")),
+            axes=_axes("rad"),
+        )
+        self.error = gui.add_uplot(
+            padding=PADDING,
+            data=(z, z),
+            title="Tracking error q_d − q [mrad]",
+            height=height,
+            scales=_X,
+            cursor=_CURSOR,
+            series=(t, _series("q_d − q", "#d62728")),
+            axes=_axes("mrad"),
+        )
+        self._t_series = t
+        self._torque_view = "limits"
+        self.torque = self._torque_plot("limits")
+        with timing_tab if timing_tab is not None else contextlib.nullcontext():
+            self._add_solve_plot(gui, t, z, height)
+        with sensor_tab if sensor_tab is not None else contextlib.nullcontext():
+            self._add_sensor_plots(gui, t, z, height)
+        with compare_tab if compare_tab is not None else contextlib.nullcontext():
+            self._add_compare_plots(gui, t, z, height)
+        self.pushes = 0  # plot updates sent (for the benchmark's plot rate)
+        self._lines: tuple = ((),)  # (n, τ_max, deadline) and the constant lines for them (``_const``)
+
+    def _rebuilt(self, tab: str, old: Any, make: Any) -> Any:
+        """``make()`` in the tab ``tab`` at the place of the plot ``old`` (None: at the end)."""
+        order = None if old is None else old._impl.props.order
+        with self._tabs[tab] if self._tabs[tab] is not None else contextlib.nullcontext():
+            new = make(order)
+        if old is not None:
+            old.remove()
+        return new
+
+    def _torque_plot(self, view: str, old: Any = None) -> Any:
+        """The torque plot: τ_m,slow, τ_m,fast, τ_m, τ_m,cmd and ±τ_max, or ('components') the split alone."""
+        series: tuple[U.Series, ...] = (self._t_series, _series("τ_m,slow", "#1f77b4"), _series("τ_m,fast", "#ff7f0e"))
+        title = "Motor torque τ_m [N·m]: slow, fast, total, command, limits"
+        if view == "components":
+            title = "Motor torque components τ_m,slow and τ_m,fast [N·m], autoscaled"
+        else:
+            limits = (_series("+τ_max", "#d62728", 1.0, (8, 4)), _series("−τ_max", "#d62728", 1.0, (8, 4)))
+            series += (_series("τ_m", "#000", 2.0), _series("τ_m,cmd", "#9467bd", 1.0, (3, 3)), *limits)
+        z = np.zeros(2)
+
+        def make(order: float | None) -> Any:
+            return self._gui.add_uplot(
+                data=(z,) * len(series),
+                title=title,
+                height=self._height,
+                scales=_X,
+                axes=_axes("N·m"),
+                cursor=_CURSOR,
+                series=series,
+                order=order,
+                padding=PADDING,
+            )
+
+        return self._rebuilt("tracking", old, make) if old is not None else make(None)
+
+    def _add_solve_plot(self, gui: Any, t: U.Series, z: np.ndarray, height: int) -> None:
+        # log axis to 100 ms (a slow solve stays on the chart), no tick label at its top edge (it was cut off)
+        self.solve = gui.add_uplot(
+            padding=PADDING,
+            data=(z, z, z),
+            title="QP solve time per step [µs] vs the 1 ms deadline",
+            height=height,
+            cursor=_CURSOR,
+            scales={"x": U.Scale(time=False, auto=True), "y": U.Scale(distr=3, auto=False, range=(1.0, 1e5))},
+            series=(t, _series("solve (max per point)", "#8c564b"), _series("deadline Ts", "#d62728", 1.0, (8, 4))),
+            axes=_axes("µs", splits=(1.0, 10.0, 100.0, 1e3, 1e4)),
+        )
+        self.misses = gui.add_markdown("missed 1 ms deadlines: **0** since reset")
+
+    def _add_sensor_plots(self, gui: Any, t: U.Series, z: np.ndarray, height: int) -> None:
+        # what the controller measured beside the truth (the Hardware folder's sensor effects)
+        self.tau = gui.add_uplot(
+            padding=PADDING,
+            data=(z, z, z),
+            title="Joint torque τ: true and as measured [N·m]",
+            height=height,
+            scales=_X,
+            cursor=_CURSOR,
+            axes=_axes("N·m"),
+            series=(t, _series("τ true", "#000", 2.0), _series("τ measured", "#ff7f0e", 1.0)),
+        )
+        self.dtau = gui.add_uplot(
+            padding=PADDING,
+            data=(z, z, z),
+            title="Torque rate τ̇: true and as the controller had it [N·m/s]",
+            height=height,
+            scales=_X,
+            cursor=_CURSOR,
+            axes=_axes("N·m/s"),
+            series=(t, _series("τ̇ true", "#000", 2.0), _series("τ̇ measured", "#ff7f0e", 1.0)),
+        )
+
+    def _add_compare_plots(self, gui: Any, t: U.Series, z: np.ndarray, height: int) -> None:
+        self.ranking = gui.add_markdown(NO_COMPARE)
+        self.cmp_q = self.cmp_err = self.cmp_cmd = None  # built for the runs compared (``_show_runs``)
+        self._compared: tuple[str, ...] = ()
+        self._compared_view = "limits"
+
+    def _show_runs(self, names: tuple[str, ...]) -> None:
+        """Build the compare plots for the runs ``names``, each in its figures' colour (() removes them)."""
+        from matplotlib.colors import to_hex
+
+        from fjmpc_lab.engine.controllers.registry import color
+
+        runs = tuple(_series(n, to_hex(color(n))) for n in names)
+        t, z, h = self._t_series, np.zeros(2), self._height
+        limits = (_series("+τ_max", "#d62728", 1.0, (8, 4)), _series("−τ_max", "#d62728", 1.0, (8, 4)))
+        if self._torque_view == "components":  # each run's split, autoscaled: slow solid, fast dashed
+            split = tuple(
+                x
+                for n in names
+                for x in (_series(f"{n} slow", to_hex(color(n))), _series(f"{n} fast", to_hex(color(n)), 1.0, (3, 3)))
+            )
+            torque = ("Motor torque split of each run: τ_m,slow (solid), τ_m,fast (dashed) [N·m]", (t, *split))
+        else:
+            torque = ("Commanded torque τ_m,cmd of each run vs ±τ_max [N·m]", (t, *runs, *limits))
+        specs = (
+            (
+                "cmp_q",
+                "Link position q of each run, and q_d [rad]",
+                "rad",
+                (t, _series("q_d", "#2ca02c", 1.5, (6, 4)), *runs),
+            ),
+            ("cmp_err", "Tracking error q_d − q of each run [mrad]", "mrad", (t, *runs)),
+            ("cmp_cmd", torque[0], "N·m", torque[1]),
+        )
+        for attr, title, unit, series in specs:
+            old = getattr(self, attr)
+            if not names:
+                if old is not None:
+                    old.remove()
+                setattr(self, attr, None)
+                continue
+
+            def make(order: float | None, title: str = title, unit: str = unit, series: Any = series) -> Any:
+                return self._gui.add_uplot(
+                    padding=PADDING,
+                    data=(z,) * len(series),
+                    title=title,
+                    height=h,
+                    scales=_X,
+                    cursor=_CURSOR,
+                    axes=_axes(unit),
+                    series=series,
+                    order=order,
+                )
+
+            setattr(self, attr, self._rebuilt("compare", old, make))
+        self._compared = names
+        self._compared_view = self._torque_view
+
+    def _update_compare(self, session: LabSession, n_win: int, stride: int, skip: int) -> None:
+        """The compare plots and ranking from each run's ring (the same window as the others)."""
+        cmp = session.compare
+        if cmp is None:
+            if self._compared:  # compare mode ended: the plots go
+                self._show_runs(())
+                self.ranking.content = NO_COMPARE
+            return
+        if cmp.names != self._compared or self._compared_view != self._torque_view:
+            self._show_runs(cmp.names)
+        with session.lock:
+            cols = {
+                n: ring.window(min(n_win, len(ring) - skip), stride, 0, skip=skip)[0] if len(ring) > skip + 1 else None
+                for n, ring in cmp.rings.items()
+            }
+            rows = cmp.rows()
+            tau_max = session.joint.tau_max
+        kept = [r for r in cols.values() if r is not None and len(r) >= 2]
+        if not kept:
+            return
+        main = max(kept, key=lambda r: r[-1, 0])  # the clock's times: a run still going (a stopped one ends)
+        t = main[:, 0].astype(np.float32)
+        qs, errs, cmds, split = [], [], [], []
+        for name in cmp.names:
+            r = cols.get(name)
+            if r is None or len(r) == 0:  # frozen before this window: its last values
+                last = cmp.rings[name].newest()
+                r = np.zeros((1, 6)) if last is None else last[None, :]
+            # on the clock's times; a frozen run holds its last values (NaN would unscale the plot)
+            q = np.interp(t, r[:, 0], r[:, 1]).astype(np.float32)
+            cmd = np.interp(t, r[:, 0], r[:, 3]).astype(np.float32)
+            split += [np.interp(t, r[:, 0], r[:, c]).astype(np.float32) for c in (4, 5)]
+            qs.append(q)
+            errs.append(1e3 * (main[:, 2].astype(np.float32) - q))
+            cmds.append(cmd)
+        lim = np.full(len(t), tau_max, dtype=np.float32)
+        assert self.cmp_q is not None and self.cmp_err is not None and self.cmp_cmd is not None
+        push(self.cmp_q, data=(t, main[:, 2].astype(np.float32), *qs))
+        push(self.cmp_err, data=(t, *errs))
+        push(self.cmp_cmd, data=(t, *split) if self._compared_view == "components" else (t, *cmds, lim, -lim))
+        self.ranking.content = ranking_table(rows)
+
+    def _const(self, n: int, tau_max: float, deadline_us: float) -> tuple[np.ndarray, ...]:
+        """The +τ_max, −τ_max and deadline lines of ``n`` points, made again only when one changes."""
+        key = (n, tau_max, deadline_us)
+        if self._lines[0] != key:
+            lines = (
+                np.full(n, tau_max, dtype=np.float32),
+                np.full(n, -tau_max, dtype=np.float32),
+                np.full(n, deadline_us, dtype=np.float32),
+            )
+            self._lines = (key, *lines)
+        return self._lines[1:]
+
+    def update(self, session: LabSession) -> bool:
+        """Send the newest window of ``session``'s history; False if there is nothing new."""
+        with session.lock:
+            hist = session.history
+            Ts = session.joint.Ts
+            tau_max = session.joint.tau_max
+            skip = min(len(hist) - 2, int(round(session.plot_back / Ts)))  # scrolled back this far
+            n_win = min(len(hist) - max(skip, 0), int(round(session.plot_window / Ts)))
+            if n_win < 2:
+                return False
+            stride = max(1, n_win // POINTS)
+            n_win -= n_win % stride
+            rows, solve = hist.window(n_win, stride, COL["qp_solve_s"], skip=max(skip, 0))
+            K_true = session.runner.plant.params.K
+        solve = solve.reshape(-1, stride).max(axis=1)
+        # each series one contiguous float32 row (half the bytes of float64 on the wire, plenty
+        # for a plot; a column of the rows would be copied once more to be sent)
+        c = np.ascontiguousarray(rows.T, dtype=np.float32)
+        t = c[COL["t"]]
+        q, qd = c[COL["q"]], c[COL["q_d"]]
+        lim, neg_lim, deadline = self._const(len(t), tau_max, Ts * 1e6)
+        if session.torque_view != self._torque_view:  # the plot of this view, once per change
+            self._torque_view = session.torque_view
+            self.torque = self._torque_plot(self._torque_view, self.torque)
+        solve_us = (solve * 1e6).astype(np.float32)
+        solve_us[solve_us <= 0.0] = np.nan  # controllers without a QP
+        push(self.position, data=(t, qd, q))
+        push(self.error, data=(t, 1e3 * (qd - q)))
+        split = (t, c[COL["tau_m_slow"]], c[COL["tau_m_fast"]])
+        push(
+            self.torque,
+            data=split
+            if self._torque_view == "components"
+            else (*split, c[COL["tau_m"]], c[COL["tau_m_cmd"]], lim, neg_lim),
+        )
+        push(self.solve, data=(t, solve_us, deadline))
+        self._update_compare(session, n_win, stride, max(skip, 0))
+        push(self.tau, data=(t, c[COL["tau"]], c[COL["tau_meas"]]))
+        dtau = K_true * (c[COL["dtheta"]] - c[COL["dq"]])
+        push(self.dtau, data=(t, dtau, c[COL["dtau_meas"]]))
+        self.pushes += 1
+        return True

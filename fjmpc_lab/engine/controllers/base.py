@@ -1,0 +1,92 @@
+"""What every controller is: a name, a preview length, and ``compute`` once per step.
+
+A controller class also declares, as class attributes, everything the rest of the package
+needs to know about it (its Table I preset, the gains it reads, whether it runs the SP law
+or a QP, its colour in the figures, its row of the paper's Table II); the registry
+(``fjmpc_lab.engine.controllers.registry``) reads them from there.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar, NamedTuple
+
+import numpy as np
+
+from fjmpc_lab.engine.params import Gains, JointParams
+
+STATUS_OK = 0  #: command computed as designed (QP solved, or no QP)
+STATUS_FALLBACK = 1  #: the QP failed; a safe command within the limits was applied
+
+
+#: the reference window handed to ``compute``: rows [q_d, q̇_d, q̈_d]
+RefRows = np.ndarray | Sequence[Sequence[float]]
+
+
+class ControlOutput(NamedTuple):
+    """One step's command [N·m] with its slow and fast components, QP time [s] and status."""
+
+    tau_m: float
+    tau_m_slow: float
+    tau_m_fast: float
+    solve_s: float
+    status: int
+
+
+class MPCStructure(NamedTuple):
+    """How a controller's QP enters the real-time feasibility map (paper Fig. 4).
+
+    The map builds the controller for each (N_P, N_C) and times the QP of its ``mpc``
+    attribute (a ``CondensedMPC``).
+
+    Attributes:
+        model: its prediction model and state, in words (e.g. "fast torque dynamics (19)").
+        states: dimension n of the MPC's state z.
+        order: place of the structure in the map, 0 first.
+    """
+
+    model: str
+    states: int
+    order: int
+
+
+class Controller(ABC):
+    """A joint controller stepped at the control period Ts of ``joint``.
+
+    ``compute(x, r)`` takes the measurement x = (q, q̇, θ, θ̇, τ, τ̇) (any sequence; ``fjmpc_lab.engine.sensors``:
+    τ, τ̇ as the joint torque sensor gives them) and the reference rows
+    r[j] = [q_d, q̇_d, q̈_d] at t_k + j·Ts for j = 0..preview, and returns the command.
+
+    Class attributes (read by ``fjmpc_lab.engine.controllers.registry``):
+        name: the name the CLI, the lab and ``simulate`` know it by.
+        preset: its Table I gains, as values of ``Gains`` fields (the others keep their defaults).
+        uses: the ``Gains`` fields it reads (the lab greys out the others).
+        uses_sp_law: it runs the link-side law (10) with the SP torque split (8), (14), so
+            the SP eigen analysis describes it.
+        has_qp: it solves a QP each step (its QP solve time is a metric).
+        mpc_structure: its place in the feasibility map, None for no MPC.
+        color: its colour in the figures (a matplotlib colour name).
+        paper_table2: the paper's hardware (position RMSE [rad], velocity RMSE [rad/s]) on the
+            chirp (Table II), None if the paper has no figures for it.
+        paper_note: the paper's remark on that run (e.g. "safety stop"), "-" for none.
+    """
+
+    name: ClassVar[str]
+    preset: ClassVar[Mapping[str, Any]] = {}
+    uses: ClassVar[frozenset[str]] = frozenset()
+    uses_sp_law: ClassVar[bool] = False
+    has_qp: ClassVar[bool] = False
+    mpc_structure: ClassVar[MPCStructure | None] = None
+    color: ClassVar[str] = "tab:gray"
+    paper_table2: ClassVar[tuple[float, float] | None] = None
+    paper_note: ClassVar[str] = "-"
+    preview: int = 0
+
+    def __init__(self, joint: JointParams, gains: Gains) -> None:
+        self.joint = joint
+        self.gains = gains
+
+    @abstractmethod
+    def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:
+        """Command for the state ``x`` and reference window ``r`` (preview + 1 rows of 3)."""

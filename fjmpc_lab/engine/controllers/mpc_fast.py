@@ -1,0 +1,106 @@
+"""MPC-fast: MPC on the fast torque dynamics (19) under the link-side law (10).
+
+The slow command τ_m,slow is the slow component (8) of the SP law with the gains' γ_rf
+(1 in Table I: no shaping, so τ_m,slow = τ_d). The MPC state is z = [τ_fast, τ̇_fast] with
+τ_fast = τ − τ_slow from (15). Decision (README "Model notes"): τ̇_fast = τ̇ − τ̇_slow, with
+τ̇_slow from differentiating (10) and (14) along the measured motion, q̈ = (τ − g(q) − d_q q̇)/M
+from (1) (τ_ext is unknown to the controller) and the reference's jerk by a difference over
+one step. Eq. (16) drops τ̇_slow (it vanishes as ε → 0); at K = 362 N·m/rad it does not:
+the link-side D_q feeds the vibration back and the loop is left with damping ratio 0.03.
+``fast_rate="literal"`` is eq. (16) as printed, τ̇_fast = τ̇: the weights (M, B_d) of τ̇_slow's
+terms are set to 0 at construction, so a step's arithmetic is the same either way.
+The MPC regulates z to zero with input τ_m,fast; the bounds keep the total
+τ_m,slow + τ_m,fast within ±τ_max at every step of N_C (τ_m,slow held over the horizon).
+
+This is the controller of the lab's 1 kHz loop, so ``compute`` is written flat.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from fjmpc_lab.engine.controllers.base import Controller, ControlOutput, MPCStructure, RefRows
+from fjmpc_lab.engine.controllers.mpc import CondensedMPC
+from fjmpc_lab.engine.controllers.singular_perturbation import SPLaw, desired_torque, quasi_steady_torque
+from fjmpc_lab.engine.params import Gains, JointParams
+from fjmpc_lab.engine.plant import zoh
+
+_new = tuple.__new__
+
+
+def fast_model(joint: JointParams) -> tuple[np.ndarray, np.ndarray]:
+    """A_fast and E_fast of eq. (19)."""
+    K, M, B = joint.K, joint.M, joint.B
+    A = np.array([[0.0, 1.0], [-K * (1.0 / M + 1.0 / B), 0.0]])
+    E = np.array([[0.0], [K / B]])
+    return A, E
+
+
+class MPCFast(Controller):
+    """MPC on the torque vibration (19); the link-side PD (10) gives the slow part."""
+
+    name = "mpc-fast"
+    preset = {"omega_n": 15.0, "zeta": 1.0, "Q_y": (1.0, 5e-3), "Q_u": (1.3,)}
+    uses = frozenset(
+        {"omega_n", "zeta", "gamma_rf", "zeta_f", "N_P", "N_C", "Q_y", "Q_u", "solver", "terminal_cost", "fast_rate"}
+    )
+    uses_sp_law = True
+    has_qp = True
+    mpc_structure = MPCStructure("fast torque dynamics (19), z = [τ_fast, τ̇_fast]", states=2, order=0)
+    color = "tab:blue"
+    paper_table2 = (0.0803, 0.7692)
+
+    def __init__(self, joint: JointParams, gains: Gains) -> None:
+        super().__init__(joint, gains)
+        self.law = law = SPLaw(joint, gains)
+        Ad, Bd = zoh(*fast_model(joint), joint.Ts)
+        self.mpc = CondensedMPC(
+            Ad,
+            Bd,
+            np.eye(2),
+            Q_y=gains.Q_y,
+            Q_u=gains.Q_u,
+            N_P=gains.N_P,
+            N_C=gains.N_C,
+            S=None,
+            terminal=gains.terminal_cost,
+            solver=gains.solver,
+        )
+        self.preview = 1  # one row ahead for the reference's jerk
+        # τ̇_fast = τ̇ − (M_r τ̇_d + B_r ġ)/(M + B_d): (M_r, B_r) = (M, B_d) subtracts τ̇_slow, (0, 0) is (16)
+        rate = (joint.M, law.B_d) if gains.fast_rate == "corrected" else (0.0, 0.0)
+        # constants of the flat compute, in one tuple
+        self._c = (
+            joint.K,
+            joint.M,
+            joint.Ts,
+            joint.d_q,
+            joint.mgl,
+            joint.tau_max,
+            law.inertia,
+            law.K_q,
+            law.D_q,
+            law.B_d,
+            law.gamma,
+            law.K_T,
+            *rate,
+        )
+
+    def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:
+        q, dq, _, _, tau, dtau = x  # the measurement; τ, τ̇ from the torque sensor
+        qd, dqd, ddqd = r[0]
+        K, M, Ts, d_q, mgl, tau_max, J, K_q, D_q, B_d, gamma, K_T, M_r, B_r = self._c  # J = M + B_d
+        g, dg = (mgl * math.sin(q), mgl * math.cos(q) * dq) if mgl else (0.0, 0.0)
+        tau_d = desired_torque(g, q, dq, qd, dqd, ddqd, J, K_q, D_q)  # (10)
+        tau_slow = quasi_steady_torque(tau_d, g, M, B_d, J)  # (14) with (8)
+        slow = gamma * tau_d - K_T * tau_slow  # the slow component of (8)
+        # time derivatives of (10) and (14) along the measured motion (both are linear)
+        ddq = (tau - g - d_q * dq) / M
+        dtau_d = desired_torque(dg, dq, ddq, dqd, ddqd, (r[1][2] - ddqd) / Ts, J, K_q, D_q)
+        z = (tau - tau_slow, dtau - quasi_steady_torque(dtau_d, dg, M_r, B_r, J))
+        fast, seconds, status = self.mpc.solve_state(z, -tau_max - slow, tau_max - slow)
+        # tuple.__new__ skips NamedTuple's Python-level __new__ (0.4 µs a step)
+        return _new(ControlOutput, (slow + fast, slow, fast, seconds, status))

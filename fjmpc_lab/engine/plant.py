@@ -1,0 +1,179 @@
+"""The flexible joint, eqs. (1)-(2), stepped over one control period.
+
+State x = [q, q̇, θ, θ̇] (link and motor position [rad] and velocity [rad/s]); inputs
+u = [τ_m, τ_ext] [N·m], held over Ts (zero-order hold). Without gravity and Coulomb
+friction the joint is linear and one step is the exact discretisation x⁺ = A_d x + B_d u
+(matrix exponential). With gravity (mgl > 0) or motor-side Coulomb friction (``coulomb``
+> 0) a fixed-step RK4 with ``substeps`` sub-steps integrates it.
+
+Coulomb friction acts on the motor side, where the paper places the dominant friction of a
+flexible joint (the gear's, Sec. II): τ_c·tanh(θ̇/v_s) with v_s = ``V_S``. The smoothing keeps
+the right-hand side smooth, so the fixed-step RK4 stays fourth-order accurate; its steepest
+slope τ_c/v_s acts like a viscous damping whose rate τ_c/(v_s·B) (≈ 330 s⁻¹ for τ_c = 2 N·m)
+is resolved by the 0.1 ms sub-steps (h·rate ≈ 0.03, far inside RK4's stability limit 2.8).
+No Stribeck term: its dip below the Coulomb level at low speed is a few tenths of τ_c for
+harmonic drives, of the order of their load and temperature dependence, which no parameter
+here would pin down.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from fjmpc_lab.engine.params import JointParams
+
+#: velocity scale of the smoothed Coulomb friction τ_c·tanh(θ̇/v_s) [rad/s]: at |θ̇| = 3·v_s
+#: the friction is 99.5 % of τ_c; 0.01 rad/s is below what a 1 kHz difference of a 20-bit
+#: encoder resolves (6e-3 rad/s), so the smoothing hides nothing a controller could see
+V_S = 0.01
+
+
+def continuous_model(p: JointParams) -> tuple[np.ndarray, np.ndarray]:
+    """Linear part of eqs. (1)-(2): ẋ = A x + E u, u = [τ_m, τ_ext], gravity excluded."""
+    M, B, K = p.M, p.B, p.K
+    A = np.array(
+        [
+            [0.0, 1.0, 0.0, 0.0],
+            [-K / M, -p.d_q / M, K / M, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+            [K / B, 0.0, -K / B, -p.d_theta / B],
+        ]
+    )
+    E = np.array([[0.0, 0.0], [0.0, 1.0 / M], [0.0, 0.0], [1.0 / B, 0.0]])
+    return A, E
+
+
+def zoh(A: np.ndarray, E: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation of ẋ = A x + E u over Ts [s]."""
+    n, m = E.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n] = A
+    aug[:n, n:] = E
+    phi = expm(aug * Ts)
+    return phi[:n, :n], phi[:n, n:]
+
+
+def rk4_joint(
+    acc: Callable[[Any, Any, Any, Any], tuple[Any, Any]], x: Sequence[Any] | np.ndarray, h: float, substeps: int
+) -> tuple[Any, Any, Any, Any]:
+    """``substeps`` classical RK4 steps of h [s] of the joint whose accelerations are
+    (q̈, θ̈) = acc(q, q̇, θ, θ̇); x = (q, q̇, θ, θ̇) as floats, or as arrays of many runs at once."""
+    h2, h6 = 0.5 * h, h / 6.0
+    q, dq, th, dth = x
+    for _ in range(substeps):
+        a1, b1 = acc(q, dq, th, dth)
+        v2, w2 = dq + h2 * a1, dth + h2 * b1
+        a2, b2 = acc(q + h2 * dq, v2, th + h2 * dth, w2)
+        v3, w3 = dq + h2 * a2, dth + h2 * b2
+        a3, b3 = acc(q + h2 * v2, v3, th + h2 * w2, w3)
+        v4, w4 = dq + h * a3, dth + h * b3
+        a4, b4 = acc(q + h * v3, v4, th + h * w3, w4)
+        q = q + h6 * (dq + 2.0 * v2 + 2.0 * v3 + v4)
+        th = th + h6 * (dth + 2.0 * w2 + 2.0 * w3 + w4)
+        dq = dq + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        dth = dth + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+    return q, dq, th, dth
+
+
+class Plant:
+    """One flexible joint with its drive; ``step`` advances the state by Ts.
+
+    Args:
+        params: the joint's (true) parameters.
+        substeps: RK4 sub-steps per period when the joint is nonlinear.
+        coulomb: motor-side Coulomb friction τ_c [N·m], smoothed as τ_c·tanh(θ̇/V_S).
+    """
+
+    def __init__(self, params: JointParams, substeps: int = 10, coulomb: float = 0.0) -> None:
+        self.params = params
+        self.coulomb = coulomb
+        self.linear = not params.mgl and not coulomb
+        self.A, self.E = continuous_model(params)
+        self.Ad, self.Bd = zoh(self.A, self.E, params.Ts)
+        self.substeps = substeps
+        # [A_d | B_d] as 24 floats, row by row: for 4 states plain float arithmetic on
+        # locals beats a numpy call (0.9 µs against 1.6 µs a step here)
+        self._flat = tuple(np.hstack([self.Ad, self.Bd]).ravel().tolist())
+        #: ``step`` for this plant, chosen once (the hot loop calls it without a branch)
+        self.stepper: Callable[[Sequence[float], float, float], tuple[float, ...]] = (
+            self._zoh if self.linear else self._rk4_friction if coulomb else self._rk4_gravity
+        )
+
+    def step(self, x: Sequence[float], tau_m: float, tau_ext: float = 0.0) -> tuple[float, ...]:
+        """State after one period with τ_m and τ_ext [N·m] held, as a tuple (q, q̇, θ, θ̇)."""
+        return self.stepper(x, tau_m, tau_ext)
+
+    def _rk4_gravity(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, ...]:
+        return tuple(self._rk4(np.asarray(x, dtype=float), tau_m, tau_ext).tolist())
+
+    def _zoh(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, ...]:
+        q, dq, th, dth = x
+        u, w = tau_m, tau_ext
+        a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5, d0, d1, d2, d3, d4, d5 = self._flat
+        return (
+            a0 * q + a1 * dq + a2 * th + a3 * dth + a4 * u + a5 * w,
+            b0 * q + b1 * dq + b2 * th + b3 * dth + b4 * u + b5 * w,
+            c0 * q + c1 * dq + c2 * th + c3 * dth + c4 * u + c5 * w,
+            d0 * q + d1 * dq + d2 * th + d3 * dth + d4 * u + d5 * w,
+        )
+
+    def _rk4(self, x: np.ndarray, tau_m: float, tau_ext: float) -> np.ndarray:
+        A, E, mgl = self.A, self.E, self.params.mgl
+        u = np.array([tau_m, tau_ext])
+        g = np.array([0.0, -mgl / self.params.M, 0.0, 0.0])
+
+        def f(s: np.ndarray) -> np.ndarray:
+            return A @ s + E @ u + g * np.sin(s[0])
+
+        h = self.params.Ts / self.substeps
+        for _ in range(self.substeps):
+            k1 = f(x)
+            k2 = f(x + 0.5 * h * k1)
+            k3 = f(x + 0.5 * h * k2)
+            k4 = f(x + h * k3)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return x
+
+    def _rk4_friction(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, ...]:
+        """RK4 with Coulomb friction (and gravity if any), in floats: for four states plain
+        arithmetic is ~8× faster than numpy's small-array calls."""
+        p = self.params
+        K, d_q, d_th, mgl, tau_c = p.K, p.d_q, p.d_theta, p.mgl, self.coulomb
+        iM, iB, iv = 1.0 / p.M, 1.0 / p.B, 1.0 / V_S
+        sin, tanh = math.sin, math.tanh
+        u, w = tau_m, tau_ext
+
+        def acc(q: float, dq: float, th: float, dth: float) -> tuple[float, float]:
+            tau = K * (th - q)
+            return ((tau - d_q * dq - mgl * sin(q) + w) * iM, (u - tau - d_th * dth - tau_c * tanh(dth * iv)) * iB)
+
+        return rk4_joint(acc, x, p.Ts / self.substeps, self.substeps)
+
+    def derivative(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, float, float, float]:
+        """ẋ of eqs. (1)-(2) with friction and gravity, in floats (for integrators that couple
+        the joint to another body, e.g. ``fjmpc_lab.engine.contact``)."""
+        p = self.params
+        q, dq, th, dth = x
+        tau = p.K * (th - q)
+        friction = p.d_theta * dth + (self.coulomb * math.tanh(dth / V_S) if self.coulomb else 0.0)
+        ddq = (tau - p.d_q * dq - (p.mgl * math.sin(q) if p.mgl else 0.0) + tau_ext) / p.M
+        return dq, ddq, dth, (tau_m - tau - friction) / p.B
+
+    def dissipation(self, x: np.ndarray) -> np.ndarray:
+        """Power the friction takes from the joint [W] at a state (or rows of states)."""
+        p = self.params
+        x = np.asarray(x)
+        dq, dth = x[..., 1], x[..., 3]
+        return p.d_q * dq**2 + p.d_theta * dth**2 + self.coulomb * dth * np.tanh(dth / V_S)
+
+    def energy(self, x: np.ndarray) -> np.ndarray:
+        """Total mechanical energy [J] of a state (or of rows of states)."""
+        p = self.params
+        x = np.asarray(x)
+        q, dq, th, dth = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+        return 0.5 * p.M * dq**2 + 0.5 * p.B * dth**2 + 0.5 * p.K * (th - q) ** 2 + p.mgl * (1.0 - np.cos(q))

@@ -1,0 +1,895 @@
+"""Many independent closed-loop runs of one controller, stepped at once as numpy arrays.
+
+``simulate_batch("mpc-fast", "chirp", joints=..., gains=..., realisms=...)`` runs one
+closed loop per entry (parameters, reference, sensor seed may differ per run) with one
+Python loop over time: each step is a handful of array operations over the runs.
+
+Per step, as ``simulate.Runner`` does it for one run:
+
+* the measurement chain of ``fjmpc_lab.engine.sensors`` (encoders, torque sensor with its offset
+  and each run's own noise: ``default_rng(seed).standard_normal(steps)``, the draws a single
+  run takes; τ̇ exact, differenced or filtered), the ideal sensor being its exact case;
+* the controller's law on arrays: motor PD, the SP law (10), (14), (8) through the functions
+  the controllers call on floats, and the MPCs' unconstrained minimiser U* = −H⁻¹f with
+  each run's −H⁻¹F_z, −H⁻¹F_r stacked. Where U* satisfies a run's bounds it is that run's
+  QP solution exactly (H ≻ 0); the runs whose U* leaves the bounds solve their QPs together
+  (``fjmpc_lab.engine.boxqp``: an exact active-set method, the minimiser DAQP returns, to
+  rounding), and a run it does not settle goes through its own controller's ``compute``
+  with its own backend, as does every run with a solver other than DAQP (a single run
+  calls that one every step, so the batch does too);
+* the drive's limit and NaN rule, the computation delay, the plant (exact ZOH with each
+  run's A_d, B_d, the float products of ``Plant._zoh`` summed in its order, or one matrix
+  product when every run has the same plant; RK4 with gravity and motor-side Coulomb
+  friction as ``Plant._rk4_friction`` on arrays) and the safety envelope: a run that trips
+  it keeps its stop time and reason and the metrics of its logged steps (its row of the
+  arrays steps on, unread).
+
+Each run equals the same run through ``simulate`` to rounding (1e-9 in the tests); the QP
+solve times are the exception: an unconstrained step's time is the batch's vectorised step
+divided by its runs. A run with the collision model and a disturbance (a pendulum body per
+run, not vectorised) goes through ``simulate`` on its own.
+
+Metrics (``BatchResult.metrics``) have the names and meaning of ``Trajectory.metrics`` and
+are accumulated while stepping, so a batch keeps no logs unless asked (``keep_logs``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from fjmpc_lab.engine.boxqp import box_qp
+from fjmpc_lab.engine.controllers import PRESETS, Controller, make_controller
+from fjmpc_lab.engine.controllers.base import STATUS_FALLBACK
+from fjmpc_lab.engine.controllers.registry import controller_class
+from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.params import Gains, JointParams
+from fjmpc_lab.engine.plant import V_S, Plant, continuous_model, rk4_joint
+from fjmpc_lab.engine.realism import Realism
+from fjmpc_lab.engine.references import Reference, make_reference
+from fjmpc_lab.engine.safety import DIVERGED, SafetyEnvelope, SafetyStop
+from fjmpc_lab.engine.schema import LOG_COLUMNS, Block
+from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.runs.simulate import _as_int_steps, simulate
+from fjmpc_lab.runs.trajectory import Trajectory
+
+#: the metrics of ``Trajectory.metrics``, in its order
+METRICS = (
+    "steps",
+    "pos_rmse",
+    "vel_rmse",
+    "max_abs_tau_m_cmd",
+    "saturated_fraction",
+    "clipped_fraction",
+    "overshoot_pct",
+    "settling_time_s",
+    "qp_solve_median_s",
+    "qp_solve_p99_s",
+    "qp_deadline_misses",
+    "qp_failures",
+    "safety_stop_t",
+)
+
+#: solvers whose backend keeps no state a run could see (DAQP updates f and bounds, qpOASES starts
+#: cold): runs with the same model and gains share one controller; others get their own
+_SHAREABLE = ("daqp", "qpoases")
+
+#: the figures accumulated per run while stepping (``_Group.run``)
+_ACC = ("se_pos", "se_vel", "max_cmd", "sat", "clip", "peak", "last_out", "fail")
+
+
+@dataclass
+class BatchResult:
+    """The runs of a batch, in the order given.
+
+    Attributes:
+        controller: the controller's name.
+        metrics: each name of ``METRICS`` → one value per run (as ``Trajectory.metrics``).
+        stops: the safety stop of each run (None: it ran to the end).
+        trajectories: each run's ``Trajectory`` (with ``keep_logs``), else None.
+    """
+
+    controller: str
+    metrics: dict[str, np.ndarray]
+    stops: list[SafetyStop | None]
+    trajectories: list[Trajectory] | None = None
+
+    def __len__(self) -> int:
+        return len(self.stops)
+
+    def status(self, i: int) -> str:
+        """``ok`` or ``safety stop at T s: reason`` for run i."""
+        stop = self.stops[i]
+        return "ok" if stop is None else f"safety stop at {stop.t:.4g} s: {stop.reason}"
+
+    def row(self, i: int) -> dict[str, Any]:
+        """Run i's metrics by name (floats, ints for the counts)."""
+        return {name: values[i].item() for name, values in self.metrics.items()}
+
+
+def _listed(value: Any, kind: type | tuple[type, ...], name: str) -> list[Any] | None:
+    """``value`` as a list if it is a sequence of ``kind``, None if it is one ``kind``."""
+    if isinstance(value, kind) or value is None:
+        return None
+    if isinstance(value, Sequence) and not isinstance(value, str):
+        return list(value)
+    raise ParameterError(name, "one value or a sequence of one per run", type(value).__name__)
+
+
+def simulate_batch(
+    controller: str,
+    reference: str | Reference | Sequence[Reference] = "septic",
+    *,
+    joints: JointParams | Sequence[JointParams] | None = None,
+    gains: Gains | Sequence[Gains] | None = None,
+    realisms: Realism | Sequence[Realism] | None = None,
+    runs: int | None = None,
+    duration: float | None = None,
+    disturbance: PendulumImpact | None = None,
+    safety: SafetyEnvelope | None = None,
+    keep_logs: bool = False,
+) -> BatchResult:
+    """Run ``controller`` once per run, every run stepped together; the batch analogue of ``simulate``.
+
+    Args:
+        controller: a registered controller name (every run has this controller).
+        reference: a name, one reference for every run, or one per run (the runs' length
+            is ``duration``, else the first reference's duration).
+        joints: the model joint of every run, or one per run (the paper's if None).
+        gains: the gains of every run, or one per run (the controller's preset if None).
+        realisms: the true plant and sensors of every run, or one per run (ideal if None).
+        runs: the number of runs when ``joints``, ``gains``, ``realisms`` and ``reference``
+            are single values (1 if None); per-run sequences must all have the same length.
+        duration: length of every run [s].
+        disturbance: one pendulum impact for every run (its torque per run's link inertia).
+        safety: the envelope of every run (``SafetyEnvelope()`` if None).
+        keep_logs: keep each run's logs and return its ``Trajectory`` (memory: 16 floats a step a run).
+
+    Returns:
+        A ``BatchResult``; run i is the run ``simulate(controller, reference_i, joint=joints[i],
+        gains=gains[i], realism=realisms[i], ...)`` would give.
+    """
+    controller_class(controller)  # refuses an unknown name
+    refs = _listed(reference, (str, *Reference.__args__), "reference")  # type: ignore[attr-defined]
+    lists = {
+        "joints": _listed(joints, JointParams, "joints"),
+        "gains": _listed(gains, Gains, "gains"),
+        "realisms": _listed(realisms, Realism, "realisms"),
+        "reference": refs,
+    }
+    lengths = {len(v) for v in lists.values() if v is not None}
+    if len(lengths) > 1:
+        raise ParameterError("runs", "the same length for every per-run sequence", sorted(lengths))
+    n = lengths.pop() if lengths else (1 if runs is None else int(runs))
+    if runs is not None and n != runs:
+        raise ParameterError("runs", f"{n}, the length of the per-run sequences", runs)
+    if n < 1:
+        raise ParameterError("runs", "at least 1", n)
+
+    def each(key: str, one: Any) -> list[Any]:
+        v = lists[key]
+        return v if v is not None else [one] * n
+
+    ref_list = [make_reference(r) if isinstance(r, str) else r for r in each("reference", reference)]
+    joint_list = each("joints", joints or JointParams())
+    gain_list = [g or PRESETS[controller] for g in each("gains", gains)]
+    realism_list = [r or Realism() for r in each("realisms", realisms)]
+    dur = ref_list[0].duration if duration is None else duration
+    safety = safety or SafetyEnvelope()
+
+    ctrls = _controllers(controller, joint_list, gain_list)
+    return simulate_controllers(
+        ctrls, ref_list, realism_list, duration=dur, disturbance=disturbance, safety=safety, keep_logs=keep_logs
+    )
+
+
+def simulate_controllers(
+    controllers: Sequence[Controller],
+    references: Sequence[Reference],
+    realisms: Sequence[Realism],
+    *,
+    duration: float,
+    disturbance: PendulumImpact | None = None,
+    safety: SafetyEnvelope | None = None,
+    keep_logs: bool = False,
+) -> BatchResult:
+    """``simulate_batch`` for built controllers of one class, one reference and realism per run.
+
+    Runs of the same structure (Ts, preview, QP shape) are stepped together; the others in
+    further batches; a run may share its controller object with others only if that
+    controller's QP backend keeps no state across solves (DAQP, qpOASES).
+    """
+    n = len(controllers)
+    if not n or len(references) != n or len(realisms) != n:
+        raise ParameterError("runs", "one controller, reference and realism per run, at least one run", n)
+    safety = safety or SafetyEnvelope()
+    alone = [i for i in range(n) if disturbance is not None and realisms[i].impact == "collision"]
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i in range(n):
+        if i not in alone:
+            groups.setdefault(structure(controllers[i]), []).append(i)
+    metrics = {name: np.full(n, math.nan) for name in METRICS}
+    stops: list[SafetyStop | None] = [None] * n
+    trajs: list[Trajectory | None] = [None] * n
+    for i in alone:
+        tr = simulate(
+            controllers[i],
+            references[i],
+            duration=duration,
+            disturbance=disturbance,
+            safety=safety,
+            realism=realisms[i],
+        )
+        for name in METRICS:
+            metrics[name][i] = tr.metrics[name]
+        stops[i], trajs[i] = tr.stop, tr
+    for idx in groups.values():
+        g = _Group(
+            [controllers[i] for i in idx],
+            [references[i] for i in idx],
+            [realisms[i] for i in idx],
+            duration,
+            disturbance,
+            safety,
+            keep_logs,
+        )
+        g.run()
+        for name, values in g.metrics().items():
+            metrics[name][idx] = values
+        for j, i in enumerate(idx):
+            stops[i] = g.stops[j]
+            if keep_logs:
+                trajs[i] = g.trajectory(j)
+    for name in ("steps", "qp_deadline_misses", "qp_failures"):
+        metrics[name] = metrics[name].astype(np.int64)
+    out = [t for t in trajs if t is not None] if keep_logs else None
+    return BatchResult(controllers[0].name, metrics, stops, out)
+
+
+def _controllers(name: str, joints: list[JointParams], gains: list[Gains]) -> list[Controller]:
+    """One controller per run; equal (joint, gains) share one where the backend allows it (``_SHAREABLE``)."""
+    cache: dict[tuple[JointParams, Gains], Controller] = {}
+    out = []
+    for j, g in zip(joints, gains, strict=True):
+        if g.solver not in _SHAREABLE:
+            out.append(make_controller(name, j, g))
+            continue
+        if (j, g) not in cache:
+            cache[(j, g)] = make_controller(name, j, g)
+        out.append(cache[(j, g)])
+    return out
+
+
+def structure(c: Controller) -> tuple[Any, ...]:
+    """What runs stepped together must share: the period, the preview, the QP's shape."""
+    mpc = getattr(c, "mpc", None)
+    qp = None if mpc is None else (mpc.N_C, mpc.n, mpc.exact_check, None if mpc.Fr is None else mpc.Fr.shape)
+    return (c.joint.Ts, c.preview, getattr(c, "_first", 0), qp)
+
+
+def _stack(values: list[float]) -> np.ndarray:
+    return np.array(values, dtype=float)
+
+
+class PlantBatch:
+    """The true plants of many runs, stepped together: state x is (4, runs), one column a run.
+
+    Args:
+        plants: each run's true joint.
+        coulomb: each run's motor Coulomb friction [N·m].
+    """
+
+    def __init__(self, plants: Sequence[JointParams], coulomb: Sequence[float]) -> None:
+        tp = list(plants)
+        n = len(tp)
+        self.Ts = Ts = tp[0].Ts
+        self.coulomb = _stack(list(coulomb))
+        self.K = _stack([p.K for p in tp])
+        # the exact ZOH of every distinct plant in one expm of the stacked [[A, E], [0, 0]]·Ts
+        # (``plant.zoh`` per slice, the same matrices): G[i, c] maps [x; τ_m; τ_ext][c] to x_i⁺
+        distinct: dict[JointParams, int] = {}
+        where = np.array([distinct.setdefault(p, len(distinct)) for p in tp])
+        aug = np.zeros((len(distinct), 6, 6))
+        for p, u in distinct.items():
+            aug[u, :4, :4], aug[u, :4, 4:] = continuous_model(p)
+        phi = expm(aug * Ts)[:, :4, :]  # rows of [A_d | B_d]
+        self.G = np.ascontiguousarray(phi[where].transpose(1, 2, 0))  # (4, 6, n)
+        self.G1 = phi[0] if len(distinct) == 1 else None  # one plant for every run: one matrix product
+        self._xu, self._prod = np.empty((6, n)), np.empty((4, 6, n))  # [x; τ_m; τ_ext] and the products
+        self.linear = np.array([not p.mgl for p in tp]) & (self.coulomb == 0.0)
+        self.rk4 = np.flatnonzero(~self.linear)
+        if self.rk4.size:
+            s = self.rk4
+            self.rk = (
+                self.K[s],
+                _stack([tp[i].d_q for i in s]),
+                _stack([tp[i].d_theta for i in s]),
+                _stack([tp[i].mgl for i in s]),
+                self.coulomb[s],
+                1.0 / _stack([tp[i].M for i in s]),
+                1.0 / _stack([tp[i].B for i in s]),
+                Plant(tp[s[0]]).substeps,
+            )
+
+    def step(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Every run's plant over one period: the ZOH as ``Plant._zoh`` (the same six products, summed
+        left to right), RK4 as ``Plant._rk4_friction``."""
+        xu, prod = self._xu, self._prod
+        xu[:4] = x
+        xu[4] = u
+        xu[5] = w
+        out = self.G1 @ xu if self.G1 is not None else np.multiply(self.G, xu, out=prod).sum(axis=1)
+        if self.rk4.size:
+            s = self.rk4
+            out[:, s] = _rk4(x[:, s], u[s], w[s], self.Ts, *self.rk)
+        return out
+
+
+class _Group:
+    """Runs of one controller structure (same Ts, preview and QP shape), stepped together."""
+
+    def __init__(
+        self,
+        ctrls: list[Controller],
+        refs: list[Reference],
+        realisms: list[Realism],
+        duration: float,
+        disturbance: PendulumImpact | None,
+        safety: SafetyEnvelope,
+        keep_logs: bool,
+    ) -> None:
+        self.ctrls, self.refs, self.realisms, self.safety = ctrls, refs, realisms, safety
+        self.n = n = len(ctrls)
+        c0 = ctrls[0]
+        self.Ts = Ts = c0.joint.Ts
+        self.steps = steps = _as_int_steps(duration, Ts)
+        self.P = P = c0.preview
+        self.t = (np.arange(steps + P + 1)) * Ts
+        # the distinct references, each evaluated once; run i reads R[ref_index[i]]
+        uniq: dict[Reference, int] = {}
+        self.ref_index = np.array([uniq.setdefault(r, len(uniq)) for r in refs])
+        self.R = np.stack([r.evaluate(self.t) for r in uniq])
+        self.one_ref = len(uniq) == 1
+        # the true plants (the model with each realism's plant.* values) and their motor friction
+        tp = [re.true_joint(c.joint) for c, re in zip(ctrls, realisms, strict=True)]
+        self.true_joints = tp
+        self.plants = PlantBatch(tp, [re.coulomb for re in realisms])
+        self.K = self.plants.K  # true stiffness: what the torque sensor measures
+        self.tau_max = _stack([c.joint.tau_max for c in ctrls])
+        # the external torque: the pulse's mean over each step for each run's true link inertia
+        self.tau_ext: np.ndarray | None = None  # (steps, n) with a disturbance
+        self.zero = np.zeros(n)
+        if disturbance is not None:
+            self.tau_ext = np.zeros((steps, n))
+            for M in {p.M for p in tp}:
+                cols = [i for i in range(n) if tp[i].M == M]
+                self.tau_ext[:, cols] = disturbance.torque(self.t[:steps], Ts, M)[:, None]
+        self._sensors(realisms, steps)
+        # the flat loop checks the envelope in a box first (Runner._advance), the measured loop every step
+        self.flat = np.array([re.sensors_ideal for re in realisms])
+        self.law = law_for(ctrls, self)
+        self.has_qp = type(c0).has_qp
+        self.keep_logs = keep_logs
+        self.stops: list[SafetyStop | None] = [None] * n
+
+    def _sensors(self, realisms: list[Realism], steps: int) -> None:
+        n = self.n
+        self.res = _stack([2.0 * math.pi / 2**r.encoder_bits if r.encoder_bits else 0.0 for r in realisms])
+        self.quantised = bool(np.any(self.res))
+        self.res_div = np.where(self.res > 0, self.res, 1.0)
+        self.tau_offset = _stack([r.tau_offset for r in realisms])
+        self.tau_noise = _stack([r.tau_noise for r in realisms])
+        self.dtau_mode = np.array([("exact", "difference", "filtered").index(r.dtau) for r in realisms])
+        self.a = np.exp(-2.0 * math.pi * _stack([r.dtau_cutoff for r in realisms]) * self.Ts)
+        self.noise = np.zeros((steps, n)) if np.any(self.tau_noise) else None
+        for i, r in enumerate(realisms):
+            if r.tau_noise and self.noise is not None:  # the draws Sensors.draw(steps) takes from its own generator
+                self.noise[:, i] = np.random.default_rng(r.seed).standard_normal(steps)
+        self.delay = np.array([r.delay for r in realisms])
+
+    def _count(self, angle: np.ndarray) -> np.ndarray:
+        if not self.quantised:
+            return angle
+        return np.where(self.res > 0, np.round(angle / self.res_div) * self.res, angle)
+
+    def run(self) -> None:
+        n, steps, Ts, K = self.n, self.steps, self.Ts, self.K
+        safety = self.safety
+        dq_ok, defl_ok = (safety.dq_max, safety.deflection_max) if safety.enabled else (1e5, 1e5)
+        x = np.zeros((4, n))
+        q, dq, th, dth = x
+        # the measurement chain at rest (Sensors.__init__ with x0 = 0)
+        mq, mth = self._count(q - dq * Ts), self._count(th - dth * Ts)
+        mtau = K * ((th - dth * Ts) - (q - dq * Ts)) + self.tau_offset
+        mdtau_f = K * (dth - dq)
+        exact, filtered = self.dtau_mode == 0, self.dtau_mode == 2
+        need_diff = not bool(np.all(exact))
+        delayed = bool(np.any(self.delay))
+        hist = np.zeros((steps, n)) if delayed else None
+        alive = np.ones(n, bool)
+        steps_run = np.full(n, steps)
+        # accumulated metrics, one row each (the names of ``_ACC``); a run that stops keeps the
+        # values of its last logged step in ``self.acc`` while its row in ``acc`` runs on unused
+        acc = np.zeros((len(_ACC), n))
+        acc[_ACC.index("peak")] = -np.inf
+        acc[_ACC.index("last_out")] = -1.0
+        se_pos, se_vel, max_cmd, sat, clip, peak, last_out, fail = acc
+        self.acc = acc  # replaced by the snapshot below at the end
+        snap = np.zeros_like(acc)
+        final = np.array([r.final if r.final else 0.0 for r in self.refs])
+        self.final = final
+        sgn = np.where(final < 0, -1.0, 1.0)
+        band = 0.02 * np.abs(final)
+        # QP wall times per step and run; float32 (µs resolution kept) halves what 20 s × 1000 runs take
+        self.solve = np.zeros((steps, n), np.float32) if self.has_qp else None
+        logs = np.zeros((steps, n, len(LOG_COLUMNS))) if self.keep_logs else None
+        meas = np.zeros((steps, n, 6)) if self.keep_logs else None
+        tau_max = self.tau_max
+        sat_lim, clip_lim = tau_max * (1 - 1e-9), tau_max * (1 + 1e-9)
+        rows = self.R[self.ref_index] if not self.one_ref else None
+        sensor_terms = bool(np.any(self.tau_offset) or np.any(self.tau_noise))
+        all_flat = bool(np.all(self.flat))
+        cols = np.arange(n)
+        with np.errstate(all="ignore"):
+            for k in range(steps):
+                q, dq, th, dth = x
+                # the measurement (Sensors.measure; exact sensors give the ideal y)
+                if self.quantised:
+                    qm, thm = self._count(q), self._count(th)
+                    dqm = np.where(self.res > 0, (qm - mq) / Ts, dq)
+                    dthm = np.where(self.res > 0, (thm - mth) / Ts, dth)
+                    mq, mth = qm, thm
+                else:
+                    qm, dqm, thm, dthm = q, dq, th, dth
+                tau = K * (th - q)
+                if sensor_terms:
+                    tau = tau + self.tau_offset + self.tau_noise * (self.zero if self.noise is None else self.noise[k])
+                dtau = K * (dth - dq)
+                if need_diff:
+                    d = (tau - mtau) / Ts
+                    mdtau_f = np.where(filtered, self.a * mdtau_f + (1.0 - self.a) * d, mdtau_f)
+                    dtau = np.where(exact, dtau, np.where(filtered, mdtau_f, d))
+                mtau = tau
+                y = (qm, dqm, thm, dthm, tau, dtau)
+                r = self.R[0, k : k + self.P + 1] if rows is None else rows[:, k : k + self.P + 1]
+                cmd, slow, fast, solve, status = self.law.step(y, r, k, alive)
+                c = np.clip(cmd, -tau_max, tau_max)
+                c[cmd != cmd] = 0.0  # NaN command: the drive outputs nothing
+                if hist is not None:
+                    hist[k] = c
+                    tm = np.where(k >= self.delay, hist[np.maximum(k - self.delay, 0), cols], 0.0)
+                    tm = np.where(self.delay > 0, tm, c)
+                else:
+                    tm = c
+                # this step's log row
+                qd, dqd = (r[0, 0], r[0, 1]) if rows is None else (r[:, 0, 0], r[:, 0, 1])
+                se_pos += (q - qd) ** 2
+                se_vel += (dq - dqd) ** 2
+                np.maximum(max_cmd, np.abs(cmd), out=max_cmd)
+                sat += np.abs(tm) >= sat_lim
+                clip += np.abs(cmd) > clip_lim
+                np.maximum(peak, sgn * q, out=peak)
+                last_out[np.abs(q - final) > band] = k
+                if self.solve is not None:
+                    self.solve[k] = solve
+                    fail += status == STATUS_FALLBACK
+                if logs is not None and meas is not None:
+                    logs[k] = np.column_stack([q, dq, th, dth, cmd, slow, fast, solve, status, tm])
+                    meas[k] = np.column_stack(y)
+                # the plant (a stopped run steps on, unread)
+                x = self.plants.step(x, tm, self.zero if self.tau_ext is None else self.tau_ext[k])
+                # the safety envelope: the flat loop checks a box first (Runner._advance), the measured every step
+                nq, ndq, nth = x[0], x[1], x[2]
+                defl = nth - nq
+                out = ~((-dq_ok < ndq) & (ndq < dq_ok) & (-defl_ok < defl) & (defl < defl_ok))
+                if not all_flat:
+                    out |= ~self.flat
+                out &= alive
+                if not out.any():
+                    continue
+                viol = ~(np.abs(nq) + np.abs(ndq) + np.abs(nth) < DIVERGED)
+                if safety.enabled:
+                    viol |= (np.abs(ndq) > safety.dq_max) | (np.abs(defl) > safety.deflection_max)
+                tripped = out & viol
+                if tripped.any():
+                    for i in np.flatnonzero(tripped):
+                        why = safety.violation(float(nq[i]), float(ndq[i]), float(nth[i]))
+                        self.stops[i] = SafetyStop((k + 1) * Ts, why or "")
+                        steps_run[i] = k + 1
+                    snap[:, tripped] = acc[:, tripped]
+                    alive = alive & ~tripped
+                    if not alive.any():
+                        break
+        self.steps_run = steps_run
+        self.logs, self.meas = logs, meas
+        stopped = np.array([stop is not None for stop in self.stops])
+        self.acc = np.where(stopped, snap, acc)
+
+    def metrics(self) -> dict[str, np.ndarray]:
+        """The accumulated figures as ``trajectory.compute_metrics`` gives them."""
+        n_run = self.steps_run.astype(float)
+        final = self.final
+        se_pos, se_vel, max_cmd, sat, clip, peak, last_out, fail = self.acc
+        has_final = final != 0.0
+        m: dict[str, np.ndarray] = {
+            "steps": self.steps_run.copy(),
+            "pos_rmse": np.sqrt(se_pos / n_run),
+            "vel_rmse": np.sqrt(se_vel / n_run),
+            "max_abs_tau_m_cmd": max_cmd,
+            "saturated_fraction": sat / n_run,
+            "clipped_fraction": clip / n_run,
+        }
+        absf = np.where(has_final, np.abs(final), 1.0)
+        m["overshoot_pct"] = np.where(has_final, np.maximum(0.0, (peak - absf) / absf * 100), math.nan)
+        last = last_out
+        settle = np.where(last < 0, 0.0, np.where(last == self.steps_run - 1, math.nan, (last + 1) * self.Ts))
+        m["settling_time_s"] = np.where(has_final, settle, math.nan)
+        nan = np.full(self.n, math.nan)
+        med, p99, miss = nan.copy(), nan.copy(), np.zeros(self.n)
+        if self.solve is not None:
+            whole = self.steps_run == self.steps  # the runs that ran to the end, at once
+            S = self.solve if whole.all() else self.solve[:, whole]
+            if S.shape[1]:
+                # most runs hold the batch's shared time at every step: their figures once, from one column
+                same = np.all(S == S[:, :1], axis=0)
+                cols = np.flatnonzero(whole)
+                med[cols[same]], p99[cols[same]] = np.percentile(S[:, 0], [50, 99])
+                miss[cols[same]] = np.sum(S[:, 0] > self.Ts)
+                if not same.all():  # the others (their own backend at some step) one partition for all
+                    D = S[:, ~same]
+                    med[cols[~same]], p99[cols[~same]] = np.percentile(D, [50, 99], axis=0)
+                    miss[cols[~same]] = np.sum(D > self.Ts, axis=0)
+            for i in np.flatnonzero(~whole):
+                s = self.solve[: self.steps_run[i], i].astype(float)
+                med[i], p99[i], miss[i] = np.median(s), np.percentile(s, 99), np.sum(s > self.Ts)
+        m["qp_solve_median_s"], m["qp_solve_p99_s"], m["qp_deadline_misses"] = med, p99, miss
+        m["qp_failures"] = fail
+        m["safety_stop_t"] = np.array([s.t if s else math.nan for s in self.stops])
+        return m
+
+    def trajectory(self, i: int) -> Trajectory:
+        """Run i as a ``Trajectory`` (``keep_logs`` only)."""
+        assert self.logs is not None and self.meas is not None
+        k = int(self.steps_run[i])
+        R = self.R[self.ref_index[i], :k]
+        ideal = self.realisms[i].sensors_ideal
+        ext = np.zeros(k) if self.tau_ext is None else self.tau_ext[:k, i]
+        block = Block(
+            self.t[:k], R, ext, self.logs[:k, i].copy(), self.stops[i], None if ideal else self.meas[:k, i].copy()
+        )
+        ctrl = self.ctrls[i]
+        return Trajectory.from_block(block, ctrl, self.refs[i], plant=self.true_joints[i], realism=self.realisms[i])
+
+
+def _rk4(
+    x: np.ndarray,
+    u: np.ndarray,
+    w: np.ndarray,
+    Ts: float,
+    K: np.ndarray,
+    d_q: np.ndarray,
+    d_th: np.ndarray,
+    mgl: np.ndarray,
+    tau_c: np.ndarray,
+    iM: np.ndarray,
+    iB: np.ndarray,
+    substeps: int,
+) -> np.ndarray:
+    """``Plant._rk4_friction`` on arrays of runs (gravity and Coulomb friction, either may be 0)."""
+    iv = 1.0 / V_S
+
+    def acc(q: np.ndarray, dq: np.ndarray, th: np.ndarray, dth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tau = K * (th - q)
+        return ((tau - d_q * dq - mgl * np.sin(q) + w) * iM, (u - tau - d_th * dth - tau_c * np.tanh(dth * iv)) * iB)
+
+    return np.stack(rk4_joint(acc, x, Ts / substeps, substeps))
+
+
+def law_for(ctrls: list[Controller], group: Any) -> _Law:
+    """The vectorised law of ``ctrls`` (one class, one ``structure``); ``group`` is the ``_Group``,
+    or any object with ``one_ref = False`` when each run brings its own reference rows."""
+    from fjmpc_lab.engine.controllers import MotorPD, MPCFast, MPCFull, MPCSlow, SingularPerturbation
+
+    kinds: dict[type, type[_Law]] = {
+        MotorPD: _MotorPD,
+        SingularPerturbation: _SP,
+        MPCFast: _MPCFast,
+        MPCSlow: _MPCSlow,
+        MPCFull: _MPCFull,
+    }
+    law = kinds.get(type(ctrls[0]), _Each)
+    return law(ctrls, group)
+
+
+Out = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+class _Law:
+    """A controller's ``compute`` for every run of a group: y and the reference window as arrays."""
+
+    def __init__(self, ctrls: list[Controller], group: _Group) -> None:
+        self.ctrls, self.group, self.n = ctrls, group, len(ctrls)
+        j = [c.joint for c in ctrls]
+        self.M: Any = _stack([p.M for p in j])  # per run (the law's functions take arrays for floats)
+        self.Ts = j[0].Ts
+        self.K, self.mgl = _stack([p.K for p in j]), _stack([p.mgl for p in j])
+        self.tau_max = _stack([p.tau_max for p in j])
+        self.gravity = bool(np.any(self.mgl))
+
+    def g(self, q: np.ndarray) -> np.ndarray:
+        return self.mgl * np.sin(q) if self.gravity else np.zeros(self.n)
+
+    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
+        raise NotImplementedError
+
+    def window(self, r: np.ndarray, i: int) -> Any:
+        """Run i's reference rows as ``Runner`` hands them to ``compute``."""
+        w = r if r.ndim == 2 else r[i]
+        return w if self.ctrls[i].preview > 1 else tuple(w.tolist())
+
+    def each(self, y: tuple[np.ndarray, ...], r: np.ndarray, runs: np.ndarray, out: list[np.ndarray]) -> None:
+        """Run ``compute`` of each run in ``runs`` (its own controller and backend) into ``out``."""
+        for i in runs:
+            o = self.ctrls[i].compute(tuple(float(v[i]) for v in y), self.window(r, int(i)))
+            for col, v in zip(out, o, strict=True):
+                col[i] = v
+
+
+class _Each(_Law):
+    """Any other controller: its own ``compute`` run by run (correct, not vectorised)."""
+
+    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
+        out = [np.zeros(self.n) for _ in range(5)]
+        self.each(y, r, np.flatnonzero(alive), out)
+        return out[0], out[1], out[2], out[3], out[4]
+
+
+def _rows(r: np.ndarray, j: int) -> tuple[Any, Any, Any]:
+    """Row j of the reference window: (q_d, q̇_d, q̈_d), each a number (one reference) or one per run."""
+    if r.ndim == 2:  # (P + 1, 3): the batch's one reference
+        return r[j, 0], r[j, 1], r[j, 2]
+    return r[:, j, 0], r[:, j, 1], r[:, j, 2]  # (runs, P + 1, 3)
+
+
+class _MotorPD(_Law):
+    def __init__(self, ctrls: list[Controller], group: _Group) -> None:
+        super().__init__(ctrls, group)
+        self.K_p = _stack([c.K_p for c in ctrls])  # type: ignore[attr-defined]
+        self.D_p = _stack([c.D_p for c in ctrls])  # type: ignore[attr-defined]
+
+    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
+        th, dth = y[2], y[3]
+        qd, dqd, _ = _rows(r, 0)
+        g = self.g(qd + 0.0 * th)
+        tau_m = self.K_p * (qd + g / self.K - th) + self.D_p * (dqd - dth) + g
+        z = np.zeros(self.n)
+        return tau_m, tau_m, z, z, z
+
+
+def _sp_constants(law: _Law, ctrls: list[Controller]) -> None:
+    laws = [c.law for c in ctrls]  # type: ignore[attr-defined]
+    for name in ("gamma", "K_T", "B_d", "inertia", "K_q", "D_q", "eps_K_S"):
+        setattr(law, name, _stack([getattr(sp, name) for sp in laws]))
+
+
+class _SP(_Law):
+    def __init__(self, ctrls: list[Controller], group: _Group) -> None:
+        super().__init__(ctrls, group)
+        _sp_constants(self, ctrls)
+
+    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
+        from fjmpc_lab.engine.controllers.singular_perturbation import desired_torque, quasi_steady_torque, torque_loop
+
+        q, dq, _, _, tau, dtau = y
+        qd, dqd, ddqd = _rows(r, 0)
+        s: Any = self
+        g = self.g(q)
+        tau_d = desired_torque(g, q, dq, qd, dqd, ddqd, s.inertia, s.K_q, s.D_q)
+        tau_slow = quasi_steady_torque(tau_d, g, self.M, s.B_d, s.inertia)
+        slow, fast = torque_loop(tau_d, tau_slow, tau, dtau, s.gamma, s.K_T, s.eps_K_S)
+        z = np.zeros(self.n)
+        return slow + fast, slow, fast, z, z
+
+
+class _QP(_Law):
+    """The MPCs: U* = G_z z + G_r r_future per run, G = −H⁻¹[F_z, F_r]; the QP only where U* leaves the bounds.
+
+    Arrays have the runs last (U* is N_C × runs), so the per-run reductions over N_C are
+    fast. With one reference for the batch, G_r r_future is a matrix product for a block of
+    steps at once (``BLOCK``).
+    """
+
+    BLOCK = 256  #: steps of the reference term computed at once
+    BOX_ITERATIONS = 12  #: active-set updates of ``box_qp`` before a run goes to its own backend
+
+    def __init__(self, ctrls: list[Controller], group: _Group) -> None:
+        super().__init__(ctrls, group)
+        mpcs = [c.mpc for c in ctrls]  # type: ignore[attr-defined]
+        self.H = np.stack([m.H for m in mpcs])  # (n, N_C, N_C)
+        H_inv = np.stack([m.H_inv for m in mpcs])
+        self.N_C = H_inv.shape[1]
+        self.Gz = np.ascontiguousarray(-np.einsum("icd,idz->czi", H_inv, np.stack([m.Fz for m in mpcs])))
+        self.Gr: np.ndarray | None = None
+        if mpcs[0].Fr is not None:
+            Gr = -np.einsum("icd,idm->mci", H_inv, np.stack([m.Fr for m in mpcs]))  # (m, N_C, n)
+            self.Gr = np.ascontiguousarray(Gr.reshape(Gr.shape[0], -1))  # (m, N_C·n): one product per step block
+        self.exact = mpcs[0].exact_check
+        # one model for every run (runs differ in the true plant, reference or sensors): one H
+        self.H1 = self.H[0] if bool(np.all(self.H == self.H[0])) else None
+        self._inverses: dict[int, np.ndarray] = {}  # box_qp's reduced inverses of H1, by active set
+        self.first = getattr(ctrls[0], "_first", 0)
+        self._block: tuple[int, np.ndarray] | None = None
+
+    def _reference_term(self, r: np.ndarray, k: int) -> np.ndarray:
+        """G_r r_future of step k, (N_C, n)."""
+        assert self.Gr is not None
+        g, n = self.group, self.n
+        if not g.one_ref:  # one reference per run: the rows of each run
+            fut = r[:, self.first :].reshape(n, -1)  # (n, m)
+            return np.einsum("mcn,nm->cn", self.Gr.reshape(-1, self.N_C, n), fut)
+        if self._block is None or not self._block[0] <= k < self._block[0] + self.BLOCK:
+            R, lo, hi = g.R[0], self.first, g.P + 1
+            stop = min(k + self.BLOCK, g.steps)
+            W = np.stack([R[j + lo : j + hi].ravel() for j in range(k, stop)])  # (B, m)
+            self._block = (k, (W @ self.Gr).reshape(stop - k, self.N_C, n))
+        return self._block[1][k - self._block[0]]
+
+    def unconstrained(self, z: np.ndarray, r: np.ndarray, k: int) -> np.ndarray:
+        """U* per run, shape (N_C, n); z is (n_z, n)."""
+        Gz = self.Gz
+        U = Gz[:, 0] * z[0]
+        for j in range(1, z.shape[0]):
+            U += Gz[:, j] * z[j]
+        if self.Gr is not None:
+            U += self._reference_term(r, k)
+        return U
+
+    def constrained(
+        self, U: np.ndarray, lb: np.ndarray, ub: np.ndarray, inside: np.ndarray, alive: np.ndarray
+    ) -> np.ndarray:
+        """Replace U* by the QP's solution in the live runs where it leaves [lb, ub] (each (N_C, n));
+        returns the runs left to their own ``compute``: every live one for a solver other than
+        DAQP (a single run calls it every step), else those ``box_qp`` did not settle."""
+        if not self.exact:
+            return np.flatnonzero(alive)
+        idx = np.flatnonzero(alive & ~inside)
+        if not idx.size:
+            return idx
+        Ui = U[:, idx].T
+        if self.H1 is not None:
+            H: np.ndarray = self.H1
+            f = -(Ui @ H.T)  # U* = −H⁻¹f
+        else:
+            H = self.H[idx]
+            f = -np.einsum("mij,mj->mi", H, Ui)
+        Us, ok = box_qp(
+            H,
+            f,
+            np.broadcast_to(lb, U.shape)[:, idx].T,
+            np.broadcast_to(ub, U.shape)[:, idx].T,
+            Ui,
+            self.BOX_ITERATIONS,
+            self._inverses,
+        )
+        U[:, idx[ok]] = Us[ok].T
+        return idx[~ok]
+
+    def finish(
+        self,
+        own: np.ndarray,
+        alive: np.ndarray,
+        seconds: float,
+        y: tuple[np.ndarray, ...],
+        r: np.ndarray,
+        out: list[np.ndarray],
+    ) -> Out:
+        """``out`` from U (vectorised); the runs ``own`` through their own ``compute``."""
+        live = max(int(alive.sum()), 1)
+        out[3][:] = seconds / live
+        self.each(y, r, own, out)
+        return out[0], out[1], out[2], out[3], out[4]
+
+
+class _MPCFast(_QP):
+    def __init__(self, ctrls: list[Controller], group: _Group) -> None:
+        super().__init__(ctrls, group)
+        _sp_constants(self, ctrls)
+        c = np.array([ctrl._c for ctrl in ctrls])  # type: ignore[attr-defined]
+        self.d_q = c[:, 3]
+        self.M_r: Any = c[:, 12]  # τ̇_slow's weights (M, B_d), 0 for the literal (16)
+        self.B_r = c[:, 13]
+
+    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
+        from fjmpc_lab.engine.controllers.singular_perturbation import desired_torque, quasi_steady_torque
+
+        t0 = time.perf_counter()
+        q, dq, _, _, tau, dtau = y
+        qd, dqd, ddqd = _rows(r, 0)
+        s: Any = self
+        M, J, Ts = self.M, s.inertia, self.Ts
+        if self.gravity:
+            g, dg = self.mgl * np.sin(q), self.mgl * np.cos(q) * dq
+        else:
+            g = dg = np.zeros(self.n)
+        tau_d = desired_torque(g, q, dq, qd, dqd, ddqd, J, s.K_q, s.D_q)
+        tau_slow = quasi_steady_torque(tau_d, g, M, s.B_d, J)
+        slow = s.gamma * tau_d - s.K_T * tau_slow
+        ddq = (tau - g - self.d_q * dq) / M
+        jerk = (_rows(r, 1)[2] - ddqd) / Ts
+        dtau_d = desired_torque(dg, dq, ddq, dqd, ddqd, jerk, J, s.K_q, s.D_q)
+        z0, z1 = tau - tau_slow, dtau - quasi_steady_torque(dtau_d, dg, self.M_r, self.B_r, J)
+        U = self.Gz[:, 0] * z0
+        U += self.Gz[:, 1] * z1
+        lo, hi = -self.tau_max - slow, self.tau_max - slow
+        inside = (lo <= U.min(axis=0)) & (U.max(axis=0) <= hi)
+        own = self.constrained(U, lo, hi, inside, alive)
+        fast = U[0].copy()
+        seconds = time.perf_counter() - t0
+        live = max(int(alive.sum()), 1)
+        solve = np.full(self.n, seconds / live)
+        status = np.zeros(self.n)
+        for i in own:
+            fast[i], solve[i], status[i] = self.ctrls[i].mpc.solve_state(  # type: ignore[attr-defined]
+                (float(z0[i]), float(z1[i])), float(lo[i]), float(hi[i])
+            )
+        return slow + fast, slow, fast, solve, status
+
+
+class _MPCSlow(_QP):
+    def __init__(self, ctrls: list[Controller], group: _Group) -> None:
+        super().__init__(ctrls, group)
+        _sp_constants(self, ctrls)
+        self.B: Any = _stack([c.joint.B for c in ctrls])
+        self.shaped = np.array([c.shaped for c in ctrls])  # type: ignore[attr-defined]
+        self.a = _stack([c._a for c in ctrls])  # type: ignore[attr-defined]
+        self.rho = _stack([c._rho for c in ctrls])  # type: ignore[attr-defined]
+
+    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
+        from fjmpc_lab.engine.controllers.singular_perturbation import quasi_steady_torque, torque_loop
+
+        t0 = time.perf_counter()
+        q, dq, _, _, tau, dtau = y
+        s: Any = self
+        M, B, tau_max = self.M, self.B, self.tau_max
+        g = self.g(q)
+        U = self.unconstrained(np.stack([q, dq]), r, k)
+        inner = s.K_T * tau + s.eps_K_S * dtau
+        inner = np.where(self.shaped, inner, inner - s.K_T * B * g / (M + B))
+        lo0, hi0 = (-tau_max + inner) / self.a - g, (tau_max + inner) / self.a - g
+        lo, hi = (-tau_max - g) / self.rho, (tau_max - g) / self.rho
+        inside = (lo0 <= U[0]) & (U[0] <= hi0)
+        if self.N_C > 1:
+            inside &= (lo <= U[1:].min(axis=0)) & (U[1:].max(axis=0) <= hi)
+        lb, ub = np.vstack([lo0, np.broadcast_to(lo, U[1:].shape)]), np.vstack([hi0, np.broadcast_to(hi, U[1:].shape)])
+        own = self.constrained(U, lb, ub, inside, alive)
+        u = U[0] + g
+        # shaped: u is τ_d of (3); natural: u is τ_m,slow, the fast part about (14) with M + B
+        ts = np.where(
+            self.shaped, quasi_steady_torque(u, g, M, s.B_d, s.inertia), quasi_steady_torque(u, g, M, B, M + B)
+        )
+        sl, fast = torque_loop(u, ts, tau, dtau, s.gamma, s.K_T, s.eps_K_S)
+        slow = np.where(self.shaped, sl, u)
+        out = [slow + fast, slow, fast, np.zeros(self.n), np.zeros(self.n)]
+        return self.finish(own, alive, time.perf_counter() - t0, y, r, out)
+
+
+class _MPCFull(_QP):
+    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
+        t0 = time.perf_counter()
+        g = self.g(y[0])
+        U = self.unconstrained(np.stack(y[:4]), r, k)
+        lo, hi = -self.tau_max - g, self.tau_max - g
+        inside = (lo <= U.min(axis=0)) & (U.max(axis=0) <= hi)
+        own = self.constrained(U, lo, hi, inside, alive)
+        tau_m = U[0] + g
+        out = [tau_m, tau_m.copy(), np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)]
+        return self.finish(own, alive, time.perf_counter() - t0, y, r, out)
+
+
+__all__ = ["METRICS", "BatchResult", "PlantBatch", "law_for", "simulate_batch", "simulate_controllers", "structure"]
