@@ -69,7 +69,10 @@ def browser():
         b.close()
 
 
-_wait = partial(wait, timeout=15.0, step=0.05)
+# Each headless page renders its WebGL scene in software (about one core for the first page on a
+# 2-core machine), so a page a test opens later waits for the CPU: generous deadlines.
+PAGE_MS = 90_000  #: deadline for what a page shows [ms]
+_wait = partial(wait, timeout=30.0, step=0.05)
 
 
 def _open(browser, server: LabServer, size: tuple[int, int] = (1100, 760)):
@@ -77,7 +80,7 @@ def _open(browser, server: LabServer, size: tuple[int, int] = (1100, 760)):
     before = set(server.labs)
     page = browser.new_page(viewport={"width": size[0], "height": size[1]})
     page.goto(server.url)
-    page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=30_000)
+    page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=PAGE_MS)
     _wait(lambda: set(server.labs) - before)
     (cid,) = set(server.labs) - before
     return page, server.labs[cid]
@@ -204,11 +207,11 @@ def test_csv_export_and_json_parameters_round_trip(browser, lab_server: LabServe
     page, lab = _open(browser, lab_server)
     try:
         page.get_by_text("Data", exact=True).click()
-        with page.expect_download(timeout=30_000) as dl:
+        with page.expect_download(timeout=PAGE_MS) as dl:
             page.get_by_role("button", name="Export run as CSV").click()
         lines = open(dl.value.path()).read().splitlines()
         assert lines[0].split(",") == list(CSV_COLUMNS) and len(lines) > 100
-        with page.expect_download(timeout=30_000) as dl:
+        with page.expect_download(timeout=PAGE_MS) as dl:
             page.get_by_role("button", name="Save parameters (JSON)").click()
         saved = tmp_path / "params.json"
         saved.write_text(open(dl.value.path()).read())
@@ -232,10 +235,10 @@ def test_reloads_and_closed_pages_free_their_sessions(browser, lab_server: LabSe
             p = browser.new_page(viewport={"width": 800, "height": 600})
             p.goto(lab_server.url, wait_until="commit" if i % 3 == 0 else "load")
             if i % 3:
-                p.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=30_000)
+                p.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=PAGE_MS)
             p.close()
         page.reload(wait_until="load")
-        page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=30_000)
+        page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=PAGE_MS)
         _wait(lambda: len(set(lab_server.labs) - others) == 1 and not lab_server.building(), timeout=30)
         (cid,) = set(lab_server.labs) - others
         assert cid != lab.client.client_id and lab.closed  # the first tab's lab was let go
@@ -294,7 +297,7 @@ def test_the_page_shows_the_coupling_move_with_K_and_both_verdicts(browser, lab_
             shown.append(float(re.search(r"coupling ([0-9.]+)", text.inner_text()).group(1)))
         assert shown[0] > shown[1] > 0.0
         page.get_by_role("tab", name="Analysis").click()
-        page.get_by_text("Do the two time scales exist?", exact=False).first.wait_for(timeout=30_000)
+        page.get_by_text("Do the two time scales exist?", exact=False).first.wait_for(timeout=PAGE_MS)
         page.get_by_text("Does SP still track?", exact=False).first.wait_for(timeout=60_000)
     finally:
         page.close()
@@ -307,9 +310,9 @@ def test_the_safety_stop_notice_goes_with_reset(browser, lab_server: LabServer) 
         with lab.session.lock:
             lab.session.runner.x = (0.0, 40.0, 0.0, 0.0)  # |q̇| = 40 rad/s: outside the envelope
         notice = page.get_by_text("Change parameters and press Reset", exact=False).first
-        notice.wait_for(timeout=30_000)
+        notice.wait_for(timeout=PAGE_MS)
         page.get_by_role("button", name="Reset", exact=True).click()
-        notice.wait_for(state="detached", timeout=30_000)
+        notice.wait_for(state="detached", timeout=PAGE_MS)
         _wait(lambda: lab.session.stop_event is None and lab.session.t > 0.2)
     finally:
         page.close()
@@ -332,7 +335,7 @@ def test_the_exported_chirp_turns_back_without_a_jump(browser, lab_server: LabSe
             time.sleep(0.002)
         lab.session.set_value("paused", True)
         page.get_by_text("Data", exact=True).click()
-        with page.expect_download(timeout=30_000) as dl:
+        with page.expect_download(timeout=PAGE_MS) as dl:
             page.get_by_role("button", name="Export run as CSV").click()
         data = np.genfromtxt(dl.value.path(), delimiter=",", names=True)
         t, dqd = data["t"], data["dq_d"]
@@ -436,10 +439,10 @@ def test_compare_mode_runs_sp_beside_mpc_fast_on_one_clock(browser, lab_server: 
         page.locator("label", has_text="Compare sp").first.click()
         _wait(lambda: lab.session.compare is not None and lab.session.compare.names == ("mpc-fast", "sp"))
         page.get_by_role("tab", name="Compare").click()
-        page.get_by_text("Ranked by position RMSE", exact=False).first.wait_for(timeout=30_000)
+        page.get_by_text("Ranked by position RMSE", exact=False).first.wait_for(timeout=PAGE_MS)
         lab.session.set_value("max_speed", True)
         _wait(lambda: lab.session.t > 19.2, timeout=120.0)
-        page.get_by_text("stopped at 18.67 s", exact=False).first.wait_for(timeout=30_000)
+        page.get_by_text("stopped at 18.67 s", exact=False).first.wait_for(timeout=PAGE_MS)
         t = lab.session.t
         _wait(lambda: lab.session.t > t + 0.5)  # the clock goes on: mpc-fast still runs
         assert lab.session.runner.stop is None
@@ -483,7 +486,7 @@ def test_a_student_sets_up_a_lesson_predicts_runs_and_reads_the_verdict(browser,
         title = next(t for t in tab._titles() if "Torque limits" in t)
         _choose(page, "Lesson", title)
         _wait(lambda: tab.current_lesson().id == "torque-limits")
-        page.get_by_text("Predict:", exact=False).first.wait_for(timeout=30_000)
+        page.get_by_text("Predict:", exact=False).first.wait_for(timeout=PAGE_MS)
         page.get_by_role("button", name="Set up", exact=True).click()
         _wait(lambda: lab.session.controller_name == "sp" and lab.session.reference_name == "chirp")
         step = tab.current_step()
@@ -494,7 +497,7 @@ def test_a_student_sets_up_a_lesson_predicts_runs_and_reads_the_verdict(browser,
         page.get_by_text("now Check", exact=False).first.wait_for(timeout=90_000)
         page.get_by_role("button", name="Check my prediction", exact=True).click()
         verdict = page.get_by_text("It did not", exact=False).first
-        verdict.wait_for(timeout=30_000)
+        verdict.wait_for(timeout=PAGE_MS)
         assert f"the run shows {step.prediction.answer}" in verdict.locator("xpath=../..").inner_text()
         assert tab.progress[("torque-limits", step.number)].held is False
     finally:
@@ -510,44 +513,44 @@ def _enter_code(page, lab, code: str) -> None:
     page.get_by_role("button", name="Enter code", exact=True).click()
 
 
-def test_a_lecturer_pushes_a_step_to_two_following_tabs_but_not_the_third(browser, lab_server: LabServer) -> None:
+def test_a_lecturer_pushes_a_step_to_two_following_tabs_but_not_the_third(browser, lab_server: LabServer, lab) -> None:
     """A wrong code is refused and the next attempt is slowed; the right code gives the lecturer's
-    controls; the pushed step reaches the two tabs that follow, set up, and not the third."""
-    pages = [_open(browser, lab_server) for _ in range(4)]
+    controls; the pushed step reaches the two tabs that follow, set up, and not the third (a raw
+    client's tab: one browser page fewer to render)."""
+    third = lab[1]
+    pages = [_open(browser, lab_server) for _ in range(3)]
     (page, lab), students = pages[0], pages[1:]
     try:
         for p, _ in pages:
             _lessons(p)
-        for p, s in students[:2]:
+        for p, s in students:
             p.locator("label", has_text="Follow lecturer").first.click()
             _wait(lambda s=s: s.lessons.following)
-        third = students[2][1]
         before = (third.session.controller_name, third.session.reference_name, third.lessons.lesson.value)
         page.get_by_text("Lecturer", exact=True).first.click()  # the folder
         attempts = lab_server.classroom._attempts
         _enter_code(page, lab, "WRONG-CODE")
-        page.get_by_text("wrong; next attempt in 2 s", exact=False).first.wait_for(timeout=30_000)
+        page.get_by_text("wrong; next attempt in 2 s", exact=False).first.wait_for(timeout=PAGE_MS)
         _enter_code(page, lab, "WRONG-CODE-2")  # slowed: refused unchecked, or checked after the 2 s with a longer wait
-        page.get_by_text(re.compile("tried again after the wait|next attempt in 4 s")).first.wait_for(timeout=30_000)
+        page.get_by_text(re.compile("tried again after the wait|next attempt in 4 s")).first.wait_for(timeout=PAGE_MS)
         attempts[lab.client.client_id].next_ok = time.monotonic() + 60.0  # (a wait the page cannot outlast)
         _enter_code(page, lab, lab_server.classroom.code)
-        page.get_by_text("tried again after the wait", exact=False).first.wait_for(timeout=30_000)
+        page.get_by_text("tried again after the wait", exact=False).first.wait_for(timeout=PAGE_MS)
         assert not lab_server.classroom.is_lecturer(lab.client.client_id)  # refused, though right
         attempts[lab.client.client_id].next_ok = 0.0  # the wait is over
         _enter_code(page, lab, lab_server.classroom.code.lower())
-        page.get_by_text("You lead the class", exact=False).first.wait_for(timeout=30_000)
-        page.get_by_text("2 follow", exact=False).first.wait_for(timeout=30_000)
+        page.get_by_text("You lead the class", exact=False).first.wait_for(timeout=PAGE_MS)
+        page.get_by_text("2 follow", exact=False).first.wait_for(timeout=PAGE_MS)
         title = next(t for t in lab.lessons._titles() if "Torque limits" in t)
         _choose(page, "Lesson", title)
         _wait(lambda: lab.lessons.current_lesson().id == "torque-limits")
         page.get_by_role("button", name="Push this lesson step to followers", exact=True).click()
-        page.get_by_text("pushed to 2 following tabs", exact=False).first.wait_for(timeout=30_000)
-        for p, s in students[:2]:
+        page.get_by_text("pushed to 2 following tabs", exact=False).first.wait_for(timeout=PAGE_MS)
+        for p, s in students:
             _wait(lambda s=s: s.session.controller_name == "sp" and s.session.reference_name == "chirp")
-            p.get_by_text("The lecturer pushed this step", exact=False).first.wait_for(timeout=30_000)
+            p.get_by_text("The lecturer pushed this step", exact=False).first.wait_for(timeout=PAGE_MS)
             assert _control(p, "Lesson").input_value() == title
         assert (third.session.controller_name, third.session.reference_name, third.lessons.lesson.value) == before
-        assert _control(students[2][0], "Lesson").input_value() == before[2]
     finally:
         for p, _ in pages:
             p.close()

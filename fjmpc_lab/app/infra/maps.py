@@ -37,7 +37,10 @@ from fjmpc_lab.engine.params import Gains, JointParams
 MAX_CACHED = 32  #: rendered maps kept (oldest dropped first)
 _RENDERING = threading.Lock()  #: held while a map renders (the maps of two kinds finish in two threads)
 log = logging.getLogger("fjmpc_lab.app")
-NICE = {"sweep": 10}  #: niceness added to a kind's worker process (the live loops come first)
+#: niceness added to a kind's worker process: the live loops and the pages come first (a map
+#: computed at normal priority took a core for 15 s as the first tab opened). The feasibility
+#: map's solve times are thus those of what the live loops leave over.
+NICE = {"sweep": 10, "validity": 5, "feasibility": 5}
 ORPHAN_CHECK_S = 1.0  #: how often a worker process checks that its server is still there [s]
 
 Compute = Callable[[tuple, JointParams, Gains], ValidityMap | FeasibilityMap]
