@@ -1,3 +1,3 @@
 """The version of fjmpc_lab, in one place (``pyproject.toml`` reads it from here)."""
 
-__version__ = "0.1.0"
+__version__ = "0.3.0.dev0"
