@@ -71,7 +71,7 @@ def browser():
 
 # Each headless page renders its WebGL scene in software (about one core for the first page on a
 # 2-core machine), so a page a test opens later waits for the CPU: generous deadlines.
-PAGE_MS = 90_000  #: deadline for what a page shows [ms]
+PAGE_MS = 120_000  #: deadline for what a page shows [ms]
 _wait = partial(wait, timeout=30.0, step=0.05)
 
 
@@ -515,17 +515,25 @@ def _enter_code(page, lab, code: str) -> None:
 
 def test_a_lecturer_pushes_a_step_to_two_following_tabs_but_not_the_third(browser, lab_server: LabServer, lab) -> None:
     """A wrong code is refused and the next attempt is slowed; the right code gives the lecturer's
-    controls; the pushed step reaches the two tabs that follow, set up, and not the third (a raw
-    client's tab: one browser page fewer to render)."""
+    controls; the pushed step reaches the two tabs that follow, set up, and not the third. The
+    lecturer and one follower are pages; the other follower and the third are raw clients' tabs
+    (each page renders its scene in software: two pages, not four)."""
     third = lab[1]
-    pages = [_open(browser, lab_server) for _ in range(3)]
-    (page, lab), students = pages[0], pages[1:]
+    before_raw = set(lab_server.labs)
+    raw = RawClient(lab_server.port)
+    _wait(lambda: set(lab_server.labs) - before_raw)
+    (raw_id,) = set(lab_server.labs) - before_raw
+    raw_follower = lab_server.labs[raw_id]
+    pages = [_open(browser, lab_server) for _ in range(2)]
+    (page, lab), (student_page, student) = pages
     try:
         for p, _ in pages:
             _lessons(p)
-        for p, s in students:
-            p.locator("label", has_text="Follow lecturer").first.click()
-            _wait(lambda s=s: s.lessons.following)
+        student_page.locator("label", has_text="Follow lecturer").first.click()
+        _wait(lambda: student.lessons.following)
+        time.sleep(2.0)  # a person's pace: the raw tab follows a moment later
+        raw.send_gui_value(raw_follower.lessons.follow._impl.uuid, True)
+        _wait(lambda: raw_follower.lessons.following)
         before = (third.session.controller_name, third.session.reference_name, third.lessons.lesson.value)
         page.get_by_text("Lecturer", exact=True).first.click()  # the folder
         attempts = lab_server.classroom._attempts
@@ -546,11 +554,13 @@ def test_a_lecturer_pushes_a_step_to_two_following_tabs_but_not_the_third(browse
         _wait(lambda: lab.lessons.current_lesson().id == "torque-limits")
         page.get_by_role("button", name="Push this lesson step to followers", exact=True).click()
         page.get_by_text("pushed to 2 following tabs", exact=False).first.wait_for(timeout=PAGE_MS)
-        for p, s in students:
+        for s in (student, raw_follower):
             _wait(lambda s=s: s.session.controller_name == "sp" and s.session.reference_name == "chirp")
-            p.get_by_text("The lecturer pushed this step", exact=False).first.wait_for(timeout=PAGE_MS)
-            assert _control(p, "Lesson").input_value() == title
+            assert s.lessons.lesson.value == title
+        student_page.get_by_text("The lecturer pushed this step", exact=False).first.wait_for(timeout=PAGE_MS)
+        assert _control(student_page, "Lesson").input_value() == title
         assert (third.session.controller_name, third.session.reference_name, third.lessons.lesson.value) == before
     finally:
         for p, _ in pages:
             p.close()
+        raw.close()
