@@ -189,9 +189,9 @@ def test_box_qp_is_the_daqp_minimiser(name: str) -> None:
 
 def test_own_backend_path(monkeypatch: pytest.MonkeyPatch) -> None:
     """With box_qp given no iterations every QP goes to the run's own backend: the rows still equal simulate."""
-    from fjmpc_lab.runs import batch
+    from fjmpc_lab.engine.controllers.mpc_arrays import QPArrays
 
-    monkeypatch.setattr(batch._QP, "BOX_ITERATIONS", 0)
+    monkeypatch.setattr(QPArrays, "BOX_ITERATIONS", 0)
     joints = [JointParams(tau_max=20.0), JointParams(tau_max=30.0)]
     for name in ("mpc-fast", "mpc-slow", "mpc-full"):
         b = simulate_batch(name, Step(0.3), joints=joints, duration=0.4, keep_logs=True)

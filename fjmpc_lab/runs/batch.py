@@ -9,14 +9,10 @@ Per step, as ``simulate.Runner`` does it for one run:
 * the measurement chain of ``fjmpc_lab.engine.sensors`` (encoders, torque sensor with its offset
   and each run's own noise: ``default_rng(seed).standard_normal(steps)``, the draws a single
   run takes; τ̇ exact, differenced or filtered), the ideal sensor being its exact case;
-* the controller's law on arrays: motor PD, the SP law (10), (14), (8) through the functions
-  the controllers call on floats, and the MPCs' unconstrained minimiser U* = −H⁻¹f with
-  each run's −H⁻¹F_z, −H⁻¹F_r stacked. Where U* satisfies a run's bounds it is that run's
-  QP solution exactly (H ≻ 0); the runs whose U* leaves the bounds solve their QPs together
-  (``fjmpc_lab.engine.boxqp``: an exact active-set method, the minimiser DAQP returns, to
-  rounding), and a run it does not settle goes through its own controller's ``compute``
-  with its own backend, as does every run with a solver other than DAQP (a single run
-  calls that one every step, so the batch does too);
+* the controller's law on arrays, its class's ``array_law`` (each controller carries it in
+  its own module beside ``compute``: ``fjmpc_lab.engine.controllers.arrays``); a controller
+  without one, or one that keeps state between steps, is stepped run by run through its
+  own ``compute`` (``law_for``, counted in ``stepped_alone``);
 * the drive's limit and NaN rule, the computation delay, the plant (exact ZOH with each
   run's A_d, B_d, the float products of ``Plant._zoh`` summed in its order, or one matrix
   product when every run has the same plant; RK4 with gravity and motor-side Coulomb
@@ -35,17 +31,18 @@ are accumulated while stepping, so a batch keeps no logs unless asked (``keep_lo
 
 from __future__ import annotations
 
+import logging
 import math
-import time
-from collections.abc import Sequence
+from collections import Counter
+from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
 
-from fjmpc_lab.engine.boxqp import box_qp
 from fjmpc_lab.engine.controllers import PRESETS, Controller, make_controller
+from fjmpc_lab.engine.controllers.arrays import ArrayLaw, Out
 from fjmpc_lab.engine.controllers.base import STATUS_FALLBACK
 from fjmpc_lab.engine.controllers.registry import controller_class
 from fjmpc_lab.engine.disturbances import PendulumImpact
@@ -58,6 +55,8 @@ from fjmpc_lab.engine.schema import LOG_COLUMNS, Block
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.runs.simulate import _as_int_steps, simulate
 from fjmpc_lab.runs.trajectory import Trajectory
+
+log = logging.getLogger(__name__)
 
 #: the metrics of ``Trajectory.metrics``, in its order
 METRICS = (
@@ -77,7 +76,8 @@ METRICS = (
 )
 
 #: solvers whose backend keeps no state a run could see (DAQP updates f and bounds, qpOASES starts
-#: cold): runs with the same model and gains share one controller; others get their own
+#: cold): runs with the same model and gains share one controller (if it is ``stateless``); others
+#: get their own
 _SHAREABLE = ("daqp", "qpoases")
 
 #: the figures accumulated per run while stepping (``_Group.run``)
@@ -203,17 +203,26 @@ def simulate_controllers(
 
     Runs of the same structure (Ts, preview, QP shape) are stepped together; the others in
     further batches; a run may share its controller object with others only if that
-    controller's QP backend keeps no state across solves (DAQP, qpOASES).
+    controller is ``stateless`` and its QP backend keeps no state across solves (DAQP, qpOASES).
+
+    Raises:
+        ParameterError: no runs, lengths that differ, or one object of a controller that keeps
+            state between steps (``stateless = False``) given for several runs.
     """
     n = len(controllers)
     if not n or len(references) != n or len(realisms) != n:
         raise ParameterError("runs", "one controller, reference and realism per run, at least one run", n)
+    stateful = [c for c in controllers if not c.stateless]
+    if len({id(c) for c in stateful}) < len(stateful):
+        raise ParameterError(
+            "controllers", "one object per run: this controller keeps state between steps", stateful[0].name
+        )
     safety = safety or SafetyEnvelope()
     alone = [i for i in range(n) if disturbance is not None and realisms[i].impact == "collision"]
-    groups: dict[tuple[Any, ...], list[int]] = {}
+    groups: dict[tuple[type, Hashable], list[int]] = {}
     for i in range(n):
         if i not in alone:
-            groups.setdefault(structure(controllers[i]), []).append(i)
+            groups.setdefault((type(controllers[i]), structure(controllers[i])), []).append(i)
     metrics = {name: np.full(n, math.nan) for name in METRICS}
     stops: list[SafetyStop | None] = [None] * n
     trajs: list[Trajectory | None] = [None] * n
@@ -253,11 +262,13 @@ def simulate_controllers(
 
 
 def _controllers(name: str, joints: list[JointParams], gains: list[Gains]) -> list[Controller]:
-    """One controller per run; equal (joint, gains) share one where the backend allows it (``_SHAREABLE``)."""
+    """One controller per run; equal (joint, gains) share one where the controller holds no state
+    between steps and its backend none across solves (``_SHAREABLE``)."""
     cache: dict[tuple[JointParams, Gains], Controller] = {}
     out = []
+    stateless = controller_class(name).stateless
     for j, g in zip(joints, gains, strict=True):
-        if g.solver not in _SHAREABLE:
+        if g.solver not in _SHAREABLE or not stateless:
             out.append(make_controller(name, j, g))
             continue
         if (j, g) not in cache:
@@ -266,11 +277,9 @@ def _controllers(name: str, joints: list[JointParams], gains: list[Gains]) -> li
     return out
 
 
-def structure(c: Controller) -> tuple[Any, ...]:
-    """What runs stepped together must share: the period, the preview, the QP's shape."""
-    mpc = getattr(c, "mpc", None)
-    qp = None if mpc is None else (mpc.N_C, mpc.n, mpc.exact_check, None if mpc.Fr is None else mpc.Fr.shape)
-    return (c.joint.Ts, c.preview, getattr(c, "_first", 0), qp)
+def structure(c: Controller) -> Hashable:
+    """What runs stepped together must share (``Controller.structure``: the period, the preview, the QP's shape)."""
+    return c.structure()
 
 
 def _stack(values: list[float]) -> np.ndarray:
@@ -373,7 +382,7 @@ class _Group:
         self._sensors(realisms, steps)
         # the flat loop checks the envelope in a box first (Runner._advance), the measured loop every step
         self.flat = np.array([re.sensors_ideal for re in realisms])
-        self.law = law_for(ctrls, self)
+        self.law = law_for(ctrls, self.R[0] if self.one_ref else None)
         self.has_qp = type(c0).has_qp
         self.keep_logs = keep_logs
         self.stops: list[SafetyStop | None] = [None] * n
@@ -591,58 +600,32 @@ def _rk4(
     return np.stack(rk4_joint(acc, x, Ts / substeps, substeps))
 
 
-def law_for(ctrls: list[Controller], group: Any) -> _Law:
-    """The vectorised law of ``ctrls`` (one class, one ``structure``); ``group`` is the ``_Group``,
-    or any object with ``one_ref = False`` when each run brings its own reference rows."""
-    from fjmpc_lab.engine.controllers import MotorPD, MPCFast, MPCFull, MPCSlow, SingularPerturbation
+def law_for(ctrls: list[Controller], R: np.ndarray | None = None) -> ArrayLaw[Any]:
+    """The law stepping the runs of ``ctrls`` (one class, one ``structure``) together.
 
-    kinds: dict[type, type[_Law]] = {
-        MotorPD: _MotorPD,
-        SingularPerturbation: _SP,
-        MPCFast: _MPCFast,
-        MPCSlow: _MPCSlow,
-        MPCFull: _MPCFull,
-    }
-    law = kinds.get(type(ctrls[0]), _Each)
-    return law(ctrls, group)
-
-
-Out = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    It is their class's ``array_law``; a class without one, or one that keeps state between
+    steps (``stateless = False``), gets ``_Each``: each run's own ``compute``, one after
+    another, counted in ``stepped_alone`` and logged (debug). ``R``: the batch's one reference
+    over every step, or None when each run brings its own rows (``ArrayLaw``).
+    """
+    cls = type(ctrls[0])
+    if cls.array_law is not None and cls.stateless:
+        return cls.array_law(ctrls, R)
+    stepped_alone[cls.name] += len(ctrls)
+    why = "keeps state between steps" if not cls.stateless else "has no array_law"
+    log.debug("%s %s: its %d runs are stepped one by one through compute", cls.name, why, len(ctrls))
+    return _Each(ctrls, R)
 
 
-class _Law:
-    """A controller's ``compute`` for every run of a group: y and the reference window as arrays."""
-
-    def __init__(self, ctrls: list[Controller], group: _Group) -> None:
-        self.ctrls, self.group, self.n = ctrls, group, len(ctrls)
-        j = [c.joint for c in ctrls]
-        self.M: Any = _stack([p.M for p in j])  # per run (the law's functions take arrays for floats)
-        self.Ts = j[0].Ts
-        self.K, self.mgl = _stack([p.K for p in j]), _stack([p.mgl for p in j])
-        self.tau_max = _stack([p.tau_max for p in j])
-        self.gravity = bool(np.any(self.mgl))
-
-    def g(self, q: np.ndarray) -> np.ndarray:
-        return self.mgl * np.sin(q) if self.gravity else np.zeros(self.n)
-
-    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
-        raise NotImplementedError
-
-    def window(self, r: np.ndarray, i: int) -> Any:
-        """Run i's reference rows as ``Runner`` hands them to ``compute``."""
-        w = r if r.ndim == 2 else r[i]
-        return w if self.ctrls[i].preview > 1 else tuple(w.tolist())
-
-    def each(self, y: tuple[np.ndarray, ...], r: np.ndarray, runs: np.ndarray, out: list[np.ndarray]) -> None:
-        """Run ``compute`` of each run in ``runs`` (its own controller and backend) into ``out``."""
-        for i in runs:
-            o = self.ctrls[i].compute(tuple(float(v[i]) for v in y), self.window(r, int(i)))
-            for col, v in zip(out, o, strict=True):
-                col[i] = v
+#: the runs ``law_for`` gave to ``_Each``, by controller name, since import (tests and benchmarks read it)
+stepped_alone: Counter[str] = Counter()
 
 
-class _Each(_Law):
-    """Any other controller: its own ``compute`` run by run (correct, not vectorised)."""
+class _Each(ArrayLaw[Controller]):
+    """The fallback law: each run's own ``compute`` on its own controller object, run after run
+    (correct for any controller, not vectorised)."""
+
+    vectorised = False
 
     def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
         out = [np.zeros(self.n) for _ in range(5)]
@@ -650,246 +633,13 @@ class _Each(_Law):
         return out[0], out[1], out[2], out[3], out[4]
 
 
-def _rows(r: np.ndarray, j: int) -> tuple[Any, Any, Any]:
-    """Row j of the reference window: (q_d, q̇_d, q̈_d), each a number (one reference) or one per run."""
-    if r.ndim == 2:  # (P + 1, 3): the batch's one reference
-        return r[j, 0], r[j, 1], r[j, 2]
-    return r[:, j, 0], r[:, j, 1], r[:, j, 2]  # (runs, P + 1, 3)
-
-
-class _MotorPD(_Law):
-    def __init__(self, ctrls: list[Controller], group: _Group) -> None:
-        super().__init__(ctrls, group)
-        self.K_p = _stack([c.K_p for c in ctrls])  # type: ignore[attr-defined]
-        self.D_p = _stack([c.D_p for c in ctrls])  # type: ignore[attr-defined]
-
-    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
-        th, dth = y[2], y[3]
-        qd, dqd, _ = _rows(r, 0)
-        g = self.g(qd + 0.0 * th)
-        tau_m = self.K_p * (qd + g / self.K - th) + self.D_p * (dqd - dth) + g
-        z = np.zeros(self.n)
-        return tau_m, tau_m, z, z, z
-
-
-def _sp_constants(law: _Law, ctrls: list[Controller]) -> None:
-    laws = [c.law for c in ctrls]  # type: ignore[attr-defined]
-    for name in ("gamma", "K_T", "B_d", "inertia", "K_q", "D_q", "eps_K_S"):
-        setattr(law, name, _stack([getattr(sp, name) for sp in laws]))
-
-
-class _SP(_Law):
-    def __init__(self, ctrls: list[Controller], group: _Group) -> None:
-        super().__init__(ctrls, group)
-        _sp_constants(self, ctrls)
-
-    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
-        from fjmpc_lab.engine.controllers.singular_perturbation import desired_torque, quasi_steady_torque, torque_loop
-
-        q, dq, _, _, tau, dtau = y
-        qd, dqd, ddqd = _rows(r, 0)
-        s: Any = self
-        g = self.g(q)
-        tau_d = desired_torque(g, q, dq, qd, dqd, ddqd, s.inertia, s.K_q, s.D_q)
-        tau_slow = quasi_steady_torque(tau_d, g, self.M, s.B_d, s.inertia)
-        slow, fast = torque_loop(tau_d, tau_slow, tau, dtau, s.gamma, s.K_T, s.eps_K_S)
-        z = np.zeros(self.n)
-        return slow + fast, slow, fast, z, z
-
-
-class _QP(_Law):
-    """The MPCs: U* = G_z z + G_r r_future per run, G = −H⁻¹[F_z, F_r]; the QP only where U* leaves the bounds.
-
-    Arrays have the runs last (U* is N_C × runs), so the per-run reductions over N_C are
-    fast. With one reference for the batch, G_r r_future is a matrix product for a block of
-    steps at once (``BLOCK``).
-    """
-
-    BLOCK = 256  #: steps of the reference term computed at once
-    BOX_ITERATIONS = 12  #: active-set updates of ``box_qp`` before a run goes to its own backend
-
-    def __init__(self, ctrls: list[Controller], group: _Group) -> None:
-        super().__init__(ctrls, group)
-        mpcs = [c.mpc for c in ctrls]  # type: ignore[attr-defined]
-        self.H = np.stack([m.H for m in mpcs])  # (n, N_C, N_C)
-        H_inv = np.stack([m.H_inv for m in mpcs])
-        self.N_C = H_inv.shape[1]
-        self.Gz = np.ascontiguousarray(-np.einsum("icd,idz->czi", H_inv, np.stack([m.Fz for m in mpcs])))
-        self.Gr: np.ndarray | None = None
-        if mpcs[0].Fr is not None:
-            Gr = -np.einsum("icd,idm->mci", H_inv, np.stack([m.Fr for m in mpcs]))  # (m, N_C, n)
-            self.Gr = np.ascontiguousarray(Gr.reshape(Gr.shape[0], -1))  # (m, N_C·n): one product per step block
-        self.exact = mpcs[0].exact_check
-        # one model for every run (runs differ in the true plant, reference or sensors): one H
-        self.H1 = self.H[0] if bool(np.all(self.H == self.H[0])) else None
-        self._inverses: dict[int, np.ndarray] = {}  # box_qp's reduced inverses of H1, by active set
-        self.first = getattr(ctrls[0], "_first", 0)
-        self._block: tuple[int, np.ndarray] | None = None
-
-    def _reference_term(self, r: np.ndarray, k: int) -> np.ndarray:
-        """G_r r_future of step k, (N_C, n)."""
-        assert self.Gr is not None
-        g, n = self.group, self.n
-        if not g.one_ref:  # one reference per run: the rows of each run
-            fut = r[:, self.first :].reshape(n, -1)  # (n, m)
-            return np.einsum("mcn,nm->cn", self.Gr.reshape(-1, self.N_C, n), fut)
-        if self._block is None or not self._block[0] <= k < self._block[0] + self.BLOCK:
-            R, lo, hi = g.R[0], self.first, g.P + 1
-            stop = min(k + self.BLOCK, g.steps)
-            W = np.stack([R[j + lo : j + hi].ravel() for j in range(k, stop)])  # (B, m)
-            self._block = (k, (W @ self.Gr).reshape(stop - k, self.N_C, n))
-        return self._block[1][k - self._block[0]]
-
-    def unconstrained(self, z: np.ndarray, r: np.ndarray, k: int) -> np.ndarray:
-        """U* per run, shape (N_C, n); z is (n_z, n)."""
-        Gz = self.Gz
-        U = Gz[:, 0] * z[0]
-        for j in range(1, z.shape[0]):
-            U += Gz[:, j] * z[j]
-        if self.Gr is not None:
-            U += self._reference_term(r, k)
-        return U
-
-    def constrained(
-        self, U: np.ndarray, lb: np.ndarray, ub: np.ndarray, inside: np.ndarray, alive: np.ndarray
-    ) -> np.ndarray:
-        """Replace U* by the QP's solution in the live runs where it leaves [lb, ub] (each (N_C, n));
-        returns the runs left to their own ``compute``: every live one for a solver other than
-        DAQP (a single run calls it every step), else those ``box_qp`` did not settle."""
-        if not self.exact:
-            return np.flatnonzero(alive)
-        idx = np.flatnonzero(alive & ~inside)
-        if not idx.size:
-            return idx
-        Ui = U[:, idx].T
-        if self.H1 is not None:
-            H: np.ndarray = self.H1
-            f = -(Ui @ H.T)  # U* = −H⁻¹f
-        else:
-            H = self.H[idx]
-            f = -np.einsum("mij,mj->mi", H, Ui)
-        Us, ok = box_qp(
-            H,
-            f,
-            np.broadcast_to(lb, U.shape)[:, idx].T,
-            np.broadcast_to(ub, U.shape)[:, idx].T,
-            Ui,
-            self.BOX_ITERATIONS,
-            self._inverses,
-        )
-        U[:, idx[ok]] = Us[ok].T
-        return idx[~ok]
-
-    def finish(
-        self,
-        own: np.ndarray,
-        alive: np.ndarray,
-        seconds: float,
-        y: tuple[np.ndarray, ...],
-        r: np.ndarray,
-        out: list[np.ndarray],
-    ) -> Out:
-        """``out`` from U (vectorised); the runs ``own`` through their own ``compute``."""
-        live = max(int(alive.sum()), 1)
-        out[3][:] = seconds / live
-        self.each(y, r, own, out)
-        return out[0], out[1], out[2], out[3], out[4]
-
-
-class _MPCFast(_QP):
-    def __init__(self, ctrls: list[Controller], group: _Group) -> None:
-        super().__init__(ctrls, group)
-        _sp_constants(self, ctrls)
-        c = np.array([ctrl._c for ctrl in ctrls])  # type: ignore[attr-defined]
-        self.d_q = c[:, 3]
-        self.M_r: Any = c[:, 12]  # τ̇_slow's weights (M, B_d), 0 for the literal (16)
-        self.B_r = c[:, 13]
-
-    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
-        from fjmpc_lab.engine.controllers.singular_perturbation import desired_torque, quasi_steady_torque
-
-        t0 = time.perf_counter()
-        q, dq, _, _, tau, dtau = y
-        qd, dqd, ddqd = _rows(r, 0)
-        s: Any = self
-        M, J, Ts = self.M, s.inertia, self.Ts
-        if self.gravity:
-            g, dg = self.mgl * np.sin(q), self.mgl * np.cos(q) * dq
-        else:
-            g = dg = np.zeros(self.n)
-        tau_d = desired_torque(g, q, dq, qd, dqd, ddqd, J, s.K_q, s.D_q)
-        tau_slow = quasi_steady_torque(tau_d, g, M, s.B_d, J)
-        slow = s.gamma * tau_d - s.K_T * tau_slow
-        ddq = (tau - g - self.d_q * dq) / M
-        jerk = (_rows(r, 1)[2] - ddqd) / Ts
-        dtau_d = desired_torque(dg, dq, ddq, dqd, ddqd, jerk, J, s.K_q, s.D_q)
-        z0, z1 = tau - tau_slow, dtau - quasi_steady_torque(dtau_d, dg, self.M_r, self.B_r, J)
-        U = self.Gz[:, 0] * z0
-        U += self.Gz[:, 1] * z1
-        lo, hi = -self.tau_max - slow, self.tau_max - slow
-        inside = (lo <= U.min(axis=0)) & (U.max(axis=0) <= hi)
-        own = self.constrained(U, lo, hi, inside, alive)
-        fast = U[0].copy()
-        seconds = time.perf_counter() - t0
-        live = max(int(alive.sum()), 1)
-        solve = np.full(self.n, seconds / live)
-        status = np.zeros(self.n)
-        for i in own:
-            fast[i], solve[i], status[i] = self.ctrls[i].mpc.solve_state(  # type: ignore[attr-defined]
-                (float(z0[i]), float(z1[i])), float(lo[i]), float(hi[i])
-            )
-        return slow + fast, slow, fast, solve, status
-
-
-class _MPCSlow(_QP):
-    def __init__(self, ctrls: list[Controller], group: _Group) -> None:
-        super().__init__(ctrls, group)
-        _sp_constants(self, ctrls)
-        self.B: Any = _stack([c.joint.B for c in ctrls])
-        self.shaped = np.array([c.shaped for c in ctrls])  # type: ignore[attr-defined]
-        self.a = _stack([c._a for c in ctrls])  # type: ignore[attr-defined]
-        self.rho = _stack([c._rho for c in ctrls])  # type: ignore[attr-defined]
-
-    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
-        from fjmpc_lab.engine.controllers.singular_perturbation import quasi_steady_torque, torque_loop
-
-        t0 = time.perf_counter()
-        q, dq, _, _, tau, dtau = y
-        s: Any = self
-        M, B, tau_max = self.M, self.B, self.tau_max
-        g = self.g(q)
-        U = self.unconstrained(np.stack([q, dq]), r, k)
-        inner = s.K_T * tau + s.eps_K_S * dtau
-        inner = np.where(self.shaped, inner, inner - s.K_T * B * g / (M + B))
-        lo0, hi0 = (-tau_max + inner) / self.a - g, (tau_max + inner) / self.a - g
-        lo, hi = (-tau_max - g) / self.rho, (tau_max - g) / self.rho
-        inside = (lo0 <= U[0]) & (U[0] <= hi0)
-        if self.N_C > 1:
-            inside &= (lo <= U[1:].min(axis=0)) & (U[1:].max(axis=0) <= hi)
-        lb, ub = np.vstack([lo0, np.broadcast_to(lo, U[1:].shape)]), np.vstack([hi0, np.broadcast_to(hi, U[1:].shape)])
-        own = self.constrained(U, lb, ub, inside, alive)
-        u = U[0] + g
-        # shaped: u is τ_d of (3); natural: u is τ_m,slow, the fast part about (14) with M + B
-        ts = np.where(
-            self.shaped, quasi_steady_torque(u, g, M, s.B_d, s.inertia), quasi_steady_torque(u, g, M, B, M + B)
-        )
-        sl, fast = torque_loop(u, ts, tau, dtau, s.gamma, s.K_T, s.eps_K_S)
-        slow = np.where(self.shaped, sl, u)
-        out = [slow + fast, slow, fast, np.zeros(self.n), np.zeros(self.n)]
-        return self.finish(own, alive, time.perf_counter() - t0, y, r, out)
-
-
-class _MPCFull(_QP):
-    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
-        t0 = time.perf_counter()
-        g = self.g(y[0])
-        U = self.unconstrained(np.stack(y[:4]), r, k)
-        lo, hi = -self.tau_max - g, self.tau_max - g
-        inside = (lo <= U.min(axis=0)) & (U.max(axis=0) <= hi)
-        own = self.constrained(U, lo, hi, inside, alive)
-        tau_m = U[0] + g
-        out = [tau_m, tau_m.copy(), np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)]
-        return self.finish(own, alive, time.perf_counter() - t0, y, r, out)
-
-
-__all__ = ["METRICS", "BatchResult", "PlantBatch", "law_for", "simulate_batch", "simulate_controllers", "structure"]
+__all__ = [
+    "METRICS",
+    "BatchResult",
+    "PlantBatch",
+    "law_for",
+    "simulate_batch",
+    "simulate_controllers",
+    "stepped_alone",
+    "structure",
+]

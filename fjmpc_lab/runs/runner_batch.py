@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import gc
 from collections.abc import Hashable, Sequence
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -52,7 +51,7 @@ class RunnerBatch:
         if hit is None:  # (the controllers are kept with the law: their ids stay theirs)
             if len(self._laws) >= CACHED:
                 self._laws.pop(next(iter(self._laws)))
-            hit = self._laws[key] = (ctrls, law_for(ctrls, SimpleNamespace(one_ref=False)))
+            hit = self._laws[key] = (ctrls, law_for(ctrls))  # each runner brings its own reference rows
         return hit[1]
 
     def _plant(self, runners: Sequence[Runner]) -> PlantBatch:

@@ -2,19 +2,23 @@
 
 A controller class also declares, as class attributes, everything the rest of the package
 needs to know about it (its Table I preset, the gains it reads, whether it runs the SP law
-or a QP, its colour in the figures, its row of the paper's Table II); the registry
+or a QP, whether it keeps state between steps, its law on arrays, its own eigen analysis,
+its colour in the figures, its row of the paper's Table II); the registry
 (``fjmpc_lab.engine.controllers.registry``) reads them from there.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar, NamedTuple
+from collections.abc import Hashable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 import numpy as np
 
 from fjmpc_lab.engine.params import Gains, JointParams
+
+if TYPE_CHECKING:
+    from fjmpc_lab.engine.controllers.arrays import ArrayLaw
 
 STATUS_OK = 0  #: command computed as designed (QP solved, or no QP)
 STATUS_FALLBACK = 1  #: the QP failed; a safe command within the limits was applied
@@ -70,6 +74,19 @@ class Controller(ABC):
         paper_table2: the paper's hardware (position RMSE [rad], velocity RMSE [rad/s]) on the
             chirp (Table II), None if the paper has no figures for it.
         paper_note: the paper's remark on that run (e.g. "safety stop"), "-" for none.
+        stateless: ``compute`` reads nothing that an earlier step wrote (scratch buffers
+            overwritten before they are read, like the MPC's bounds, do not count), so one
+            object may serve many runs and the runs may be stepped together. A controller
+            that carries something from step to step (an integrator, a filter, a warm start
+            it depends on) sets False: batches then build one object per run, refuse runs
+            sharing one, and step it run by run through its own ``compute``.
+        array_law: its law on arrays (an ``ArrayLaw`` subclass, in its own module beside
+            ``compute``: ``fjmpc_lab.engine.controllers.arrays``); None: batches and the lab's
+            scheduler step its runs one after another through ``compute`` (correct, slower).
+        separation: its own eigen separation analysis (paper Sec. IV-A), as the entry point
+            "module:function" of a function (joint, gains) → ``Separation`` (it lives in
+            ``fjmpc_lab.analysis``, above this layer: imported at use); None: an SP-law user
+            is analysed as the SP loop with its gains, any other has none.
     """
 
     name: ClassVar[str]
@@ -81,11 +98,19 @@ class Controller(ABC):
     color: ClassVar[str] = "tab:gray"
     paper_table2: ClassVar[tuple[float, float] | None] = None
     paper_note: ClassVar[str] = "-"
+    stateless: ClassVar[bool] = True
+    array_law: ClassVar[type[ArrayLaw[Any]] | None] = None
+    separation: ClassVar[str | None] = None
     preview: int = 0
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         self.joint = joint
         self.gains = gains
+
+    def structure(self) -> Hashable:
+        """What runs stepped together by one ``array_law`` must share: the period Ts [s], the
+        preview [steps], the first reference row a QP reads and the QP's shape (None here: no QP)."""
+        return (self.joint.Ts, self.preview, 0, None)
 
     @abstractmethod
     def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:

@@ -9,8 +9,28 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
+from fjmpc_lab.engine.controllers.arrays import ArrayLaw, Out, rows, stack
 from fjmpc_lab.engine.controllers.base import STATUS_OK, Controller, ControlOutput, RefRows
 from fjmpc_lab.engine.params import Gains, JointParams
+
+
+class MotorPDArrays(ArrayLaw["MotorPD"]):
+    """``MotorPD.compute`` on arrays of runs (``fjmpc_lab.engine.controllers.arrays``)."""
+
+    def __init__(self, ctrls: Sequence[MotorPD], R: np.ndarray | None = None) -> None:
+        super().__init__(ctrls, R)
+        self.K_p = stack([c.K_p for c in ctrls])
+        self.D_p = stack([c.D_p for c in ctrls])
+
+    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
+        th, dth = y[2], y[3]
+        qd, dqd, _ = rows(r, 0)
+        g = self.g(qd + 0.0 * th)  # one value per run also for the batch's one reference
+        tau_m = self.K_p * (qd + g / self.K - th) + self.D_p * (dqd - dth) + g
+        z = np.zeros(self.n)
+        return tau_m, tau_m, z, z, z
 
 
 class MotorPD(Controller):
@@ -21,6 +41,7 @@ class MotorPD(Controller):
     uses = frozenset({"omega_n", "zeta"})
     color = "tab:gray"
     paper_table2 = (0.1945, 2.1071)
+    array_law = MotorPDArrays
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)

@@ -21,12 +21,15 @@ satisfies the bounds it is the QP's unique solution (H ≻ 0), exactly, and DAQP
 only when a bound is active. Other solvers are called every step, so they can be compared.
 For a zero reference (``solve_state``) U* = −H⁻¹F_z z is a fixed gain on the state, whose
 rows are precomputed as plain floats for any state size.
+
+``MPCController`` is what the three structures share as controllers: their ``mpc`` and the
+first reference row it reads, which with the QP's shape make their ``structure``.
 """
 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Hashable, Sequence
 from operator import le
 from time import perf_counter
 from types import FunctionType
@@ -34,7 +37,7 @@ from types import FunctionType
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from fjmpc_lab.engine.controllers.base import STATUS_FALLBACK, STATUS_OK
+from fjmpc_lab.engine.controllers.base import STATUS_FALLBACK, STATUS_OK, Controller
 from fjmpc_lab.engine.solvers import DEFAULT_SOLVER, make_backend
 from fjmpc_lab.errors import ParameterError
 
@@ -198,3 +201,23 @@ class CondensedMPC:
         if x is None:
             return np.clip(-(self.H_inv @ f), lb, ub), seconds, STATUS_FALLBACK
         return x, seconds, STATUS_OK
+
+
+class MPCController(Controller):
+    """A controller that solves its ``mpc``'s QP every step (the three MPC structures).
+
+    Attributes:
+        mpc: its condensed MPC, built by the subclass.
+        first: the first row of the reference window the QP reads (1 with the preview
+            r_1..r_{N_P}, 0 for the row r_0 held or for no reference term).
+    """
+
+    has_qp = True
+    mpc: CondensedMPC
+    first: int = 0
+
+    def structure(self) -> Hashable:
+        """``Controller.structure`` with the QP's shape: N_C, the state size, the exact check, F_r's shape."""
+        m = self.mpc
+        qp = (m.N_C, m.n, m.exact_check, None if m.Fr is None else m.Fr.shape)
+        return (self.joint.Ts, self.preview, self.first, qp)

@@ -18,13 +18,22 @@ This is the controller of the lab's 1 kHz loop, so ``compute`` is written flat.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from fjmpc_lab.engine.controllers.base import Controller, ControlOutput, MPCStructure, RefRows
-from fjmpc_lab.engine.controllers.mpc import CondensedMPC
-from fjmpc_lab.engine.controllers.singular_perturbation import SPLaw, desired_torque, quasi_steady_torque
+from fjmpc_lab.engine.controllers.arrays import Out, rows, stack
+from fjmpc_lab.engine.controllers.base import ControlOutput, MPCStructure, RefRows
+from fjmpc_lab.engine.controllers.mpc import CondensedMPC, MPCController
+from fjmpc_lab.engine.controllers.mpc_arrays import QPArrays
+from fjmpc_lab.engine.controllers.singular_perturbation import (
+    SPLaw,
+    desired_torque,
+    quasi_steady_torque,
+    stacked_gains,
+)
 from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.plant import zoh
 
@@ -39,8 +48,59 @@ def fast_model(joint: JointParams) -> tuple[np.ndarray, np.ndarray]:
     return A, E
 
 
-class MPCFast(Controller):
-    """MPC on the torque vibration (19); the link-side PD (10) gives the slow part."""
+class MPCFastArrays(QPArrays["MPCFast"]):
+    """``MPCFast.compute`` on arrays of runs (``fjmpc_lab.engine.controllers.arrays``); z has two
+    states, so U* = G_z z is written out, and a run whose U* leaves its bounds takes its own
+    controller's QP (``solve_state``) on its z."""
+
+    def __init__(self, ctrls: Sequence[MPCFast], R: np.ndarray | None = None) -> None:
+        super().__init__(ctrls, R)
+        self.sp = stacked_gains([c.law for c in ctrls])
+        self.d_q = stack([c.joint.d_q for c in ctrls])
+        self.M_r: Any = stack([c.M_r for c in ctrls])  # τ̇_slow's weights (M, B_d), 0 for the literal (16)
+        self.B_r = stack([c.B_r for c in ctrls])
+
+    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
+        t0 = time.perf_counter()
+        q, dq, _, _, tau, dtau = y
+        qd, dqd, ddqd = rows(r, 0)
+        sp, M, Ts = self.sp, self.M, self.Ts
+        J = sp.inertia
+        if self.gravity:
+            g, dg = self.mgl * np.sin(q), self.mgl * np.cos(q) * dq
+        else:
+            g = dg = np.zeros(self.n)
+        tau_d = desired_torque(g, q, dq, qd, dqd, ddqd, J, sp.K_q, sp.D_q)  # (10)
+        tau_slow = quasi_steady_torque(tau_d, g, M, sp.B_d, J)  # (14) with (8)
+        slow = sp.gamma * tau_d - sp.K_T * tau_slow
+        ddq = (tau - g - self.d_q * dq) / M
+        jerk = (rows(r, 1)[2] - ddqd) / Ts
+        dtau_d = desired_torque(dg, dq, ddq, dqd, ddqd, jerk, J, sp.K_q, sp.D_q)
+        z0, z1 = tau - tau_slow, dtau - quasi_steady_torque(dtau_d, dg, self.M_r, self.B_r, J)
+        U = self.Gz[:, 0] * z0
+        U += self.Gz[:, 1] * z1
+        lo, hi = -self.tau_max - slow, self.tau_max - slow
+        inside = (lo <= U.min(axis=0)) & (U.max(axis=0) <= hi)
+        own = self.constrained(U, lo, hi, inside, alive)
+        fast = U[0].copy()
+        seconds = time.perf_counter() - t0
+        live = max(int(alive.sum()), 1)
+        solve = np.full(self.n, seconds / live)
+        status = np.zeros(self.n)
+        for i in own:
+            fast[i], solve[i], status[i] = self.ctrls[i].mpc.solve_state(
+                (float(z0[i]), float(z1[i])), float(lo[i]), float(hi[i])
+            )
+        return slow + fast, slow, fast, solve, status
+
+
+class MPCFast(MPCController):
+    """MPC on the torque vibration (19); the link-side PD (10) gives the slow part.
+
+    Attributes:
+        M_r, B_r: the weights of τ̇_d and ġ in the τ̇_slow that τ̇_fast subtracts, (M, B_d)
+            [kg·m²] with ``fast_rate="corrected"``, (0, 0) for the literal (16).
+    """
 
     name = "mpc-fast"
     preset = {"omega_n": 15.0, "zeta": 1.0, "Q_y": (1.0, 5e-3), "Q_u": (1.3,)}
@@ -48,10 +108,11 @@ class MPCFast(Controller):
         {"omega_n", "zeta", "gamma_rf", "zeta_f", "N_P", "N_C", "Q_y", "Q_u", "solver", "terminal_cost", "fast_rate"}
     )
     uses_sp_law = True
-    has_qp = True
     mpc_structure = MPCStructure("fast torque dynamics (19), z = [τ_fast, τ̇_fast]", states=2, order=0)
     color = "tab:blue"
     paper_table2 = (0.0803, 0.7692)
+    array_law = MPCFastArrays
+    separation = "fjmpc_lab.analysis.eigen:mpc_fast_separation"
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)
@@ -71,7 +132,7 @@ class MPCFast(Controller):
         )
         self.preview = 1  # one row ahead for the reference's jerk
         # τ̇_fast = τ̇ − (M_r τ̇_d + B_r ġ)/(M + B_d): (M_r, B_r) = (M, B_d) subtracts τ̇_slow, (0, 0) is (16)
-        rate = (joint.M, law.B_d) if gains.fast_rate == "corrected" else (0.0, 0.0)
+        self.M_r, self.B_r = (joint.M, law.B_d) if gains.fast_rate == "corrected" else (0.0, 0.0)
         # constants of the flat compute, in one tuple
         self._c = (
             joint.K,
@@ -86,7 +147,8 @@ class MPCFast(Controller):
             law.B_d,
             law.gamma,
             law.K_T,
-            *rate,
+            self.M_r,
+            self.B_r,
         )
 
     def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:

@@ -12,26 +12,44 @@ split: the whole command is reported as slow.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 
 import numpy as np
 
-from fjmpc_lab.engine.controllers.base import Controller, ControlOutput, MPCStructure, RefRows
-from fjmpc_lab.engine.controllers.mpc import CondensedMPC
+from fjmpc_lab.engine.controllers.arrays import Out
+from fjmpc_lab.engine.controllers.base import ControlOutput, MPCStructure, RefRows
+from fjmpc_lab.engine.controllers.mpc import CondensedMPC, MPCController
+from fjmpc_lab.engine.controllers.mpc_arrays import QPArrays
 from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.plant import continuous_model, zoh
 
 
-class MPCFull(Controller):
+class MPCFullArrays(QPArrays["MPCFull"]):
+    """``MPCFull.compute`` on arrays of runs (``fjmpc_lab.engine.controllers.arrays``)."""
+
+    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
+        t0 = time.perf_counter()
+        g = self.g(y[0])
+        U = self.unconstrained(np.stack(y[:4]), r, k)
+        lo, hi = -self.tau_max - g, self.tau_max - g
+        inside = (lo <= U.min(axis=0)) & (U.max(axis=0) <= hi)
+        own = self.constrained(U, lo, hi, inside, alive)
+        tau_m = U[0] + g
+        out = [tau_m, tau_m.copy(), np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)]
+        return self.finish(own, alive, time.perf_counter() - t0, y, r, out)
+
+
+class MPCFull(MPCController):
     """MPC on the four-state flexible joint (21)."""
 
     name = "mpc-full"
     preset = {"Q_y": (60.0, 2e-2, 5e-4), "Q_u": (2e-6,)}
     uses = frozenset({"N_P", "N_C", "Q_y", "Q_u", "solver", "terminal_cost", "preview", "full_outputs"})
-    has_qp = True
     mpc_structure = MPCStructure("full joint (21), z = [q, q̇, θ, θ̇]", states=4, order=2)
     color = "tab:purple"
     paper_table2 = (0.1364, 1.5461)
+    array_law = MPCFullArrays
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)
@@ -56,13 +74,13 @@ class MPCFull(Controller):
             hold=not gains.preview,
         )
         self.preview = gains.N_P if gains.preview else 0
-        self._first = 1 if gains.preview else 0  # the first reference row the QP reads
+        self.first = 1 if gains.preview else 0  # the first reference row the QP reads
 
     def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:
         x = x[:4]  # the state part (q, q̇, θ, θ̇) of the measurement: MPC-full's model state
         mpc, tau_max = self.mpc, self.joint.tau_max
         g = self.joint.gravity(float(x[0]))
-        f = mpc.linear_term(np.asarray(x, dtype=float), np.asarray(r)[self._first :].ravel())
+        f = mpc.linear_term(np.asarray(x, dtype=float), np.asarray(r)[self.first :].ravel())
         mpc.lb.fill(-tau_max - g)
         mpc.ub.fill(tau_max - g)
         U, seconds, status = mpc.solve(f, mpc.lb, mpc.ub)

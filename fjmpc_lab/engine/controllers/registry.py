@@ -4,12 +4,15 @@
 package knows about a controller is read from its class attributes (see ``Controller``):
 ``CONTROLLERS`` (the classes, in registration order), ``PRESETS`` (its Table I ``Gains``),
 ``USES`` (the gains the lab enables for it), ``SP_LAW_USERS``, ``mpc_structures()`` (the
-feasibility map), ``color``, ``paper_table2`` and ``has_qp``. The dicts and views are
+feasibility map), ``color``, ``paper_table2``, ``has_qp`` and ``stepped_alone`` (no array law,
+or state between steps). The dicts and views are
 updated in place by ``register``/``unregister``, so a module that imported them sees a
 controller registered later.
 
-Adding a controller: a new module with its ``Controller`` subclass, and its
-``register(...)`` line in ``fjmpc_lab/engine/controllers/__init__.py``.
+Adding a controller: a new module with its ``Controller`` subclass (``compute`` and, for
+batches and the lab's scheduler to step its runs together, its ``array_law``), and its
+``register(...)`` line in ``fjmpc_lab/engine/controllers/__init__.py``;
+``fjmpc_lab.runs.conformance.check_controller`` checks that every path runs it alike.
 """
 
 from __future__ import annotations
@@ -35,7 +38,9 @@ def register(cls: type[Controller]) -> type[Controller]:
     """Add ``cls`` under ``cls.name`` after checking its class attributes; returns ``cls``.
 
     Raises:
-        ValueError: the name is taken, or a declared gain is not a ``Gains`` field.
+        ValueError: the name is taken, a declared gain is not a ``Gains`` field, or a
+            controller that keeps state between steps has an array law (a batch keeps its
+            law between the lab's ticks while its runners may step alone: it must hold no state).
         ParameterError: a preset value is out of its range.
     """
     name = getattr(cls, "name", None)
@@ -49,6 +54,10 @@ def register(cls: type[Controller]) -> type[Controller]:
             raise ValueError(f"{cls.__name__}.{what} names {sorted(unknown)}, not fields of Gains")
     if cls.mpc_structure is not None and not cls.has_qp:
         raise ValueError(f"{cls.__name__} has an mpc_structure but has_qp is False")
+    if not cls.stateless and cls.array_law is not None:
+        raise ValueError(
+            f"{cls.__name__} keeps state between steps (stateless = False) and so cannot have an array_law"
+        )
     gains = Gains(**cls.preset)
     CONTROLLERS[name] = cls
     PRESETS[name] = gains
@@ -108,6 +117,13 @@ SP_LAW_USERS = NameView(lambda c: c.uses_sp_law, "controllers that run the link-
 QP_USERS = NameView(lambda c: c.has_qp, "controllers that solve a QP every step")
 
 
+def stepped_alone(name: str) -> bool:
+    """Whether batches step the runs of ``name`` one by one through ``compute``: its class has no
+    ``array_law`` or keeps state between steps (``stateless = False``)."""
+    cls = controller_class(name)
+    return cls.array_law is None or not cls.stateless
+
+
 def has_qp(name: str) -> bool:
     """Whether the registered controller ``name`` solves a QP each step (False if unknown)."""
     return name in QP_USERS
@@ -152,5 +168,6 @@ __all__ = [
     "mpc_structures",
     "paper_table2",
     "register",
+    "stepped_alone",
     "unregister",
 ]

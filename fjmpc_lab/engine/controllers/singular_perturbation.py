@@ -10,8 +10,8 @@ the torque loop, B K⁻¹ τ̈ + ε K_S τ̇ + (γ_rf + B/M) τ = γ_rf τ_d, ha
 The law's gains and terms are plain functions of their arguments that work on floats and
 on numpy arrays alike: the controllers (SP, MPC-slow, MPC-fast) call them on floats, the
 Fig. 5 validity map on arrays of thousands of joints at once, and the eigen analysis on
-unit states to read off the law's linear feedback row. ``SPLaw`` binds them to one joint
-and one set of gains.
+unit states to read off the law's linear feedback row, the batches (``SPArrays``) on one
+value per run. ``SPLaw`` binds them to one joint and one set of gains.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 
+from fjmpc_lab.engine.controllers.arrays import ArrayLaw, Out, rows, stack
 from fjmpc_lab.engine.controllers.base import STATUS_OK, Controller, ControlOutput, RefRows
 from fjmpc_lab.engine.params import Gains, JointParams
 
@@ -123,6 +124,29 @@ class SPLaw:
         return torque_loop(tau_d, self.tau_slow(tau_d, q), tau, dtau, self.gamma, self.K_T, self.eps_K_S)
 
 
+def stacked_gains(laws: Sequence[SPLaw]) -> SPGains:
+    """The gains of ``laws``, one array entry per law (for the array laws of the SP-law users)."""
+    return SPGains(*(stack([getattr(law, field) for law in laws]) for field in SPGains._fields))
+
+
+class SPArrays(ArrayLaw["SingularPerturbation"]):
+    """``SingularPerturbation.compute`` on arrays of runs (``fjmpc_lab.engine.controllers.arrays``)."""
+
+    def __init__(self, ctrls: Sequence[SingularPerturbation], R: np.ndarray | None = None) -> None:
+        super().__init__(ctrls, R)
+        self.sp = stacked_gains([c.law for c in ctrls])
+
+    def step(self, y: tuple[np.ndarray, ...], r: np.ndarray, k: int, alive: np.ndarray) -> Out:
+        q, dq, _, _, tau, dtau = y
+        qd, dqd, ddqd = rows(r, 0)
+        sp, g = self.sp, self.g(q)
+        tau_d = desired_torque(g, q, dq, qd, dqd, ddqd, sp.inertia, sp.K_q, sp.D_q)  # (10)
+        tau_slow = quasi_steady_torque(tau_d, g, self.M, sp.B_d, sp.inertia)  # (14)
+        slow, fast = torque_loop(tau_d, tau_slow, tau, dtau, sp.gamma, sp.K_T, sp.eps_K_S)
+        z = np.zeros(self.n)
+        return slow + fast, slow, fast, z, z
+
+
 class SingularPerturbation(Controller):
     """Classical SP control: eq. (3) with K_T = γ_rf − 1 under the link-side PD (10)."""
 
@@ -133,6 +157,7 @@ class SingularPerturbation(Controller):
     color = "tab:red"
     paper_table2 = (0.0893, 1.4248)
     paper_note = "safety stop"
+    array_law = SPArrays
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)
