@@ -142,3 +142,31 @@ def test_every_list_is_derived_from_the_registry() -> None:
     assert registry.paper_table2("mpc-fast") == (0.0803, 0.7692, "-")
     assert specs.USES == {n: CONTROLLERS[n].uses for n in names}
     assert [registry.color(n) for n in paper] == ["tab:gray", "tab:red", "tab:purple", "tab:orange", "tab:blue"]
+
+
+def test_each_controller_s_eigen_analysis_is_read_from_its_class(soft_sp: str) -> None:
+    """MPC-fast and MPC-slow declare their own loop's analysis, the other SP-law users get the SP loop's
+    with their gains, motor-PD and MPC-full none: the lab's eigen view and the lessons' measures read it."""
+    from fjmpc_lab.analysis import eigen
+    from fjmpc_lab.lessons import MeasureError
+    from fjmpc_lab.lessons.measures import measure_session
+    from fjmpc_lab.session.lab_session import LabSession
+
+    own = {n: eigen.declared_separation(n) for n in ("motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast")}
+    assert own == {
+        "motor-pd": None,
+        "sp": None,
+        "mpc-full": None,
+        "mpc-slow": eigen.mpc_slow_separation,
+        "mpc-fast": eigen.mpc_fast_separation,
+    }
+    assert eigen.separation_of("sp") is eigen.sp_separation and eigen.separation_of(soft_sp) is eigen.sp_separation
+    assert eigen.separation_of("mpc-fast") is eigen.mpc_fast_separation and eigen.separation_of("motor-pd") is None
+    assert eigen.with_separation() == ("sp", "mpc-slow", "mpc-fast", NAME)
+    s = LabSession()
+    s.set_value("controller", "mpc-full")
+    with pytest.raises(MeasureError, match=f"defined for sp, mpc-slow, mpc-fast and {NAME}, not mpc-full"):
+        measure_session(s, "eigen_coupling")
+    s.set_value("controller", soft_sp)
+    sep = eigen.sp_separation(JointParams(), registry.PRESETS[NAME])
+    assert measure_session(s, "eigen_coupling") == pytest.approx(sep.coupling, rel=1e-12)

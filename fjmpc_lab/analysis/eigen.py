@@ -38,6 +38,10 @@ law) and closed around the exact ZOH joint; the discrete eigenvalues z are mappe
 s = ln(z)/Ts. Their ideal subsystems are the MPC's own loop on its model ((20) resp. (19))
 and the other time scale's ideal loop.
 
+Which analysis describes a controller is its class's to say (``Controller.separation``, read
+by ``separation_of``): MPC-slow and MPC-fast name their own; another user of the SP law is
+the SP loop with its gains; a controller without the SP law has none.
+
 Everything here is pure and fast (about 0.3 ms per call for SP), so the lab can call it on
 every slider move; ``closed_loop_poles_batch`` evaluates many parameter sets at once.
 """
@@ -45,13 +49,16 @@ every slider move; ``closed_loop_poles_batch`` evaluates many parameter sets at 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import control
 import numpy as np
 
+from fjmpc_lab.engine.controllers.registry import CONTROLLERS, controller_class
 from fjmpc_lab.engine.controllers.singular_perturbation import (
     SPGains,
     SPLaw,
@@ -341,6 +348,35 @@ def mpc_fast_separation(joint: JointParams, gains: Gains) -> Separation:
     return _separation(_to_s(z, j.Ts), slow, fast, j, gains.omega_n / float(np.min(np.abs(fast))))
 
 
+#: a separation analysis: (the model joint, the controller's gains) → its ``Separation``
+Analysis = Callable[[JointParams, Gains], Separation]
+
+
+def declared_separation(controller: str) -> Analysis | None:
+    """The analysis of the registered ``controller``'s own closed loop, as its class declares it
+    (``Controller.separation``, "module:function", imported here), None if it declares none."""
+    entry = controller_class(controller).separation
+    if entry is None:
+        return None
+    module, _, name = entry.partition(":")
+    fn: Analysis = getattr(importlib.import_module(module), name)
+    return fn
+
+
+def separation_of(controller: str) -> Analysis | None:
+    """The separation analysis of ``controller``: its declared one, else ``sp_separation`` for a user
+    of the SP law (its loop is the SP loop (3) + (10) with its gains); None for neither."""
+    own = declared_separation(controller)
+    if own is None and controller_class(controller).uses_sp_law:
+        return sp_separation
+    return own
+
+
+def with_separation() -> tuple[str, ...]:
+    """The registered controllers that ``separation_of`` has an analysis for, in registration order."""
+    return tuple(n for n, c in CONTROLLERS.items() if c.separation is not None or c.uses_sp_law)
+
+
 def closed_loop_poles_batch(
     K: np.ndarray,
     gamma_rf: np.ndarray,
@@ -388,12 +424,15 @@ __all__ = [
     "Separation",
     "closed_loop_poles_batch",
     "controller_feedback",
+    "declared_separation",
     "discrete_closed_loop",
     "mpc_fast_separation",
     "mpc_slow_separation",
     "second_order_roots",
     "separated_batch",
+    "separation_of",
     "sp_closed_loop",
     "sp_feedback",
     "sp_separation",
+    "with_separation",
 ]

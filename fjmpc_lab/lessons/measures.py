@@ -146,11 +146,11 @@ def _separation(w: Window) -> Separation:
     from fjmpc_lab.analysis import eigen
 
     s = w.session
-    fn = {"sp": eigen.sp_separation, "mpc-slow": eigen.mpc_slow_separation, "mpc-fast": eigen.mpc_fast_separation}.get(
-        s.controller_name
-    )
+    fn = eigen.separation_of(s.controller_name)
     if fn is None:
-        raise MeasureError(f"the eigen separation is defined for sp, mpc-slow and mpc-fast, not {s.controller_name}")
+        *most, last = eigen.with_separation()
+        defined = f"{', '.join(most)} and {last}" if most else last
+        raise MeasureError(f"the eigen separation is defined for {defined}, not {s.controller_name}")
     return fn(s.joint, s.gains)
 
 

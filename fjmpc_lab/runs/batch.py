@@ -12,7 +12,7 @@ Per step, as ``simulate.Runner`` does it for one run:
 * the controller's law on arrays, its class's ``array_law`` (each controller carries it in
   its own module beside ``compute``: ``fjmpc_lab.engine.controllers.arrays``); a controller
   without one, or one that keeps state between steps, is stepped run by run through its
-  own ``compute`` (``law_for``, counted in ``stepped_alone``);
+  own ``compute`` (``law_for``, counted in ``runs_stepped_alone``);
 * the drive's limit and NaN rule, the computation delay, the plant (exact ZOH with each
   run's A_d, B_d, the float products of ``Plant._zoh`` summed in its order, or one matrix
   product when every run has the same plant; RK4 with gravity and motor-side Coulomb
@@ -605,20 +605,20 @@ def law_for(ctrls: list[Controller], R: np.ndarray | None = None) -> ArrayLaw[An
 
     It is their class's ``array_law``; a class without one, or one that keeps state between
     steps (``stateless = False``), gets ``_Each``: each run's own ``compute``, one after
-    another, counted in ``stepped_alone`` and logged (debug). ``R``: the batch's one reference
+    another, counted in ``runs_stepped_alone`` and logged (debug). ``R``: the batch's one reference
     over every step, or None when each run brings its own rows (``ArrayLaw``).
     """
     cls = type(ctrls[0])
     if cls.array_law is not None and cls.stateless:
         return cls.array_law(ctrls, R)
-    stepped_alone[cls.name] += len(ctrls)
+    runs_stepped_alone[cls.name] += len(ctrls)
     why = "keeps state between steps" if not cls.stateless else "has no array_law"
     log.debug("%s %s: its %d runs are stepped one by one through compute", cls.name, why, len(ctrls))
     return _Each(ctrls, R)
 
 
 #: the runs ``law_for`` gave to ``_Each``, by controller name, since import (tests and benchmarks read it)
-stepped_alone: Counter[str] = Counter()
+runs_stepped_alone: Counter[str] = Counter()
 
 
 class _Each(ArrayLaw[Controller]):
@@ -640,6 +640,6 @@ __all__ = [
     "law_for",
     "simulate_batch",
     "simulate_controllers",
-    "stepped_alone",
+    "runs_stepped_alone",
     "structure",
 ]

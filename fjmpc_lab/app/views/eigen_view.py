@@ -4,9 +4,10 @@ The closed-loop eigenvalues of the linearised SP-controlled joint are drawn besi
 of the ideal slow and fast subsystems (``fjmpc_lab.analysis.eigen.sp_separation``); the
 text gives the coupling (how far the closed loop is from the ideal separation, a measure
 that moves smoothly with K, γ_rf and ω_n), ε, the verdict with its thresholds and the
-analysis' warning when the two time scales are no longer separated. MPC-fast and MPC-slow
-show their own loop; the controllers without the SP law (motor-PD, MPC-full) the SP
-controller's, with its gains, and say so.
+analysis' warning when the two time scales are no longer separated. A controller that
+declares its own analysis (``Controller.separation``: MPC-fast, MPC-slow) shows its own loop,
+another user of the SP law the SP loop with its gains; the controllers without the SP law
+(motor-PD, MPC-full) the SP controller's, with its gains, and say so.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import viser.uplot as U
 
 from fjmpc_lab.app.infra.viser_adapter import push
 from fjmpc_lab.app.views.plots import PADDING, compact_axes
-from fjmpc_lab.engine.controllers import MPCFast, MPCSlow, make_controller
+from fjmpc_lab.engine.controllers import make_controller
 from fjmpc_lab.engine.controllers.registry import SP_LAW_USERS
 from fjmpc_lab.engine.params import Gains, JointParams
 
@@ -106,8 +107,8 @@ class EigenView:
     ) -> None:
         """Recompute for the current parameters (≈1-5 ms; called off the 1 kHz loop).
 
-        MPC-fast and MPC-slow show their own loop (the controller linearised with its bounds
-        inactive), the other SP-law users the SP loop with their gains, and a controller
+        A controller with its own analysis (MPC-fast, MPC-slow) shows its own loop (the controller
+        linearised with its bounds inactive), the other SP-law users the SP loop with their gains, and a controller
         without the SP law the SP controller's loop with its gains; the text says which.
         With a true ``plant`` apart from the model ``joint`` (the Hardware folder), the
         eigenvalues of the controller built on the model, running on that plant, are added.
@@ -119,9 +120,9 @@ class EigenView:
                 self.available = False
                 self.text.content = "*eigen analysis not installed (fjmpc_lab.analysis.eigen)*"
             return
-        own = {MPCFast.name: eigen.mpc_fast_separation, MPCSlow.name: eigen.mpc_slow_separation}.get(controller)
-        uses = controller in SP_USERS
         try:
+            own = eigen.declared_separation(controller)
+            uses = controller in SP_USERS
             if own is not None:
                 sep = own(joint, gains)
                 shown = f"the closed loop of **{controller}** (linearised, its bounds inactive)"
