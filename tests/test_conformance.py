@@ -153,3 +153,27 @@ def test_a_stateful_controller_gets_one_object_per_run() -> None:
             batch.simulate_controllers([shared, shared], [Step(0.3)] * 2, [Realism()] * 2, duration=0.1)
         report = check_controller(name).check()
         assert not report.vectorised and set(report.worst) == set(PATHS)
+
+
+def test_an_array_law_inherited_past_an_overridden_compute_is_not_used() -> None:
+    """A subclass that changes compute but not the array law would step batches with its parent's law:
+    it is stepped run by run instead, and still conforms; a subclass that changes only its preset keeps it."""
+
+    class Stiffer(_Wrong):  # the parent's array law (any law) no longer describes this compute
+        name = "test-overriding"
+
+        def compute(self, x, r):  # noqa: ANN001, ANN201
+            return super().compute(x, r)
+
+    class Preset(_Wrong):
+        name = "test-preset-only"
+        preset = {"omega_n": 4.0, "zeta": 1.0}
+
+    from fjmpc_lab.engine.controllers.arrays import stepped_alone_because
+
+    assert stepped_alone_because(Stiffer) == "overrides compute below the array_law of _Wrong"
+    assert stepped_alone_because(Preset) is None and stepped_alone_because(_LinkPD) == "has no array_law"
+    assert stepped_alone_because(_IntegralPD) == "keeps state between steps"
+    with _registered(Stiffer) as name:
+        assert type(batch.law_for([make_controller(name)])).__name__ == "_Each"
+        assert check_controller(name).check().vectorised is False

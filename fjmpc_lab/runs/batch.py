@@ -42,7 +42,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from fjmpc_lab.engine.controllers import PRESETS, Controller, make_controller
-from fjmpc_lab.engine.controllers.arrays import ArrayLaw, Out
+from fjmpc_lab.engine.controllers.arrays import ArrayLaw, Out, stepped_alone_because
 from fjmpc_lab.engine.controllers.base import STATUS_FALLBACK
 from fjmpc_lab.engine.controllers.registry import controller_class
 from fjmpc_lab.engine.disturbances import PendulumImpact
@@ -603,16 +603,17 @@ def _rk4(
 def law_for(ctrls: list[Controller], R: np.ndarray | None = None) -> ArrayLaw[Any]:
     """The law stepping the runs of ``ctrls`` (one class, one ``structure``) together.
 
-    It is their class's ``array_law``; a class without one, or one that keeps state between
-    steps (``stateless = False``), gets ``_Each``: each run's own ``compute``, one after
+    It is their class's ``array_law``; a class without one, one that keeps state between
+    steps (``stateless = False``) or one that overrides ``compute`` below its array law
+    (``stepped_alone_because``) gets ``_Each``: each run's own ``compute``, one after
     another, counted in ``runs_stepped_alone`` and logged (debug). ``R``: the batch's one reference
     over every step, or None when each run brings its own rows (``ArrayLaw``).
     """
     cls = type(ctrls[0])
-    if cls.array_law is not None and cls.stateless:
+    why = stepped_alone_because(cls)
+    if why is None and cls.array_law is not None:
         return cls.array_law(ctrls, R)
     runs_stepped_alone[cls.name] += len(ctrls)
-    why = "keeps state between steps" if not cls.stateless else "has no array_law"
     log.debug("%s %s: its %d runs are stepped one by one through compute", cls.name, why, len(ctrls))
     return _Each(ctrls, R)
 

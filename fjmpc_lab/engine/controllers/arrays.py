@@ -19,8 +19,9 @@ The arrays of a step:
 
 A law holds no state between steps (a batch keeps it across the lab's ticks while its
 runners may also step alone): ``register`` refuses an ``array_law`` on a controller that
-declares ``stateless = False``; such a controller, or one without an array law, is stepped
-run by run through its own ``compute`` (``fjmpc_lab.runs.batch.law_for``).
+declares ``stateless = False``; such a controller, one without an array law, or one that
+overrides ``compute`` below the class its array law came from, is stepped run by run through
+its own ``compute`` (``stepped_alone_because``, ``fjmpc_lab.runs.batch.law_for``).
 """
 
 from __future__ import annotations
@@ -100,4 +101,23 @@ class ArrayLaw(Generic[C]):
                 col[i] = v
 
 
-__all__ = ["ArrayLaw", "Out", "rows", "stack"]
+def _owner(cls: type, attr: str) -> type:
+    """The class of ``cls``'s MRO that defines ``attr``."""
+    return next(k for k in cls.__mro__ if attr in vars(k))
+
+
+def stepped_alone_because(cls: type[Controller]) -> str | None:
+    """Why batches step the runs of ``cls`` one by one through ``compute``, or None: its
+    ``array_law`` steps them. An array law inherited past a ``compute`` overridden below it
+    describes the parent's law, not this one, so it is not used."""
+    if not cls.stateless:
+        return "keeps state between steps"
+    if cls.array_law is None:
+        return "has no array_law"
+    law_owner, compute_owner = _owner(cls, "array_law"), _owner(cls, "compute")
+    if compute_owner is not law_owner and issubclass(compute_owner, law_owner):
+        return f"overrides compute below the array_law of {law_owner.__name__}"
+    return None
+
+
+__all__ = ["ArrayLaw", "Out", "rows", "stack", "stepped_alone_because"]

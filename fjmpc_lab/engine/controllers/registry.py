@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Set
 from typing import TYPE_CHECKING
 
+from fjmpc_lab.engine.controllers.arrays import stepped_alone_because
 from fjmpc_lab.engine.params import GAIN_FIELDS, Gains, JointParams
 from fjmpc_lab.errors import ParameterError
 
@@ -119,9 +120,9 @@ QP_USERS = NameView(lambda c: c.has_qp, "controllers that solve a QP every step"
 
 def stepped_alone(name: str) -> bool:
     """Whether batches step the runs of ``name`` one by one through ``compute``: its class has no
-    ``array_law`` or keeps state between steps (``stateless = False``)."""
-    cls = controller_class(name)
-    return cls.array_law is None or not cls.stateless
+    ``array_law``, keeps state between steps (``stateless = False``) or overrides ``compute``
+    below its array law (``arrays.stepped_alone_because``)."""
+    return stepped_alone_because(controller_class(name)) is not None
 
 
 def has_qp(name: str) -> bool:
