@@ -79,10 +79,12 @@ class Controller(ABC):
             object may serve many runs and the runs may be stepped together. A controller
             that carries something from step to step (an integrator, a filter, a warm start
             it depends on) sets False: batches then build one object per run, refuse runs
-            sharing one, and step it run by run through its own ``compute``.
+            sharing one, and step it run by run through its own ``compute`` (``register``
+            refuses an ``array_law`` on it).
         array_law: its law on arrays (an ``ArrayLaw`` subclass, in its own module beside
-            ``compute``: ``fjmpc_lab.engine.controllers.arrays``); None: batches and the lab's
-            scheduler step its runs one after another through ``compute`` (correct, slower).
+            ``compute``: ``fjmpc_lab.engine.controllers.arrays``); None, or one inherited past a
+            ``compute`` overridden below it: batches and the lab's scheduler step its runs one
+            after another through ``compute`` (correct, slower).
         separation: its own eigen separation analysis (paper Sec. IV-A), as the entry point
             "module:function" of a function (joint, gains) → ``Separation`` (it lives in
             ``fjmpc_lab.analysis``, above this layer: imported at use); None: an SP-law user
