@@ -2,8 +2,9 @@
 
 Each grid point is the SP-controlled joint (``SingularPerturbation``: torque loop (3) under
 the link-side PD (10)) stepped at Ts with the exact ZOH plant of ``fjmpc_lab.engine.plant.Plant``
-and the drive's torque limit ±τ_max (commands clipped, as in ``simulate.Runner``). All grid
-points are stepped together as numpy arrays, one Python loop over time only.
+and the drive of ``fjmpc_lab.engine.drive`` (commands clipped to ±τ_max, as in
+``simulate.Runner``). All grid points are stepped together as numpy arrays, one Python loop
+over time only.
 
 Criterion (paper Sec. IV-A): SP is *invalid* where the mean absolute link position error
 over five seconds exceeds 0.26 rad.
@@ -40,6 +41,7 @@ from fjmpc_lab.engine.controllers.singular_perturbation import (
     sp_gains,
     torque_loop,
 )
+from fjmpc_lab.engine.drive import drive_torques
 from fjmpc_lab.engine.params import JointParams
 from fjmpc_lab.engine.plant import continuous_model, zoh
 from fjmpc_lab.engine.references import Step
@@ -120,7 +122,7 @@ def simulate_sp_batch(
         slow, fast = torque_loop(tau_d, ts, tau, dtau, sp.gamma, sp.K_T, sp.eps_K_S)  # (3) as (8)
         cmd = slow + fast
         np.maximum(max_cmd, np.abs(cmd), out=max_cmd)
-        X[4] = np.clip(cmd, -tau_max, tau_max)
+        X[4] = drive_torques(cmd, tau_max)
         Xn = np.einsum("icp,cp->ip", G, X)
         X[:4] = Xn
         if k % 64 == 63:

@@ -49,6 +49,7 @@ from fjmpc_lab.engine.controllers import PRESETS, Controller, make_controller
 from fjmpc_lab.engine.controllers.base import STATUS_FALLBACK
 from fjmpc_lab.engine.controllers.registry import controller_class
 from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.drive import drive_torques
 from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.plant import V_S, Plant, continuous_model, rk4_joint
 from fjmpc_lab.engine.realism import Realism
@@ -459,8 +460,7 @@ class _Group:
                 y = (qm, dqm, thm, dthm, tau, dtau)
                 r = self.R[0, k : k + self.P + 1] if rows is None else rows[:, k : k + self.P + 1]
                 cmd, slow, fast, solve, status = self.law.step(y, r, k, alive)
-                c = np.clip(cmd, -tau_max, tau_max)
-                c[cmd != cmd] = 0.0  # NaN command: the drive outputs nothing
+                c = drive_torques(cmd, tau_max)
                 if hist is not None:
                     hist[k] = c
                     tm = np.where(k >= self.delay, hist[np.maximum(k - self.delay, 0), cols], 0.0)

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from fjmpc_lab.engine.drive import drive_torques
 from fjmpc_lab.engine.safety import SafetyStop
 from fjmpc_lab.engine.schema import LOG_COLUMNS, Block
 from fjmpc_lab.runs.batch import PlantBatch, law_for, structure
@@ -109,8 +110,7 @@ class RunnerBatch:
                 q, dq, th, dth = x
                 y = (q, dq, th, dth, K * (th - q), K * (dth - dq))  # the ideal measurement
                 cmd, slow, fast, solve, status = law.step(y, R[:, j : j + P + 1], j, active)
-                tm = np.clip(cmd, -tau_max, tau_max)
-                tm[cmd != cmd] = 0.0  # NaN command: the drive outputs nothing
+                tm = drive_torques(cmd, tau_max)
                 logs[j] = np.column_stack([q, dq, th, dth, cmd, slow, fast, solve, status, tm])
                 applied = np.where(active, tm, applied)
                 x = np.where(active, plant.step(x, tm, ext[j]), x)

@@ -23,6 +23,7 @@ from fjmpc_lab.engine.contact import Collision
 from fjmpc_lab.engine.controllers import Controller, MPCFast, make_controller
 from fjmpc_lab.engine.controllers.base import RefRows
 from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.drive import drive_torque
 from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.plant import Plant
 from fjmpc_lab.engine.realism import Realism
@@ -137,7 +138,7 @@ class Runner:
         tau_ext = d.torque(t[:n], Ts, M) if d is not None else np.zeros(n)
         rows: list[tuple[float, ...]] = []
         append = rows.append
-        x, compute, step, violation = self.x, ctrl.compute, plant.stepper, safety.violation
+        x, compute, step, violation, drive = self.x, ctrl.compute, plant.stepper, safety.violation, drive_torque
         K = plant.params.K
         q, dq, th, dth = x
         y = (q, dq, th, dth, K * (th - q), K * (dth - dq))  # the ideal measurement
@@ -154,10 +155,7 @@ class Runner:
         tm = self._applied
         for r, e in zip(windows, ext, strict=True) if stop is None else ():
             out = compute(y, r)
-            cmd = out[0]
-            tm = cmd if -tau_max <= cmd <= tau_max else (tau_max if cmd > 0 else -tau_max)
-            if cmd != cmd:  # NaN command: the drive outputs nothing
-                tm = 0.0
+            tm = drive(out[0], tau_max)
             append((*x, *out, tm))  # the columns of schema.LOG
             x = step(x, tm, e)
             i += 1
@@ -210,10 +208,7 @@ class Runner:
         for r, w in zip(windows, noise, strict=True) if stop is None else ():
             y = sensors.measure(x, w)
             out = ctrl.compute(y, r)
-            cmd = out[0]
-            c = cmd if -tau_max <= cmd <= tau_max else (tau_max if cmd > 0 else -tau_max)
-            if cmd != cmd:  # NaN command: the drive outputs nothing
-                c = 0.0
+            c = drive_torque(out[0], tau_max)
             if delay:
                 pending.append(c)
                 tm = pending.pop(0)
