@@ -120,7 +120,7 @@ def simulate_sp_batch(
         tau_d = desired_torque(0.0, q, dq, qd, dqd, ddqd, sp.inertia, sp.K_q, sp.D_q)  # (10), no gravity
         ts = quasi_steady_torque(tau_d, 0.0, M, sp.B_d, sp.inertia)  # (14)
         slow, fast = torque_loop(tau_d, ts, tau, dtau, sp.gamma, sp.K_T, sp.eps_K_S)  # (3) as (8)
-        cmd = slow + fast
+        cmd = np.asarray(slow + fast)
         np.maximum(max_cmd, np.abs(cmd), out=max_cmd)
         X[4] = drive_torques(cmd, tau_max)
         Xn = np.einsum("icp,cp->ip", G, X)

@@ -31,6 +31,7 @@ from fjmpc_lab.engine.params import JointParams
 #: the friction is 99.5 % of τ_c; 0.01 rad/s is below what a 1 kHz difference of a 20-bit
 #: encoder resolves (6e-3 rad/s), so the smoothing hides nothing a controller could see
 V_S = 0.01
+SUBSTEPS = 10  #: RK4 sub-steps per period of the nonlinear joint (0.1 ms at 1 kHz)
 
 
 def continuous_model(p: JointParams) -> tuple[np.ndarray, np.ndarray]:
@@ -49,13 +50,45 @@ def continuous_model(p: JointParams) -> tuple[np.ndarray, np.ndarray]:
 
 
 def zoh(A: np.ndarray, E: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretisation of ẋ = A x + E u over Ts [s]."""
-    n, m = E.shape
-    aug = np.zeros((n + m, n + m))
-    aug[:n, :n] = A
-    aug[:n, n:] = E
+    """Exact zero-order-hold discretisation of ẋ = A x + E u over Ts [s]: (A_d, B_d).
+
+    A (…, n, n) and E (…, n, m) may be stacks of models (one expm of the stack)."""
+    n, m = E.shape[-2:]
+    aug = np.zeros((*A.shape[:-2], n + m, n + m))
+    aug[..., :n, :n] = A
+    aug[..., :n, n:] = E
     phi = expm(aug * Ts)
-    return phi[:n, :n], phi[:n, n:]
+    return phi[..., :n, :n], phi[..., :n, n:]
+
+
+def joint_accelerations(
+    K: Any,
+    d_q: Any,
+    d_theta: Any,
+    mgl: Any,
+    tau_c: Any,
+    iM: Any,
+    iB: Any,
+    tau_m: Any,
+    tau_ext: Any,
+    sin: Any,
+    tanh: Any,
+) -> Callable[[Any, Any, Any, Any], tuple[Any, Any]]:
+    """Eqs. (1)-(2) with gravity and the motor's smoothed Coulomb friction, as the function
+    (q, q̇, θ, θ̇) ↦ (q̈, θ̈) [rad/s²] that ``rk4_joint`` integrates, τ_m and τ_ext [N·m] held.
+
+    The parameters (iM = 1/M, iB = 1/B) and inputs are floats for one run (``sin``, ``tanh``
+    from ``math``) or arrays of runs (from numpy): one writing of the equations for both."""
+    iv = 1.0 / V_S
+
+    def acc(q: Any, dq: Any, th: Any, dth: Any) -> tuple[Any, Any]:
+        tau = K * (th - q)
+        return (
+            (tau - d_q * dq - mgl * sin(q) + tau_ext) * iM,
+            (tau_m - tau - d_theta * dth - tau_c * tanh(dth * iv)) * iB,
+        )
+
+    return acc
 
 
 def rk4_joint(
@@ -89,7 +122,7 @@ class Plant:
         coulomb: motor-side Coulomb friction τ_c [N·m], smoothed as τ_c·tanh(θ̇/V_S).
     """
 
-    def __init__(self, params: JointParams, substeps: int = 10, coulomb: float = 0.0) -> None:
+    def __init__(self, params: JointParams, substeps: int = SUBSTEPS, coulomb: float = 0.0) -> None:
         self.params = params
         self.coulomb = coulomb
         self.linear = not params.mgl and not coulomb
@@ -143,15 +176,9 @@ class Plant:
         """RK4 with Coulomb friction (and gravity if any), in floats: for four states plain
         arithmetic is ~8× faster than numpy's small-array calls."""
         p = self.params
-        K, d_q, d_th, mgl, tau_c = p.K, p.d_q, p.d_theta, p.mgl, self.coulomb
-        iM, iB, iv = 1.0 / p.M, 1.0 / p.B, 1.0 / V_S
-        sin, tanh = math.sin, math.tanh
-        u, w = tau_m, tau_ext
-
-        def acc(q: float, dq: float, th: float, dth: float) -> tuple[float, float]:
-            tau = K * (th - q)
-            return ((tau - d_q * dq - mgl * sin(q) + w) * iM, (u - tau - d_th * dth - tau_c * tanh(dth * iv)) * iB)
-
+        acc = joint_accelerations(
+            p.K, p.d_q, p.d_theta, p.mgl, self.coulomb, 1.0 / p.M, 1.0 / p.B, tau_m, tau_ext, math.sin, math.tanh
+        )
         return rk4_joint(acc, x, p.Ts / self.substeps, self.substeps)
 
     def derivative(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, float, float, float]:
@@ -177,3 +204,63 @@ class Plant:
         x = np.asarray(x)
         q, dq, th, dth = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
         return 0.5 * p.M * dq**2 + 0.5 * p.B * dth**2 + 0.5 * p.K * (th - q) ** 2 + p.mgl * (1.0 - np.cos(q))
+
+
+class PlantBatch:
+    """The true plants of many runs, stepped together: state x is (4, runs), one column a run.
+
+    The same models as ``Plant``: the exact ZOH of ``continuous_model`` for the linear joint,
+    RK4 of ``joint_accelerations`` on arrays with gravity or Coulomb friction.
+
+    Args:
+        plants: each run's true joint.
+        coulomb: each run's motor Coulomb friction [N·m].
+    """
+
+    def __init__(self, plants: Sequence[JointParams], coulomb: Sequence[float]) -> None:
+        tp = list(plants)
+        n = len(tp)
+        self.Ts = Ts = tp[0].Ts
+        self.coulomb = _stack(list(coulomb))
+        self.K = _stack([p.K for p in tp])
+        # the exact ZOH of every distinct plant in one expm of the stack: G[i, c] maps
+        # [x; τ_m; τ_ext][c] to x_i⁺
+        distinct: dict[JointParams, int] = {}
+        where = np.array([distinct.setdefault(p, len(distinct)) for p in tp])
+        models = [continuous_model(p) for p in distinct]
+        Ad, Bd = zoh(np.stack([A for A, _ in models]), np.stack([E for _, E in models]), Ts)
+        phi = np.concatenate([Ad, Bd], axis=2)  # rows of [A_d | B_d]
+        self.G = np.ascontiguousarray(phi[where].transpose(1, 2, 0))  # (4, 6, n)
+        self.G1 = phi[0] if len(distinct) == 1 else None  # one plant for every run: one matrix product
+        self._xu, self._prod = np.empty((6, n)), np.empty((4, 6, n))  # [x; τ_m; τ_ext] and the products
+        self.linear = np.array([not p.mgl for p in tp]) & (self.coulomb == 0.0)
+        self.rk4 = np.flatnonzero(~self.linear)
+        if self.rk4.size:
+            s = self.rk4
+            self.rk = (
+                self.K[s],
+                _stack([tp[i].d_q for i in s]),
+                _stack([tp[i].d_theta for i in s]),
+                _stack([tp[i].mgl for i in s]),
+                self.coulomb[s],
+                1.0 / _stack([tp[i].M for i in s]),
+                1.0 / _stack([tp[i].B for i in s]),
+            )
+
+    def step(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Every run's plant over one period: the ZOH as ``Plant._zoh`` (the same six products, summed
+        left to right), RK4 as ``Plant._rk4_friction``."""
+        xu, prod = self._xu, self._prod
+        xu[:4] = x
+        xu[4] = u
+        xu[5] = w
+        out = self.G1 @ xu if self.G1 is not None else np.multiply(self.G, xu, out=prod).sum(axis=1)
+        if self.rk4.size:
+            s = self.rk4
+            acc = joint_accelerations(*self.rk, u[s], w[s], np.sin, np.tanh)
+            out[:, s] = np.stack(rk4_joint(acc, x[:, s], self.Ts / SUBSTEPS, SUBSTEPS))
+        return out
+
+
+def _stack(values: list[float]) -> np.ndarray:
+    return np.array(values, dtype=float)

@@ -42,47 +42,26 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
 from fjmpc_lab.engine.boxqp import box_qp
 from fjmpc_lab.engine.controllers import PRESETS, Controller, make_controller
-from fjmpc_lab.engine.controllers.base import STATUS_FALLBACK
 from fjmpc_lab.engine.controllers.registry import controller_class
 from fjmpc_lab.engine.disturbances import PendulumImpact
 from fjmpc_lab.engine.drive import drive_torques
 from fjmpc_lab.engine.params import Gains, JointParams
-from fjmpc_lab.engine.plant import V_S, Plant, continuous_model, rk4_joint
+from fjmpc_lab.engine.plant import PlantBatch
 from fjmpc_lab.engine.realism import Realism
 from fjmpc_lab.engine.references import Reference, make_reference
 from fjmpc_lab.engine.safety import DIVERGED, SafetyEnvelope, SafetyStop
 from fjmpc_lab.engine.schema import LOG_COLUMNS, Block
 from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.runs.metrics import CLIP, METRICS, SAT, Metrics, qp_figures
 from fjmpc_lab.runs.simulate import _as_int_steps, simulate
 from fjmpc_lab.runs.trajectory import Trajectory
-
-#: the metrics of ``Trajectory.metrics``, in its order
-METRICS = (
-    "steps",
-    "pos_rmse",
-    "vel_rmse",
-    "max_abs_tau_m_cmd",
-    "saturated_fraction",
-    "clipped_fraction",
-    "overshoot_pct",
-    "settling_time_s",
-    "qp_solve_median_s",
-    "qp_solve_p99_s",
-    "qp_deadline_misses",
-    "qp_failures",
-    "safety_stop_t",
-)
 
 #: solvers whose backend keeps no state a run could see (DAQP updates f and bounds, qpOASES starts
 #: cold): runs with the same model and gains share one controller; others get their own
 _SHAREABLE = ("daqp", "qpoases")
-
-#: the figures accumulated per run while stepping (``_Group.run``)
-_ACC = ("se_pos", "se_vel", "max_cmd", "sat", "clip", "peak", "last_out", "fail")
 
 
 @dataclass
@@ -278,60 +257,6 @@ def _stack(values: list[float]) -> np.ndarray:
     return np.array(values, dtype=float)
 
 
-class PlantBatch:
-    """The true plants of many runs, stepped together: state x is (4, runs), one column a run.
-
-    Args:
-        plants: each run's true joint.
-        coulomb: each run's motor Coulomb friction [N·m].
-    """
-
-    def __init__(self, plants: Sequence[JointParams], coulomb: Sequence[float]) -> None:
-        tp = list(plants)
-        n = len(tp)
-        self.Ts = Ts = tp[0].Ts
-        self.coulomb = _stack(list(coulomb))
-        self.K = _stack([p.K for p in tp])
-        # the exact ZOH of every distinct plant in one expm of the stacked [[A, E], [0, 0]]·Ts
-        # (``plant.zoh`` per slice, the same matrices): G[i, c] maps [x; τ_m; τ_ext][c] to x_i⁺
-        distinct: dict[JointParams, int] = {}
-        where = np.array([distinct.setdefault(p, len(distinct)) for p in tp])
-        aug = np.zeros((len(distinct), 6, 6))
-        for p, u in distinct.items():
-            aug[u, :4, :4], aug[u, :4, 4:] = continuous_model(p)
-        phi = expm(aug * Ts)[:, :4, :]  # rows of [A_d | B_d]
-        self.G = np.ascontiguousarray(phi[where].transpose(1, 2, 0))  # (4, 6, n)
-        self.G1 = phi[0] if len(distinct) == 1 else None  # one plant for every run: one matrix product
-        self._xu, self._prod = np.empty((6, n)), np.empty((4, 6, n))  # [x; τ_m; τ_ext] and the products
-        self.linear = np.array([not p.mgl for p in tp]) & (self.coulomb == 0.0)
-        self.rk4 = np.flatnonzero(~self.linear)
-        if self.rk4.size:
-            s = self.rk4
-            self.rk = (
-                self.K[s],
-                _stack([tp[i].d_q for i in s]),
-                _stack([tp[i].d_theta for i in s]),
-                _stack([tp[i].mgl for i in s]),
-                self.coulomb[s],
-                1.0 / _stack([tp[i].M for i in s]),
-                1.0 / _stack([tp[i].B for i in s]),
-                Plant(tp[s[0]]).substeps,
-            )
-
-    def step(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """Every run's plant over one period: the ZOH as ``Plant._zoh`` (the same six products, summed
-        left to right), RK4 as ``Plant._rk4_friction``."""
-        xu, prod = self._xu, self._prod
-        xu[:4] = x
-        xu[4] = u
-        xu[5] = w
-        out = self.G1 @ xu if self.G1 is not None else np.multiply(self.G, xu, out=prod).sum(axis=1)
-        if self.rk4.size:
-            s = self.rk4
-            out[:, s] = _rk4(x[:, s], u[s], w[s], self.Ts, *self.rk)
-        return out
-
-
 class _Group:
     """Runs of one controller structure (same Ts, preview and QP shape), stepped together."""
 
@@ -415,24 +340,17 @@ class _Group:
         hist = np.zeros((steps, n)) if delayed else None
         alive = np.ones(n, bool)
         steps_run = np.full(n, steps)
-        # accumulated metrics, one row each (the names of ``_ACC``); a run that stops keeps the
-        # values of its last logged step in ``self.acc`` while its row in ``acc`` runs on unused
-        acc = np.zeros((len(_ACC), n))
-        acc[_ACC.index("peak")] = -np.inf
-        acc[_ACC.index("last_out")] = -1.0
-        se_pos, se_vel, max_cmd, sat, clip, peak, last_out, fail = acc
-        self.acc = acc  # replaced by the snapshot below at the end
-        snap = np.zeros_like(acc)
+        # the metrics so far; a run that stops keeps its figures at its last logged step in
+        # ``snap`` while its row of ``acc`` runs on unused
         final = np.array([r.final if r.final else 0.0 for r in self.refs])
-        self.final = final
-        sgn = np.where(final < 0, -1.0, 1.0)
-        band = 0.02 * np.abs(final)
+        acc = Metrics((n,), final, Ts)
+        snap = acc.copy()
         # QP wall times per step and run; float32 (µs resolution kept) halves what 20 s × 1000 runs take
         self.solve = np.zeros((steps, n), np.float32) if self.has_qp else None
         logs = np.zeros((steps, n, len(LOG_COLUMNS))) if self.keep_logs else None
         meas = np.zeros((steps, n, 6)) if self.keep_logs else None
         tau_max = self.tau_max
-        sat_lim, clip_lim = tau_max * (1 - 1e-9), tau_max * (1 + 1e-9)
+        sat_lim, clip_lim = tau_max * SAT, tau_max * CLIP
         rows = self.R[self.ref_index] if not self.one_ref else None
         sensor_terms = bool(np.any(self.tau_offset) or np.any(self.tau_noise))
         all_flat = bool(np.all(self.flat))
@@ -469,16 +387,9 @@ class _Group:
                     tm = c
                 # this step's log row
                 qd, dqd = (r[0, 0], r[0, 1]) if rows is None else (r[:, 0, 0], r[:, 0, 1])
-                se_pos += (q - qd) ** 2
-                se_vel += (dq - dqd) ** 2
-                np.maximum(max_cmd, np.abs(cmd), out=max_cmd)
-                sat += np.abs(tm) >= sat_lim
-                clip += np.abs(cmd) > clip_lim
-                np.maximum(peak, sgn * q, out=peak)
-                last_out[np.abs(q - final) > band] = k
+                acc.add_step(q, dq, qd, dqd, cmd, tm, sat_lim, clip_lim, status if self.solve is not None else None)
                 if self.solve is not None:
                     self.solve[k] = solve
-                    fail += status == STATUS_FALLBACK
                 if logs is not None and meas is not None:
                     logs[k] = np.column_stack([q, dq, th, dth, cmd, slow, fast, solve, status, tm])
                     meas[k] = np.column_stack(y)
@@ -502,56 +413,25 @@ class _Group:
                         why = safety.violation(float(nq[i]), float(ndq[i]), float(nth[i]))
                         self.stops[i] = SafetyStop((k + 1) * Ts, why or "")
                         steps_run[i] = k + 1
-                    snap[:, tripped] = acc[:, tripped]
+                    snap.take(acc, tripped)
                     alive = alive & ~tripped
                     if not alive.any():
                         break
         self.steps_run = steps_run
         self.logs, self.meas = logs, meas
-        stopped = np.array([stop is not None for stop in self.stops])
-        self.acc = np.where(stopped, snap, acc)
+        acc.take(snap, np.array([stop is not None for stop in self.stops]))
+        self.acc = acc
 
     def metrics(self) -> dict[str, np.ndarray]:
         """The accumulated figures as ``trajectory.compute_metrics`` gives them."""
-        n_run = self.steps_run.astype(float)
-        final = self.final
-        se_pos, se_vel, max_cmd, sat, clip, peak, last_out, fail = self.acc
-        has_final = final != 0.0
-        m: dict[str, np.ndarray] = {
-            "steps": self.steps_run.copy(),
-            "pos_rmse": np.sqrt(se_pos / n_run),
-            "vel_rmse": np.sqrt(se_vel / n_run),
-            "max_abs_tau_m_cmd": max_cmd,
-            "saturated_fraction": sat / n_run,
-            "clipped_fraction": clip / n_run,
-        }
-        absf = np.where(has_final, np.abs(final), 1.0)
-        m["overshoot_pct"] = np.where(has_final, np.maximum(0.0, (peak - absf) / absf * 100), math.nan)
-        last = last_out
-        settle = np.where(last < 0, 0.0, np.where(last == self.steps_run - 1, math.nan, (last + 1) * self.Ts))
-        m["settling_time_s"] = np.where(has_final, settle, math.nan)
-        nan = np.full(self.n, math.nan)
-        med, p99, miss = nan.copy(), nan.copy(), np.zeros(self.n)
+        m = self.acc.figures()
         if self.solve is not None:
-            whole = self.steps_run == self.steps  # the runs that ran to the end, at once
-            S = self.solve if whole.all() else self.solve[:, whole]
-            if S.shape[1]:
-                # most runs hold the batch's shared time at every step: their figures once, from one column
-                same = np.all(S == S[:, :1], axis=0)
-                cols = np.flatnonzero(whole)
-                med[cols[same]], p99[cols[same]] = np.percentile(S[:, 0], [50, 99])
-                miss[cols[same]] = np.sum(S[:, 0] > self.Ts)
-                if not same.all():  # the others (their own backend at some step) one partition for all
-                    D = S[:, ~same]
-                    med[cols[~same]], p99[cols[~same]] = np.percentile(D, [50, 99], axis=0)
-                    miss[cols[~same]] = np.sum(D > self.Ts, axis=0)
-            for i in np.flatnonzero(~whole):
-                s = self.solve[: self.steps_run[i], i].astype(float)
-                med[i], p99[i], miss[i] = np.median(s), np.percentile(s, 99), np.sum(s > self.Ts)
-        m["qp_solve_median_s"], m["qp_solve_p99_s"], m["qp_deadline_misses"] = med, p99, miss
-        m["qp_failures"] = fail
+            m.update(qp_figures(self.solve, self.steps_run, self.Ts))
+        else:
+            nan = np.full(self.n, math.nan)
+            m.update(qp_solve_median_s=nan, qp_solve_p99_s=nan.copy(), qp_deadline_misses=np.zeros(self.n))
         m["safety_stop_t"] = np.array([s.t if s else math.nan for s in self.stops])
-        return m
+        return {name: m[name] for name in METRICS}
 
     def trajectory(self, i: int) -> Trajectory:
         """Run i as a ``Trajectory`` (``keep_logs`` only)."""
@@ -565,30 +445,6 @@ class _Group:
         )
         ctrl = self.ctrls[i]
         return Trajectory.from_block(block, ctrl, self.refs[i], plant=self.true_joints[i], realism=self.realisms[i])
-
-
-def _rk4(
-    x: np.ndarray,
-    u: np.ndarray,
-    w: np.ndarray,
-    Ts: float,
-    K: np.ndarray,
-    d_q: np.ndarray,
-    d_th: np.ndarray,
-    mgl: np.ndarray,
-    tau_c: np.ndarray,
-    iM: np.ndarray,
-    iB: np.ndarray,
-    substeps: int,
-) -> np.ndarray:
-    """``Plant._rk4_friction`` on arrays of runs (gravity and Coulomb friction, either may be 0)."""
-    iv = 1.0 / V_S
-
-    def acc(q: np.ndarray, dq: np.ndarray, th: np.ndarray, dth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        tau = K * (th - q)
-        return ((tau - d_q * dq - mgl * np.sin(q) + w) * iM, (u - tau - d_th * dth - tau_c * np.tanh(dth * iv)) * iB)
-
-    return np.stack(rk4_joint(acc, x, Ts / substeps, substeps))
 
 
 def law_for(ctrls: list[Controller], group: Any) -> _Law:

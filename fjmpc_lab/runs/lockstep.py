@@ -15,7 +15,6 @@ counts, a peak and a two-heap median), never re-reading the history; they equal
 from __future__ import annotations
 
 import dataclasses
-import heapq
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ from fjmpc_lab.engine.references import Reference, make_reference
 from fjmpc_lab.engine.safety import SafetyEnvelope, SafetyStop
 from fjmpc_lab.engine.schema import LOG_INDEX, MEASURED, Block
 from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.runs.metrics import Metrics, RunningMedian
 from fjmpc_lab.runs.simulate import MAX_STEPS, Runner
 from fjmpc_lab.runs.trajectory import Trajectory
 
@@ -46,10 +46,10 @@ class RunningMetrics:
     """One run's metrics so far, kept from its blocks as they come, never re-reading the history.
 
     Blocks wait in a short queue and are folded in together (when the figures are asked for,
-    or every ``FOLD_STEPS`` steps): a lab tick's block is ~17 steps, and numpy's per-call
-    overhead on such small arrays cost ~2 µs a step folded one by one. Per step the cost is
-    O(1), and O(log n) for the two-heap median of the QP times, which hold every QP time
-    (32 B a step of an MPC run).
+    or every ``FOLD_STEPS`` steps) into a ``metrics.Metrics`` of one run: a lab tick's block
+    is ~17 steps, and numpy's per-call overhead on such small arrays cost ~2 µs a step folded
+    one by one. Per step the cost is O(1), and O(log n) for the running median of the QP
+    times (``RunningMedian``, which holds every QP time: 32 B a step of an MPC run).
 
     The figures and their names are those of ``Trajectory.metrics`` (``steps``, ``pos_rmse``
     [rad], ``vel_rmse`` [rad/s], ``max_abs_tau_m_cmd`` [N·m], ``saturated_fraction``,
@@ -62,13 +62,8 @@ class RunningMetrics:
     def __init__(self, has_qp: bool) -> None:
         self.has_qp = has_qp
         self.steps = 0
-        self._sse_q = 0.0  # Σ (q − q_d)² [rad²]
-        self._sse_dq = 0.0  # Σ (q̇ − q̇_d)² [rad²/s²]
-        self._peak = -math.inf  # max |τ_m,cmd| [N·m] (NaN once a command was NaN)
-        self._saturated = 0  # steps with |τ_m| at τ_max
-        self._lo: list[float] = []  # the lower half of the QP times, negated (a max-heap) [s]
-        self._hi: list[float] = []  # the upper half (a min-heap) [s]
-        self._qp_max = -math.inf
+        self._acc = Metrics((1,))
+        self._qp = RunningMedian()
         self.stop: SafetyStop | None = None
         self._queue: list[tuple[Block, float]] = []  # blocks not yet folded in, with their τ_max
         self._queued = 0  # their steps
@@ -96,48 +91,28 @@ class RunningMetrics:
         else:
             log, r = np.concatenate([b.log for b, _ in queue]), np.concatenate([b.r for b, _ in queue])
         limits = {tm for _, tm in queue}
-        tau_max = limits.pop() if len(limits) == 1 else np.repeat([tm for _, tm in queue], [len(b.t) for b, _ in queue])
-        e = log[:, (_Q, _DQ)] - r[:, :2]
-        sse = np.einsum("ij,ij->j", e, e)
-        self._sse_q += float(sse[0])
-        self._sse_dq += float(sse[1])
-        self._peak = float(np.maximum(self._peak, np.max(np.abs(log[:, _CMD]))))
-        # the same test as compute_metrics, at the limit each step ran with
-        self._saturated += int(np.count_nonzero(np.abs(log[:, _TM]) >= tau_max * (1 - 1e-9)))
+        tau_max: Any = limits.pop()
+        if limits:  # several: each step at the limit it ran with
+            tau_max = np.repeat([tm for _, tm in queue], [len(b.t) for b, _ in queue])[:, None]
+        col = log[:, :, None]  # (steps, column, one run)
+        self._acc.add_block(col[:, _Q], col[:, _DQ], r[:, 0, None], r[:, 1, None], col[:, _CMD], col[:, _TM], tau_max)
         if self.has_qp:
-            solve = log[:, _QP]
-            self._qp_max = max(self._qp_max, float(np.max(solve)))
-            lo, hi = self._lo, self._hi
-            push, pop = heapq.heappush, heapq.heappop
-            for s in solve.tolist():
-                if lo and s > -lo[0]:
-                    push(hi, s)
-                else:
-                    push(lo, -s)
-                if len(lo) > len(hi) + 1:
-                    push(hi, -pop(lo))
-                elif len(hi) > len(lo):
-                    push(lo, -pop(hi))
-
-    def _median(self) -> float:
-        if not self.has_qp or not self.steps:
-            return math.nan
-        if len(self._lo) > len(self._hi):
-            return -self._lo[0]
-        return (-self._lo[0] + self._hi[0]) / 2
+            self._qp.extend(log[:, _QP])
 
     def as_dict(self) -> dict[str, Any]:
         """The figures so far (NaN where none applies yet)."""
         self._fold()
         n, nan = self.steps, math.nan
+        f = {name: v.item() for name, v in self._acc.figures().items()}
+        qp = self.has_qp and n > 0
         return {
             "steps": n,
-            "pos_rmse": math.sqrt(self._sse_q / n) if n else nan,
-            "vel_rmse": math.sqrt(self._sse_dq / n) if n else nan,
-            "max_abs_tau_m_cmd": self._peak if n else nan,
-            "saturated_fraction": self._saturated / n if n else nan,
-            "qp_solve_median_s": self._median(),
-            "qp_solve_max_s": self._qp_max if self.has_qp and n else nan,
+            "pos_rmse": f["pos_rmse"] if n else nan,
+            "vel_rmse": f["vel_rmse"] if n else nan,
+            "max_abs_tau_m_cmd": f["max_abs_tau_m_cmd"] if n else nan,
+            "saturated_fraction": f["saturated_fraction"] if n else nan,
+            "qp_solve_median_s": self._qp.median() if qp else nan,
+            "qp_solve_max_s": self._qp.max if qp else nan,
             "safety_stop_t": self.stop.t if self.stop else nan,
             "safety_stop_reason": self.stop.reason if self.stop else "",
         }

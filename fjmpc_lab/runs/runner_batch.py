@@ -23,9 +23,10 @@ from typing import Any
 import numpy as np
 
 from fjmpc_lab.engine.drive import drive_torques
+from fjmpc_lab.engine.plant import PlantBatch
 from fjmpc_lab.engine.safety import SafetyStop
 from fjmpc_lab.engine.schema import LOG_COLUMNS, Block
-from fjmpc_lab.runs.batch import PlantBatch, law_for, structure
+from fjmpc_lab.runs.batch import law_for, structure
 from fjmpc_lab.runs.simulate import Runner
 
 CACHED = 16  #: laws and plants kept, by the identity of their runners' controllers and plants (no hashing per tick)

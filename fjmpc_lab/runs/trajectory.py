@@ -9,12 +9,12 @@ from typing import TYPE_CHECKING, Any, overload
 
 import numpy as np
 
-from fjmpc_lab.engine.controllers.base import STATUS_FALLBACK
 from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.realism import Realism
 from fjmpc_lab.engine.safety import SafetyStop
 from fjmpc_lab.engine.schema import CSV, CSV_COLUMNS, LOG_COLUMNS, Block, csv_columns
 from fjmpc_lab.runs.csvio import write_csv
+from fjmpc_lab.runs.metrics import METRICS, Metrics, qp_figures
 
 if TYPE_CHECKING:
     from fjmpc_lab.engine.controllers import Controller
@@ -134,40 +134,21 @@ class Trajectory:
         return write_csv(path, CSV_COLUMNS, np.column_stack([self.columns[c] for c in CSV_COLUMNS]))
 
 
-def _settling_time(t: np.ndarray, q: np.ndarray, final: float, band: float = 0.02) -> float:
-    outside = np.flatnonzero(np.abs(q - final) > band * abs(final))
-    if len(outside) == 0:
-        return 0.0
-    if outside[-1] == len(q) - 1:
-        return math.nan  # not settled by the end of the run
-    return float(t[outside[-1] + 1])
-
-
 def compute_metrics(tr: Trajectory) -> dict[str, Any]:
-    """RMSEs, torque effort and saturation, overshoot and settling, QP timing, stop."""
+    """RMSEs, torque effort and saturation, overshoot and settling, QP timing, stop (``Metrics``)."""
     c = tr.columns
     n = len(c["t"])
-    nan = math.nan
-    tau_max, Ts = tr.joint.tau_max, tr.joint.Ts
+    acc = Metrics((1,), tr.final or 0.0, tr.joint.Ts)
+    col = {name: c[name][:, None] for name in ("q", "dq", "q_d", "dq_d", "tau_m_cmd", "tau_m", "qp_status")}
+    acc.add_block(
+        col["q"], col["dq"], col["q_d"], col["dq_d"], col["tau_m_cmd"], col["tau_m"], tr.joint.tau_max, col["qp_status"]
+    )
+    m: dict[str, Any] = {name: v.item() for name, v in acc.figures(c["t"]).items()}
     solve = c["qp_solve_s"]
+    qp = qp_figures(solve[:, None], np.array([n]), tr.joint.Ts)
     has_qp = tr.has_qp and n > 0
-    m: dict[str, Any] = {
-        "steps": n,
-        "pos_rmse": float(np.sqrt(np.mean((c["q"] - c["q_d"]) ** 2))) if n else nan,
-        "vel_rmse": float(np.sqrt(np.mean((c["dq"] - c["dq_d"]) ** 2))) if n else nan,
-        "max_abs_tau_m_cmd": float(np.max(np.abs(c["tau_m_cmd"]))) if n else nan,
-        "saturated_fraction": float(np.mean(np.abs(c["tau_m"]) >= tau_max * (1 - 1e-9))) if n else nan,
-        "clipped_fraction": float(np.mean(np.abs(c["tau_m_cmd"]) > tau_max * (1 + 1e-9))) if n else nan,
-        "overshoot_pct": nan,
-        "settling_time_s": nan,
-        "qp_solve_median_s": float(np.median(solve)) if has_qp else nan,
-        "qp_solve_p99_s": float(np.percentile(solve, 99)) if has_qp else nan,
-        "qp_deadline_misses": int(np.sum(solve > Ts)),
-        "qp_failures": int(np.sum(c["qp_status"] == STATUS_FALLBACK)),
-        "safety_stop_t": tr.stop.t if tr.stop else nan,
-    }
-    if tr.final and n:
-        s = math.copysign(1.0, tr.final)
-        m["overshoot_pct"] = max(0.0, (float(np.max(s * c["q"])) - abs(tr.final)) / abs(tr.final) * 100)
-        m["settling_time_s"] = _settling_time(c["t"], c["q"], tr.final)
-    return m
+    m["qp_solve_median_s"] = qp["qp_solve_median_s"].item() if has_qp else math.nan
+    m["qp_solve_p99_s"] = qp["qp_solve_p99_s"].item() if has_qp else math.nan
+    m["qp_deadline_misses"] = int(qp["qp_deadline_misses"].item())
+    m["safety_stop_t"] = tr.stop.t if tr.stop else math.nan
+    return {name: m[name] for name in METRICS}
