@@ -9,7 +9,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from fjmpc_lab import JointParams, PendulumImpact, simulate
-from fjmpc_lab.engine.contact import CAUGHT, HOLD, SWING, Collision, swing_time
+from fjmpc_lab.engine.contact import CAUGHT, HOLD, SWING, Collision
 from fjmpc_lab.engine.disturbances import G
 from fjmpc_lab.engine.plant import Plant
 from fjmpc_lab.engine.realism import Realism
@@ -42,7 +42,7 @@ def test_the_swing_time_is_the_pendulums_quarter_period() -> None:
         rtol=1e-12,
         atol=1e-12,
     )
-    assert swing_time(p) == pytest.approx(hit.t_events[0][0], rel=1e-9)
+    assert p.swing_time == pytest.approx(hit.t_events[0][0], rel=1e-9)
 
 
 def test_an_elastic_strike_conserves_the_energy_of_joint_and_pendulum() -> None:

@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 
 from fjmpc_lab.cli import main
-from fjmpc_lab.engine.contact import swing_time
 from fjmpc_lab.engine.controllers import PRESETS
 from fjmpc_lab.engine.disturbances import PendulumImpact
 from fjmpc_lab.engine.params import JOINT_FIELDS, JointParams
@@ -152,7 +151,7 @@ def test_lab_report_of_a_lockstep_reproduces_its_table(tmp_path, capsys):
     )
     ls.advance(300)
     pendulum = PendulumImpact(t_impact=0.7, release_angle=0.9)
-    assert 0.3 < 0.7 - swing_time(pendulum)  # released (as a body) after now: as if it had been there all along
+    assert 0.3 < 0.7 - pendulum.swing_time  # released (as a body) after now: as if it had been there all along
     ls.set_disturbance(pendulum)
     ls.advance(1200)
     assert ls.changes == []

@@ -6,8 +6,9 @@ bob touches the link's arm at radius l_p from the joint axis when q = 0; for the
 angles of a strike both points move along the same tangent, the bob by −l_p·φ, the link's
 point by l_p·q, so the penetration is δ = −l_p·(φ + q) [m]. Released from rest at φ₀, the
 bob reaches δ = 0 after the swing time T(φ₀) = K(sin²(φ₀/2))/√(g/l_p) (K the complete
-elliptic integral of the first kind); it is released at t_impact − T(φ₀) (at once if that is
-before the start), so it strikes at t_impact if the link is at q = 0 then.
+elliptic integral of the first kind; ``PendulumImpact.swing_time``); it is released at
+t_impact − T(φ₀) (at once if that is before the start), so it strikes at t_impact if the
+link is at q = 0 then.
 
 Contact, only while δ > 0: the Hunt–Crossley force F = k·δ^1.5·(1 + χ·δ̇/δ̇_in), F ≥ 0
 (the bodies push, never pull), δ̇_in the approach speed at first touch, with the damping
@@ -33,18 +34,12 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.special import ellipk
 
 from fjmpc_lab.engine.disturbances import G, PendulumImpact
 from fjmpc_lab.engine.plant import Plant
 
 HOLD, SWING, CAUGHT = 0, 1, 2  #: the pendulum's phases
 E_MIN = 0.05  #: least restitution of the damping factor χ = 8(1 − e)/(5e) (finite)
-
-
-def swing_time(impact: PendulumImpact) -> float:
-    """Time the pendulum takes from rest at φ₀ to hanging (φ = 0) [s]."""
-    return float(ellipk(math.sin(impact.release_angle / 2.0) ** 2)) / math.sqrt(G / impact.l_p)
 
 
 class Collision:
@@ -60,7 +55,7 @@ class Collision:
         self.impact, self.plant, self.substeps = impact, plant, substeps
         self.phi, self.dphi = impact.release_angle, 0.0
         self.phase = HOLD
-        self.t_release = impact.t_impact - swing_time(impact)
+        self.t_release = impact.t_impact - impact.swing_time
         self.J_p = impact.m_p * impact.l_p**2  # [kg·m²]
         e = max(impact.restitution, E_MIN)
         self.chi = 8.0 * (1.0 - e) / (5.0 * e)  # damping factor of the contact
@@ -143,4 +138,4 @@ class Collision:
         return x
 
 
-__all__ = ["CAUGHT", "HOLD", "SWING", "Collision", "swing_time"]
+__all__ = ["CAUGHT", "HOLD", "SWING", "Collision"]

@@ -16,10 +16,12 @@ swings into the link through a stiff contact of stiffness ``contact_stiffness``
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import ellipk
 
 from fjmpc_lab.engine.specs import SPECS, check_number
 
@@ -51,6 +53,16 @@ class PendulumImpact:
     def __post_init__(self) -> None:
         for name in _FIELDS:
             object.__setattr__(self, name, check_number(name, getattr(self, name), SPECS[name]))
+
+    @property
+    def swing_time(self) -> float:
+        """Time from rest at φ₀ to hanging (φ = 0) [s]: T = K(sin²(φ₀/2))/√(g/l_p), K the complete
+        elliptic integral of the first kind (the exact period of the pendulum, not the small-angle one)."""
+        return float(ellipk(math.sin(self.release_angle / 2.0) ** 2)) / math.sqrt(G / self.l_p)
+
+    def released_at(self, t: float) -> PendulumImpact:
+        """This pendulum let go at t [s]: it strikes the link one ``swing_time`` later."""
+        return dataclasses.replace(self, t_impact=t + self.swing_time)
 
     @property
     def energy(self) -> float:

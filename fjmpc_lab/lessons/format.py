@@ -32,7 +32,8 @@ Fields of a step:
   a step lists only what differs and can be taken on its own.
 - ``run``: how long the step runs from rest after setting up [s].
 - ``release``: the pendulum (``m_p``, ``release_angle``) is released at this time; it
-  strikes the link ``SWING_TIME`` later (Fig. 9).
+  strikes the link its swing time later (``PendulumImpact.swing_time``, 0.36 s for the
+  default 0.6 rad; Fig. 9).
 - ``measure``: a quantity of ``fjmpc_lab.lessons.measures.MEASURES`` read from the
   session's own history after the run, over ``from`` ≤ t ≤ ``to`` (default the whole run).
 - ``prediction``: either multiple choice (``choices`` a table of key = text, ``answer`` a

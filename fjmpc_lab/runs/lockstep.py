@@ -22,7 +22,6 @@ from typing import Any
 
 import numpy as np
 
-from fjmpc_lab.engine.contact import swing_time
 from fjmpc_lab.engine.controllers import PRESETS, make_controller
 from fjmpc_lab.engine.controllers.registry import controller_class
 from fjmpc_lab.engine.disturbances import PendulumImpact
@@ -367,7 +366,7 @@ class Lockstep:
 
 def _acts_from(d: PendulumImpact, realism: Realism) -> float:
     """When the pendulum ``d`` first acts on the link [s]: its pulse begins, or it is released as a body."""
-    return d.t_impact - swing_time(d) if realism.impact == "collision" else d.t_impact
+    return d.t_impact - d.swing_time if realism.impact == "collision" else d.t_impact
 
 
 def _concat(blocks: list[Block], K: float, stop: SafetyStop | None) -> Block:

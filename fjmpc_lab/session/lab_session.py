@@ -46,7 +46,6 @@ COL = CSV_INDEX  # column name -> index in the history rows
 MAX_CHUNK = 200  # most steps advanced per call (a tick at 1× is ≈17) [steps]
 SUB_CHUNK = 50  # steps per Runner.advance call within run_due [steps]
 MAX_LAG = 1.0  # behind real time by more than this [s of wall time]: drop the backlog, do not catch up
-SWING_TIME = 0.35  # pendulum release to impact, about a quarter period of a 0.5 m pendulum [s]
 JSON_FORMAT = "fjmpc-lab/session-parameters/1"
 
 
@@ -394,16 +393,14 @@ class LabSession:
             self.version += 1
 
     def release_pendulum(self) -> float:
-        """Release the pendulum now; it strikes the link ``SWING_TIME`` later. Returns t_impact [s]."""
+        """Release the pendulum now; it strikes the link its ``swing_time`` later. Returns t_impact [s]."""
         with self.lock:
             t = self.t
             self.pendulum_release_t = t
-            self.runner.disturbance = PendulumImpact(
-                t_impact=t + SWING_TIME, m_p=self.m_p, release_angle=self.release_angle
-            )
+            self.runner.disturbance = d = PendulumImpact(m_p=self.m_p, release_angle=self.release_angle).released_at(t)
             if self.compare is not None:
                 self.compare.share(disturbance=self.runner.disturbance)
-            return t + SWING_TIME
+            return d.t_impact
 
     def _new_compare(self) -> CompareRuns | None:
         """The compared runs for ``compare_with``, at the (new) runner's state; None when off."""

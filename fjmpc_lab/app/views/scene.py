@@ -17,7 +17,7 @@ import numpy as np
 import viser
 
 from fjmpc_lab.app.infra.viser_adapter import push
-from fjmpc_lab.session.lab_session import SWING_TIME
+from fjmpc_lab.engine.disturbances import PendulumImpact
 
 Z_ROTOR, Z_LINK = 0.20, 0.56  # heights of the rotor bar and the link [m]
 L_LINK = 0.8  # drawn link length [m]
@@ -89,15 +89,16 @@ def _cube() -> tuple[np.ndarray, np.ndarray]:
 def pendulum_angle(t: float, t_release: float | None, phi0: float) -> float:
     """Drawn pendulum angle from the vertical [rad] at simulated time ``t`` [s].
 
-    Held aside at φ₀ until released; swings down in ``SWING_TIME`` (hits the link end at
+    Held aside at φ₀ until released; swings down in its ``PendulumImpact.swing_time`` (hits the link end at
     0), bounces back twice, decaying, hangs, and is lifted back to φ₀ after 4 s.
     """
     if t_release is None or t < t_release:
         return phi0
     s = t - t_release
-    if s < SWING_TIME:
-        return phi0 * math.cos(0.5 * math.pi * s / SWING_TIME)
-    s -= SWING_TIME
+    T = PendulumImpact(release_angle=phi0).swing_time if phi0 > 0 else 0.0
+    if s < T:
+        return phi0 * math.cos(0.5 * math.pi * s / T)
+    s -= T
     if s < 2.0:
         return 0.35 * phi0 * abs(math.sin(math.pi * s / 0.7)) * math.exp(-1.5 * s)
     if s < 4.0:
