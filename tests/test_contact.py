@@ -45,6 +45,18 @@ def test_the_swing_time_is_the_pendulums_quarter_period() -> None:
     assert p.swing_time == pytest.approx(hit.t_events[0][0], rel=1e-9)
 
 
+def test_a_pendulum_released_at_a_step_goes_at_that_step() -> None:
+    """released_at(t) puts t_impact one swing time after t; the body goes at t, not a step later."""
+    plant = Plant(JointParams())
+    for k in range(1, 3000, 7):
+        t = k * plant.params.Ts
+        c = Collision(PendulumImpact().released_at(t), plant)
+        c.step((0.0,) * 4, 0.0, t - plant.params.Ts)
+        assert c.phase == HOLD
+        c.step((0.0,) * 4, 0.0, t)
+        assert c.phase == SWING, t
+
+
 def test_an_elastic_strike_conserves_the_energy_of_joint_and_pendulum() -> None:
     """e = 1, motor torque 0, no friction: energy before the contact = energy after (it is caught)."""
     c, torques, states = _strike(PendulumImpact(restitution=1.0))

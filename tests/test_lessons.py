@@ -188,7 +188,7 @@ def test_setup_lowers_N_C_before_a_short_horizon(session):
 def test_measure_before_running_says_so(session):
     step = BY_ID["impact"].steps[0]
     setup(session, step)
-    with pytest.raises(MeasureError, match="no data from t = 1.45 s.*run the step first"):
+    with pytest.raises(MeasureError, match="no data from t = 1.46 s.*run the step first"):
         measure(session, step)
 
 

@@ -84,7 +84,8 @@ class Collision:
     def step(self, x: tuple[float, ...], tau_m: float, t: float) -> tuple[tuple[float, ...], float]:
         """Joint state after one period from x at time t [s] with τ_m [N·m] held, and the
         mean contact torque on the link over the period [N·m]."""
-        if self.phase == HOLD and t >= self.t_release:
+        # (within 1 ns: a pendulum ``released_at(t)`` goes at t, t_impact − T rounding either way)
+        if self.phase == HOLD and t >= self.t_release - 1e-9:
             self.phase = SWING
         if self.phase != SWING:
             return self.plant.step(x, tau_m, 0.0), 0.0
