@@ -24,6 +24,12 @@ there and counted as invalid, like ``Runner``'s divergence stop.
 The eigen-separation boundary (``eigen.separated_batch``, the ideal-vs-closed-loop
 criterion) and the linear stability boundary are evaluated on the same grid for the overlay.
 Gravity is not supported here (mgl must be 0: the exact ZOH needs the linear joint).
+
+The loop is its own, not ``runs.kernel`` (the layers allow it: analysis sits above runs):
+the map steps only the SP law, from rest, without τ_ext or an envelope, with a 5-column ZOH
+[A_d | B_d,τm] applied by one einsum; the kernel's ``PlantBatch`` (6 columns, τ_ext) and
+``batch`` law give other roundings, and the published map would move. It shares the
+plant's model (``continuous_model``, ``zoh``), the SP law's functions and the drive.
 """
 
 from __future__ import annotations

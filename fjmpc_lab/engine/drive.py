@@ -28,4 +28,25 @@ def drive_torques(cmd: np.ndarray, tau_max: np.ndarray | float) -> np.ndarray:
     return tm
 
 
-__all__ = ["drive_torque", "drive_torques"]
+__all__ = ["DelayLine", "drive_torque", "drive_torques"]
+
+
+class DelayLine:
+    """The computation delay of many runs: the drive applies the command of ``delay[i]``
+    periods ago (0 N·m before the first), or this period's where ``delay[i]`` is 0.
+
+    Args:
+        delay: each run's delay [periods]; steps: how many periods will be pushed.
+    """
+
+    def __init__(self, delay: np.ndarray, steps: int) -> None:
+        self.delay = delay
+        self._hist = np.zeros((steps, len(delay)))  # every period's drive output [N·m]
+        self._cols = np.arange(len(delay))
+
+    def __call__(self, k: int, c: np.ndarray) -> np.ndarray:
+        """The torques [N·m] applied over period k, the drive having output ``c`` [N·m] at k."""
+        d = self.delay
+        self._hist[k] = c
+        tm = np.where(k >= d, self._hist[np.maximum(k - d, 0), self._cols], 0.0)
+        return np.where(d > 0, tm, c)

@@ -47,7 +47,7 @@ from fjmpc_lab.engine.boxqp import box_qp
 from fjmpc_lab.engine.controllers import PRESETS, Controller, make_controller
 from fjmpc_lab.engine.controllers.registry import controller_class
 from fjmpc_lab.engine.disturbances import PendulumImpact
-from fjmpc_lab.engine.drive import drive_torques
+from fjmpc_lab.engine.drive import DelayLine
 from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.plant import PlantBatch
 from fjmpc_lab.engine.realism import Realism
@@ -55,6 +55,7 @@ from fjmpc_lab.engine.references import Reference, make_reference
 from fjmpc_lab.engine.safety import DIVERGED, SafetyEnvelope, SafetyStop
 from fjmpc_lab.engine.schema import LOG_COLUMNS, Block
 from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.runs.kernel import Kernel, log_rows
 from fjmpc_lab.runs.metrics import CLIP, METRICS, SAT, Metrics, qp_figures
 from fjmpc_lab.runs.simulate import _as_int_steps, simulate
 from fjmpc_lab.runs.trajectory import Trajectory
@@ -336,8 +337,8 @@ class _Group:
         mdtau_f = K * (dth - dq)
         exact, filtered = self.dtau_mode == 0, self.dtau_mode == 2
         need_diff = not bool(np.all(exact))
-        delayed = bool(np.any(self.delay))
-        hist = np.zeros((steps, n)) if delayed else None
+        hold = DelayLine(self.delay, steps) if np.any(self.delay) else None
+        kernel = Kernel(self.law, self.plants, self.tau_max, dq_ok, defl_ok)
         alive = np.ones(n, bool)
         steps_run = np.full(n, steps)
         # the metrics so far; a run that stops keeps its figures at its last logged step in
@@ -354,7 +355,6 @@ class _Group:
         rows = self.R[self.ref_index] if not self.one_ref else None
         sensor_terms = bool(np.any(self.tau_offset) or np.any(self.tau_noise))
         all_flat = bool(np.all(self.flat))
-        cols = np.arange(n)
         with np.errstate(all="ignore"):
             for k in range(steps):
                 q, dq, th, dth = x
@@ -377,28 +377,22 @@ class _Group:
                 mtau = tau
                 y = (qm, dqm, thm, dthm, tau, dtau)
                 r = self.R[0, k : k + self.P + 1] if rows is None else rows[:, k : k + self.P + 1]
-                cmd, slow, fast, solve, status = self.law.step(y, r, k, alive)
-                c = drive_torques(cmd, tau_max)
-                if hist is not None:
-                    hist[k] = c
-                    tm = np.where(k >= self.delay, hist[np.maximum(k - self.delay, 0), cols], 0.0)
-                    tm = np.where(self.delay > 0, tm, c)
-                else:
-                    tm = c
+                # the law, the drive, the plant (a stopped run steps on, unread), the envelope's box
+                w = self.zero if self.tau_ext is None else self.tau_ext[k]
+                o, tm, xn, out = kernel.step(x, y, r, k, alive, w, hold)
+                cmd, solve, status = o[0], o[3], o[4]
                 # this step's log row
                 qd, dqd = (r[0, 0], r[0, 1]) if rows is None else (r[:, 0, 0], r[:, 0, 1])
                 acc.add_step(q, dq, qd, dqd, cmd, tm, sat_lim, clip_lim, status if self.solve is not None else None)
                 if self.solve is not None:
                     self.solve[k] = solve
                 if logs is not None and meas is not None:
-                    logs[k] = np.column_stack([q, dq, th, dth, cmd, slow, fast, solve, status, tm])
+                    logs[k] = log_rows(x, o, tm)
                     meas[k] = np.column_stack(y)
-                # the plant (a stopped run steps on, unread)
-                x = self.plants.step(x, tm, self.zero if self.tau_ext is None else self.tau_ext[k])
+                x = xn
                 # the safety envelope: the flat loop checks a box first (Runner._advance), the measured every step
                 nq, ndq, nth = x[0], x[1], x[2]
                 defl = nth - nq
-                out = ~((-dq_ok < ndq) & (ndq < dq_ok) & (-defl_ok < defl) & (defl < defl_ok))
                 if not all_flat:
                     out |= ~self.flat
                 out &= alive

@@ -4,10 +4,11 @@ The lab steps every session a chunk of ≈17 steps per tick; run one after anoth
 MPC-fast sessions spend about 0.6 of a core in Python's per-step overhead. ``RunnerBatch``
 advances the runners that share a controller structure (``batch.structure``: period,
 preview, QP shape) in one loop over the chunk, each step for all of them at once, with
-the batch runner's laws and plants (``fjmpc_lab.runs.batch``). Each runner ends in the state,
-and each returned ``Block`` holds the log, that its own ``Runner.advance`` gives, to
-rounding (the tests hold it to 1e-9), except the QP solve time, which is the batch's
-time shared among its runs. Each runner may take its own number of steps.
+the batch runner's laws, plants and step (``batch.law_for``, ``PlantBatch``,
+``kernel.Kernel``). Each runner ends in the state, and each returned ``Block`` holds the
+log, that its own ``Runner.advance`` gives, to rounding (the tests hold it to 1e-9), except
+the QP solve time, which is the batch's time shared among its runs. Each runner may take
+its own number of steps.
 
 Only the flat loop is batched (``batchable``): exact sensors and no collision; the
 measured loop (noise, encoders, delay) stays with ``Runner.advance``.
@@ -22,11 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from fjmpc_lab.engine.drive import drive_torques
 from fjmpc_lab.engine.plant import PlantBatch
 from fjmpc_lab.engine.safety import SafetyStop
 from fjmpc_lab.engine.schema import LOG_COLUMNS, Block
 from fjmpc_lab.runs.batch import law_for, structure
+from fjmpc_lab.runs.kernel import Kernel, ideal_measurement, log_rows
 from fjmpc_lab.runs.simulate import Runner
 
 CACHED = 16  #: laws and plants kept, by the identity of their runners' controllers and plants (no hashing per tick)
@@ -98,6 +99,7 @@ class RunnerBatch:
         safe = [r.safety for r in runners]
         dq_ok = np.array([s.dq_max if s.enabled else 1e5 for s in safe])
         defl_ok = np.array([s.deflection_max if s.enabled else 1e5 for s in safe])
+        kernel = Kernel(law, plant, tau_max, dq_ok, defl_ok)
         x = np.array([r.x for r in runners], dtype=float).T  # (4, m)
         logs = np.zeros((N, m, len(LOG_COLUMNS)))
         done = np.zeros(m, dtype=int)
@@ -108,16 +110,14 @@ class RunnerBatch:
                 active = want > j
                 if not active.any():
                     break
-                q, dq, th, dth = x
-                y = (q, dq, th, dth, K * (th - q), K * (dth - dq))  # the ideal measurement
-                cmd, slow, fast, solve, status = law.step(y, R[:, j : j + P + 1], j, active)
-                tm = drive_torques(cmd, tau_max)
-                logs[j] = np.column_stack([q, dq, th, dth, cmd, slow, fast, solve, status, tm])
+                y = ideal_measurement(x, K)
+                law_out, tm, xn, out = kernel.step(x, y, R[:, j : j + P + 1], j, active, ext[j])
+                logs[j] = log_rows(x, law_out, tm)
                 applied = np.where(active, tm, applied)
-                x = np.where(active, plant.step(x, tm, ext[j]), x)
+                x = np.where(active, xn, x)
                 done += active
                 nq, ndq, nth = x[0], x[1], x[2]
-                out = active & ~((-dq_ok < ndq) & (ndq < dq_ok) & (-defl_ok < nth - nq) & (nth - nq < defl_ok))
+                out &= active
                 for o in np.flatnonzero(out).tolist():  # outside the box: the envelope's own check, with its message
                     why = safe[o].violation(float(nq[o]), float(ndq[o]), float(nth[o]))
                     if why is not None:
