@@ -155,7 +155,9 @@ class Runner:
         tm = self._applied
         for r, e in zip(windows, ext, strict=True) if stop is None else ():
             out = compute(y, r)
-            tm = drive(out[0], tau_max)
+            cmd = out[0]
+            # inside ±τ_max the drive passes the command on: checked here, the call (~0.1 µs) only outside
+            tm = cmd if -tau_max <= cmd <= tau_max else drive(cmd, tau_max)
             append((*x, *out, tm))  # the columns of schema.LOG
             x = step(x, tm, e)
             i += 1
