@@ -9,7 +9,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from fjmpc_lab import JointParams, PendulumImpact, simulate
-from fjmpc_lab.engine.contact import CAUGHT, HOLD, SWING, Collision, swing_time
+from fjmpc_lab.engine.contact import CAUGHT, HOLD, SWING, Collision
 from fjmpc_lab.engine.disturbances import G
 from fjmpc_lab.engine.plant import Plant
 from fjmpc_lab.engine.realism import Realism
@@ -42,7 +42,19 @@ def test_the_swing_time_is_the_pendulums_quarter_period() -> None:
         rtol=1e-12,
         atol=1e-12,
     )
-    assert swing_time(p) == pytest.approx(hit.t_events[0][0], rel=1e-9)
+    assert p.swing_time == pytest.approx(hit.t_events[0][0], rel=1e-9)
+
+
+def test_a_pendulum_released_at_a_step_goes_at_that_step() -> None:
+    """released_at(t) puts t_impact one swing time after t; the body goes at t, not a step later."""
+    plant = Plant(JointParams())
+    for k in range(1, 3000, 7):
+        t = k * plant.params.Ts
+        c = Collision(PendulumImpact().released_at(t), plant)
+        c.step((0.0,) * 4, 0.0, t - plant.params.Ts)
+        assert c.phase == HOLD
+        c.step((0.0,) * 4, 0.0, t)
+        assert c.phase == SWING, t
 
 
 def test_an_elastic_strike_conserves_the_energy_of_joint_and_pendulum() -> None:

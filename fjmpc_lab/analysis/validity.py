@@ -2,8 +2,9 @@
 
 Each grid point is the SP-controlled joint (``SingularPerturbation``: torque loop (3) under
 the link-side PD (10)) stepped at Ts with the exact ZOH plant of ``fjmpc_lab.engine.plant.Plant``
-and the drive's torque limit ±τ_max (commands clipped, as in ``simulate.Runner``). All grid
-points are stepped together as numpy arrays, one Python loop over time only.
+and the drive of ``fjmpc_lab.engine.drive`` (commands clipped to ±τ_max, as in
+``simulate.Runner``). All grid points are stepped together as numpy arrays, one Python loop
+over time only.
 
 Criterion (paper Sec. IV-A): SP is *invalid* where the mean absolute link position error
 over five seconds exceeds 0.26 rad.
@@ -23,6 +24,12 @@ there and counted as invalid, like ``Runner``'s divergence stop.
 The eigen-separation boundary (``eigen.separated_batch``, the ideal-vs-closed-loop
 criterion) and the linear stability boundary are evaluated on the same grid for the overlay.
 Gravity is not supported here (mgl must be 0: the exact ZOH needs the linear joint).
+
+The loop is its own, not ``runs.kernel`` (the layers allow it: analysis sits above runs):
+the map steps only the SP law, from rest, without τ_ext or an envelope, with a 5-column ZOH
+[A_d | B_d,τm] applied by one einsum; the kernel's ``PlantBatch`` (6 columns, τ_ext) and
+``batch`` law give other roundings, and the published map would move. It shares the
+plant's model (``continuous_model``, ``zoh``), the SP law's functions and the drive.
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ from fjmpc_lab.engine.controllers.singular_perturbation import (
     sp_gains,
     torque_loop,
 )
+from fjmpc_lab.engine.drive import drive_torques
 from fjmpc_lab.engine.params import JointParams
 from fjmpc_lab.engine.plant import continuous_model, zoh
 from fjmpc_lab.engine.references import Step
@@ -118,9 +126,9 @@ def simulate_sp_batch(
         tau_d = desired_torque(0.0, q, dq, qd, dqd, ddqd, sp.inertia, sp.K_q, sp.D_q)  # (10), no gravity
         ts = quasi_steady_torque(tau_d, 0.0, M, sp.B_d, sp.inertia)  # (14)
         slow, fast = torque_loop(tau_d, ts, tau, dtau, sp.gamma, sp.K_T, sp.eps_K_S)  # (3) as (8)
-        cmd = slow + fast
+        cmd = np.asarray(slow + fast)
         np.maximum(max_cmd, np.abs(cmd), out=max_cmd)
-        X[4] = np.clip(cmd, -tau_max, tau_max)
+        X[4] = drive_torques(cmd, tau_max)
         Xn = np.einsum("icp,cp->ip", G, X)
         X[:4] = Xn
         if k % 64 == 63:
