@@ -14,35 +14,22 @@ import tempfile
 from pathlib import Path
 from typing import Any, NoReturn
 
-from fjmpc_lab.engine.controllers import CONTROLLERS, PRESETS, Controller, MPCFast, make_controller
-from fjmpc_lab.engine.controllers.registry import USES, controller_class
-from fjmpc_lab.engine.disturbances import PendulumImpact
-from fjmpc_lab.engine.params import GAIN_FIELDS, JOINT_FIELDS, Gains, JointParams, apply_overrides
-from fjmpc_lab.engine.realism import NAMES as REALISM_SETS
-from fjmpc_lab.engine.realism import REALISM, Realism, make_realism
-from fjmpc_lab.engine.references import REFERENCES, Reference, make_reference
-from fjmpc_lab.engine.safety import SAFETY_SPECS, SafetyEnvelope
+from fjmpc_lab.engine.controllers import CONTROLLERS, MPCFast
+from fjmpc_lab.engine.controllers.registry import USES
+from fjmpc_lab.engine.params import Gains
+from fjmpc_lab.engine.realism import REALISM, Realism
+from fjmpc_lab.engine.references import REFERENCES
+from fjmpc_lab.engine.scenario import NAMES as SCENARIO_NAMES
+from fjmpc_lab.engine.scenario import Scenario, check_names
 from fjmpc_lab.engine.specs import SPECS, check, parse_value
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
 
-#: what ``--set NAME=VALUE`` takes: the joint and the gains, the reference's amplitude,
-#: the safety envelope, the pendulum impact and the realism (true plant, sensors, impact
-#: model; after the ``--realism`` preset); each checked by its registry spec
-SETTABLE = (
-    *JOINT_FIELDS,
-    *GAIN_FIELDS,
-    "amplitude",
-    "dq_max",
-    "deflection_max",
-    "safety",
-    "t_impact",
-    "release_angle",
-    "m_p",
-    "contact_stiffness",
-    *REALISM_SETS,
-)
+#: what ``--set NAME=VALUE`` takes: every scenario setting but those with their own flag
+#: (the joint, the gains, the reference's amplitude, the safety envelope, the pendulum, the
+#: realism's entries after the ``--realism`` preset); each checked by its registry spec
+FLAGS = ("controller", "reference", "duration", "disturbance", "realism")
+SETTABLE = tuple(n for n in SCENARIO_NAMES if n not in FLAGS)
 LECTURER_ENV = "FJMPC_LAB_LECTURER_CODE"  #: the lecturer code without putting it on the command line (ps)
-_DISTURBANCE_SETS = ("t_impact", "release_angle", "m_p", "contact_stiffness")
 
 SET_HELP = (
     "NAME=VALUE, NAME one of: "
@@ -88,48 +75,30 @@ def _parse_sets(items: list[str]) -> dict[str, Any]:
         name = name.strip()
         if not sep or not name:
             raise ParameterError("--set", "NAME=VALUE", item)
-        if name not in SETTABLE:
-            raise ParameterError("--set", "NAME=VALUE with NAME one of " + ", ".join(SETTABLE), name)
+        try:
+            check_names((name,), SETTABLE)
+        except ParameterError as e:
+            raise ParameterError("--set", f"NAME=VALUE with NAME {e.allowed}", name) from None
         value = parse_value(name, text)
         # a choice's options are known where it is used (solvers where the QP is built)
         values[name] = value if SPECS[name].kind == "choice" else check(name, value)
     return values
 
 
-def _build(controller: str, sets: dict[str, Any], own: dict[str, Any] | None = None) -> Controller:
-    """The controller with the shared ``sets`` applied, then its ``own`` gains (compare's NAME.GAIN)."""
-    controller_class(controller)  # refuses an unknown name, listing the registered ones
-    plant_and_gains = {k: v for k, v in sets.items() if k in JOINT_FIELDS or k in GAIN_FIELDS}
-    joint, gains = apply_overrides(JointParams(), PRESETS[controller], {**plant_and_gains, **(own or {})})
-    return make_controller(controller, joint, gains)
-
-
-def _reference(name: str, sets: dict[str, Any]) -> Reference:
-    kwargs = {"amplitude": sets["amplitude"]} if "amplitude" in sets else {}
-    return make_reference(name, **kwargs)
-
-
-def _safety(sets: dict[str, Any]) -> SafetyEnvelope:
-    kw = {k: sets[k] for k in SAFETY_SPECS if k in sets}
-    return SafetyEnvelope(enabled=sets.get("safety", True), **kw)
-
-
-def _realism(preset: str, sets: dict[str, Any]) -> Realism:
-    return make_realism(preset, {k: v for k, v in sets.items() if k in REALISM_SETS})
+def _scenario(
+    a: argparse.Namespace, controller: str, sets: dict[str, Any], own: dict[str, Any] | None = None
+) -> Scenario:
+    """The scenario of the command's flags and ``--set`` values, then ``own`` gains (compare's NAME.GAIN)."""
+    if a.disturbance is not None and a.disturbance != "impact":
+        raise ParameterError("disturbance", "impact", a.disturbance)
+    flags = {"controller": controller, "reference": a.reference, "duration": a.duration, "realism": a.realism}
+    flags["disturbance"] = "none" if a.disturbance is None else "impact"
+    return Scenario.from_settings({**sets, **(own or {}), **flags})
 
 
 def _describe_realism(r: Realism) -> str:
     changed = {k: v for k, v in r.settings().items() if v != Realism().settings()[k]}
     return ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in changed.items()) or "ideal"
-
-
-def _disturbance(name: str | None, sets: dict[str, Any]) -> PendulumImpact | None:
-    if name is None:
-        return None
-    if name != "impact":
-        raise ParameterError("disturbance", "impact", name)
-    kw = {k: sets[k] for k in _DISTURBANCE_SETS if k in sets}
-    return PendulumImpact(**kw)
 
 
 def _check_out(path: str | None, is_dir: bool = False, flag: str = "--out") -> Path | None:
@@ -180,20 +149,12 @@ def _print_metrics(m: dict[str, Any]) -> None:
 def cmd_run(a: argparse.Namespace) -> int:
     from fjmpc_lab.runs.simulate import simulate
 
-    sets = _parse_sets(a.set)
-    ctrl = _build(a.controller, sets)
-    if a.reference not in REFERENCES:
-        raise ParameterError("reference", "one of " + ", ".join(REFERENCES), a.reference)
-    ref = _reference(a.reference, sets)
-    real = _realism(a.realism, sets)
+    sc = _scenario(a, a.controller, _parse_sets(a.set))
+    ctrl = sc.make_controller()
+    real = sc.realism
     out = _check_out(a.out)
     tr = simulate(
-        ctrl,
-        ref,
-        duration=a.duration,
-        disturbance=_disturbance(a.disturbance, sets),
-        safety=_safety(sets),
-        realism=real,
+        ctrl, sc.make_reference(), duration=sc.duration, disturbance=sc.disturbance, safety=sc.safety, realism=real
     )
     print(f"{ctrl.name} on {a.reference}: {len(tr)} steps, {len(tr) * ctrl.joint.Ts:g} s simulated")
     if not real.ideal:
@@ -246,14 +207,10 @@ def cmd_compare(a: argparse.Namespace) -> int:
     names = _compared(a.controllers)
     shared, own = _own_sets(a.set, names)
     sets = _parse_sets(shared)
-    if a.reference not in REFERENCES:
-        raise ParameterError("reference", "one of " + ", ".join(REFERENCES), a.reference)
-    ctrls = {name: _build(name, sets, own.get(name)) for name in names}  # validate all before running
-    ref = _reference(a.reference, sets)
-    real = _realism(a.realism, sets)
-    dist = _disturbance(a.disturbance, sets)
-    safety = _safety(sets)
-    joint = next(iter(ctrls.values())).joint
+    scenarios = {name: _scenario(a, name, sets, own.get(name)) for name in names}  # validate all before running
+    ctrls = {name: sc.make_controller() for name, sc in scenarios.items()}
+    sc = next(iter(scenarios.values()))  # the shared settings: every scenario's but the gains
+    ref, real, dist, safety, joint = sc.make_reference(), sc.realism, sc.disturbance, sc.safety, sc.model
     steps = _as_int_steps(ref.duration if a.duration is None else a.duration, joint.Ts)
     out = _check_out(a.out, is_dir=True)
     report = _check_out(a.report, flag="--report")
@@ -293,10 +250,8 @@ def cmd_compare(a: argparse.Namespace) -> int:
     if report:
         from fjmpc_lab.runs.report import write_report
 
-        amplitude = sets.get("amplitude")
-        setup = Setup(
-            names, {k: c.gains for k, c in ctrls.items()}, joint, a.reference, amplitude, dist, real, safety, a.duration
-        )
+        gains = {k: c.gains for k, c in ctrls.items()}
+        setup = Setup(names, gains, joint, a.reference, sc.amplitude, dist, real, safety, a.duration)
         write_report(report, setup, runs, csv_files=written)
         print(f"wrote {report}")
     return 0

@@ -9,7 +9,9 @@ NAME=VALUE``; the bool words and the weight-list rule live only here. Values are
 
 from __future__ import annotations
 
+import difflib
 import math
+from collections.abc import Iterable
 from typing import Any, Literal, NamedTuple
 
 from fjmpc_lab.errors import ParameterError
@@ -245,6 +247,13 @@ SPECS: dict[str, Spec] = {
     "dq_max": _f(0.0, 1e3, "rad/s", "", "Safety: link speed |q̇| limit", 8.0, lo_open=True),
     "deflection_max": _f(0.0, 10.0, "rad", "", "Safety: deflection |θ − q| limit", 0.5, lo_open=True),
     # the pendulum impact (Fig. 9)
+    "disturbance": Spec(
+        "choice",
+        label="Disturbance",
+        choices=("none", "impact"),
+        default="none",
+        hint="impact: the pendulum strikes the link at t_impact (Fig. 9)",
+    ),
     "m_p": _f(
         0.0,
         100.0,
@@ -535,6 +544,16 @@ def check(name: str, value: Any, *, lab: bool = False, choices: tuple[str, ...] 
     return int(v) if spec.kind == "int" else v
 
 
+def nearest(name: str, allowed: Iterable[str]) -> str | None:
+    """The known name ``name`` most likely mistyped: the same but for case, else the closest, else None."""
+    allowed = tuple(allowed)
+    folded = {a.casefold(): a for a in allowed}  # plant.k: plant.K, which difflib (case-blind) ranks below plant.M
+    if name.casefold() in folded:
+        return folded[name.casefold()]
+    near = difflib.get_close_matches(name, allowed, n=1)
+    return near[0] if near else None
+
+
 def parse_bool(name: str, text: str) -> bool:
     """``true/yes/on/1`` or ``false/no/off/0`` (any case), else ParameterError."""
     low = text.strip().lower()
@@ -567,4 +586,4 @@ def parse_value(name: str, text: str) -> Any:
     return values[0]
 
 
-__all__ = ["MAX_WEIGHTS", "SPECS", "Spec", "check", "check_number", "describe", "parse_bool", "parse_value"]
+__all__ = ["MAX_WEIGHTS", "SPECS", "Spec", "check", "check_number", "describe", "nearest", "parse_bool", "parse_value"]

@@ -43,7 +43,6 @@ pattern; ``parts/`` itself only when that leaves it empty). Chunks are made lazi
 from __future__ import annotations
 
 import contextlib
-import difflib
 import hashlib
 import math
 import os
@@ -57,32 +56,26 @@ from typing import Any
 
 import numpy as np
 
-from fjmpc_lab.engine.controllers import CONTROLLERS, PRESETS, Controller, make_controller
-from fjmpc_lab.engine.disturbances import PendulumImpact
-from fjmpc_lab.engine.params import GAIN_FIELDS, JOINT_FIELDS, JointParams, apply_overrides
-from fjmpc_lab.engine.realism import NAMES as REALISM_NAMES
-from fjmpc_lab.engine.realism import REALISM, Realism, make_realism
-from fjmpc_lab.engine.references import REFERENCES, Reference, make_reference
-from fjmpc_lab.engine.safety import SAFETY_SPECS, SafetyEnvelope
-from fjmpc_lab.engine.specs import SPECS, check, check_number
+from fjmpc_lab.engine.controllers import CONTROLLERS, Controller
+from fjmpc_lab.engine.realism import REALISM
+from fjmpc_lab.engine.references import REFERENCES, make_reference
+from fjmpc_lab.engine.scenario import GROUPS, MODEL_NAMES, Scenario
+from fjmpc_lab.engine.specs import SPECS, check, check_number, nearest
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
 from fjmpc_lab.runs.batch import METRICS, simulate_controllers
 from fjmpc_lab.textfile import parse_toml, read_text
 
-#: what a spec may set, vary or sample: the names of ``fjmpc-lab run --set``
+#: what a spec may set, vary or sample: the names of ``fjmpc-lab run --set`` (the scenario's
+#: settings but those the spec's own keys give: controllers, reference, duration, realism, disturbance)
 SWEEPABLE = (
-    *sorted(JOINT_FIELDS),
-    *sorted(GAIN_FIELDS),
+    *sorted(MODEL_NAMES),
+    *sorted(GROUPS["gains"]),
     "amplitude",
-    *SAFETY_SPECS,
+    *GROUPS["safety"][1:],
     "safety",
-    "t_impact",
-    "release_angle",
-    "m_p",
-    "contact_stiffness",
-    *REALISM_NAMES,
+    *GROUPS["disturbance"][1:],
+    *GROUPS["realism"][1:],
 )
-_DISTURBANCE = ("t_impact", "release_angle", "m_p", "contact_stiffness")
 _TOP = ("controllers", "reference", "duration", "metrics", "realism", "disturbance", "set", "grid", "random")
 DEFAULT_METRICS = ("pos_rmse", "vel_rmse", "max_abs_tau_m_cmd", "saturated_fraction")
 #: runs of one sweep: the merged results table is built in memory (about 100 bytes a run)
@@ -159,13 +152,8 @@ def _err(key: str, allowed: str, got: Any = None) -> ParameterError:
 def _unknown(key: str, name: str, allowed: Iterable[str], what: str) -> ParameterError:
     """An unknown name: the nearest known one first (a typo is the likely cause), then all of them."""
     allowed = tuple(allowed)
-    folded = {a.casefold(): a for a in allowed}  # plant.k: plant.K, which difflib (case-blind) ranks below plant.M
-    near = (
-        [folded[str(name).casefold()]]
-        if str(name).casefold() in folded
-        else difflib.get_close_matches(str(name), allowed, n=1)
-    )
-    hint = f" (did you mean {near[0]}?)" if near else ""
+    near = nearest(str(name), allowed)
+    hint = f" (did you mean {near}?)" if near else ""
     return _err(key, f"{what}{hint}, one of " + ", ".join(allowed), name)
 
 
@@ -388,25 +376,22 @@ def run_settings(
     return out
 
 
+def scenario(spec: Spec, name: str, sets: dict[str, Any]) -> Scenario:
+    """The scenario of one run: controller ``name``, the spec's reference, duration, realism preset,
+    disturbance, and ``sets`` (its [set], grid point and sample) by registry name."""
+    flags = {"controller": name, "reference": spec.reference, "duration": spec.duration, "realism": spec.realism}
+    return Scenario.from_settings({**sets, **flags, "disturbance": spec.disturbance or "none"})
+
+
 @dataclass(frozen=True)
 class _Run:
+    scenario: Scenario
     controller: Controller
-    reference: Reference
-    realism: Realism
-    safety: SafetyEnvelope
-    disturbance: PendulumImpact | None
 
 
 def _build(spec: Spec, name: str, sets: dict[str, Any]) -> _Run:
-    joint_gains = {k: v for k, v in sets.items() if k in JOINT_FIELDS or k in GAIN_FIELDS}
-    joint, gains = apply_overrides(JointParams(), PRESETS[name], joint_gains)
-    ref = make_reference(spec.reference, **({"amplitude": sets["amplitude"]} if "amplitude" in sets else {}))
-    realism = make_realism(spec.realism, {k: v for k, v in sets.items() if k in REALISM_NAMES})
-    safety = SafetyEnvelope(enabled=sets.get("safety", True), **{k: sets[k] for k in SAFETY_SPECS if k in sets})
-    dist = None
-    if spec.disturbance == "impact":
-        dist = PendulumImpact(**{k: sets[k] for k in _DISTURBANCE if k in sets})
-    return _Run(make_controller(name, joint, gains), ref, realism, safety, dist)
+    sc = scenario(spec, name, sets)
+    return _Run(sc, sc.make_controller())
 
 
 def run_chunk(spec: Spec, ids: list[int]) -> dict[str, list[Any]]:
@@ -428,14 +413,14 @@ def run_chunk(spec: Spec, ids: list[int]) -> dict[str, list[Any]]:
     batches: dict[tuple[Any, ...], list[int]] = {}
     for j, b in enumerate(built):
         if isinstance(b, _Run):
-            batches.setdefault((b.safety, b.disturbance), []).append(j)
+            batches.setdefault((b.scenario.safety, b.scenario.disturbance), []).append(j)
     for (safety, dist), idx in batches.items():
         runs = [built[j] for j in idx]
         assert all(isinstance(r, _Run) for r in runs)
         res = simulate_controllers(
             [r.controller for r in runs if isinstance(r, _Run)],
-            [r.reference for r in runs if isinstance(r, _Run)],
-            [r.realism for r in runs if isinstance(r, _Run)],
+            [r.scenario.make_reference() for r in runs if isinstance(r, _Run)],
+            [r.scenario.realism for r in runs if isinstance(r, _Run)],
             duration=_duration(spec),
             disturbance=dist,
             safety=safety,
@@ -453,7 +438,7 @@ def run_chunk(spec: Spec, ids: list[int]) -> dict[str, list[Any]]:
             rows[m].append(float(row.get(m, math.nan)))
         rows["status"].append(status)
         if "seed" not in spec.axes:
-            rows["seed"].append(int(b.realism.seed) if isinstance(b, _Run) else int(sets.get("seed", 0)))
+            rows["seed"].append(int(b.scenario.realism.seed) if isinstance(b, _Run) else int(sets.get("seed", 0)))
     return rows
 
 

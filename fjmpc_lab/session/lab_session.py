@@ -30,6 +30,7 @@ from fjmpc_lab.engine.realism import NAMES as REALISM_NAMES
 from fjmpc_lab.engine.realism import REALISM, Realism
 from fjmpc_lab.engine.references import Reference
 from fjmpc_lab.engine.safety import SafetyEnvelope, SafetyStop
+from fjmpc_lab.engine.scenario import Scenario
 from fjmpc_lab.engine.schema import CSV_COLUMNS, CSV_INDEX, csv_rows
 from fjmpc_lab.engine.solvers import available_solvers
 from fjmpc_lab.engine.specs import SPECS
@@ -265,6 +266,22 @@ class LabSession:
     def realism(self) -> Realism:
         """The true plant, sensors and impact model the loop runs with now."""
         return self.runner.realism
+
+    @property
+    def scenario(self) -> Scenario:
+        """The selected controller's setup now: model, gains, realism, reference and amplitude, safety,
+        the pendulum once released (the caller holds ``lock`` for a consistent read)."""
+        return Scenario(
+            self.controller_name,
+            self.joint,
+            self.gains,
+            self.realism,
+            self.reference_name,
+            self.amplitude,
+            None,
+            self.runner.safety,
+            self.runner.disturbance,
+        )
 
     def _commit(self, joint: JointParams, gains_by: dict[str, Gains], ctrl: str) -> None:
         controller = self._build(joint, gains_by[ctrl], ctrl)  # the slow part, outside self.lock

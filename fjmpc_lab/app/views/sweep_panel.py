@@ -32,9 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fjmpc_lab.app.infra.maps import placeholder
-from fjmpc_lab.engine.params import GAIN_FIELDS, JOINT_FIELDS, Gains, JointParams
-from fjmpc_lab.engine.realism import Realism
-from fjmpc_lab.engine.safety import SafetyEnvelope
+from fjmpc_lab.engine.scenario import PENDULUM_NAMES, Scenario
 from fjmpc_lab.engine.specs import SPECS, Spec, check, check_number, describe
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.runs.batch import METRICS
@@ -53,11 +51,7 @@ MAX_RUNS = 144  #: runs of one sweep
 MAX_DURATION = 20.0  #: simulated time of one run [s]
 SLICE = 12  #: runs per job on the sweep worker (the tabs' sweeps take turns by slices)
 #: the numeric parameters a sweep may vary (Ts and the pendulum's: no live counterpart)
-AXES = tuple(
-    n
-    for n in SWEEPABLE
-    if SPECS[n].kind in ("float", "int") and n not in ("Ts", "t_impact", "release_angle", "m_p", "contact_stiffness")
-)
+AXES = tuple(n for n in SWEEPABLE if SPECS[n].kind in ("float", "int") and n != "Ts" and n not in PENDULUM_NAMES)
 NONE = "none"
 UNITS = {
     "steps": "steps",
@@ -102,20 +96,12 @@ def axis_values(axis: str, first: float, last: float, count: int) -> tuple[float
     return tuple(sorted(set(v.tolist())))
 
 
-def _setup(
-    joint: JointParams, gains: Gains, amplitude: float, realism: Realism, safety: SafetyEnvelope
-) -> tuple[dict[str, Any], dict[str, Any]]:
+def _setup(scenario: Scenario) -> tuple[dict[str, Any], dict[str, Any]]:
     """(the values of every sweepable name a run needs, as ``[set]``; every axis's value)."""
-    fixed: dict[str, Any] = {f: getattr(joint, f) for f in JOINT_FIELDS}
-    fixed |= {f: getattr(gains, f) for f in GAIN_FIELDS}
-    fixed |= {
-        "amplitude": amplitude,
-        "safety": safety.enabled,
-        "dq_max": safety.dq_max,
-        "deflection_max": safety.deflection_max,
+    fixed = {  # unset plant.*: the model's, per run; no pendulum (the sweep's runs have none)
+        n: v for n, v in scenario.settings().items() if n in SWEEPABLE and n not in PENDULUM_NAMES and v is not None
     }
-    fixed |= {n: v for n, v in realism.settings().items() if v is not None}  # unset plant.*: the model's, per run
-    now = {n: fixed[n] if n in fixed else getattr(joint, n[6:]) for n in AXES}
+    now = {n: fixed[n] if n in fixed else getattr(scenario.model, n[6:]) for n in AXES}
     return fixed, now
 
 
@@ -123,9 +109,8 @@ def setup_values(session: LabSession) -> tuple[str, str, dict[str, Any], dict[st
     """The session's setup now, read under its lock: (controller, reference, the values of every
     sweepable name a run needs as ``[set]``, every axis's current value)."""
     with session.lock:
-        name, ref, joint, gains = session.controller_name, session.reference_name, session.joint, session.gains
-        amplitude, realism, safety = session.amplitude, session.realism, session.runner.safety
-    return name, ref, *_setup(joint, gains, amplitude, realism, safety)
+        sc = session.scenario
+    return sc.controller, sc.reference, *_setup(sc)
 
 
 @dataclass
@@ -371,7 +356,7 @@ class SweepPanel:
     def _now(self) -> dict[str, Any]:
         """Every axis's value in the session now (plain attribute reads: Run takes the exact snapshot)."""
         s = self._session
-        return _setup(s.joint, s.gains, s.amplitude, s.realism, s.runner.safety)[1]
+        return _setup(s.scenario)[1]
 
     def _show_ranges(self) -> None:
         now = self._now()
