@@ -250,8 +250,7 @@ def cmd_compare(a: argparse.Namespace) -> int:
     if report:
         from fjmpc_lab.runs.report import write_report
 
-        gains = {k: c.gains for k, c in ctrls.items()}
-        setup = Setup(names, gains, joint, a.reference, sc.amplitude, dist, real, safety, a.duration)
+        setup = Setup.of(names, sc, {k: c.gains for k, c in ctrls.items()})
         write_report(report, setup, runs, csv_files=written)
         print(f"wrote {report}")
     return 0

@@ -41,7 +41,7 @@ def _fields(cls: type) -> tuple[str, ...]:
 
 MODEL_NAMES = _fields(JointParams)  #: the model's parameters (eqs. 1-2)
 GAIN_NAMES = _fields(Gains)  #: the controller's settings (Table I)
-SAFETY_NAMES = ("safety", *(n for n in _fields(SafetyEnvelope) if n != "enabled"))
+SAFETY_NAMES = (*(n for n in _fields(SafetyEnvelope) if n != "enabled"), "safety")  #: "safety": ``enabled``
 PENDULUM_NAMES = _fields(PendulumImpact)  #: read only with ``disturbance = "impact"``
 #: every name ``from_settings`` takes, by group, in the order ``settings()`` gives them
 GROUPS: dict[str, tuple[str, ...]] = {
@@ -97,7 +97,9 @@ class Scenario:
         controller_class(self.controller)  # refuses an unknown name, listing the registered ones
         if self.gains is None:
             object.__setattr__(self, "gains", PRESETS[self.controller])
-        self.make_reference()  # the name and amplitude checked
+        if self.amplitude is not None:
+            object.__setattr__(self, "amplitude", check_number("amplitude", self.amplitude))
+        self.make_reference()  # the name, and the amplitude against this reference's fields
         if self.duration is not None:
             object.__setattr__(self, "duration", check_number("duration", self.duration))
 
@@ -122,7 +124,7 @@ class Scenario:
         gains = dataclasses.replace(PRESETS[controller], **{n: s[n] for n in GAIN_NAMES if n in s})
         realism = make_realism(s.get("realism", "ideal"), {n: s[n] for n in REALISM_NAMES if n in s})
         safety = SafetyEnvelope(
-            enabled=check("safety", s.get("safety", True)), **{n: s[n] for n in SAFETY_NAMES[1:] if n in s}
+            enabled=check("safety", s.get("safety", True)), **{n: s[n] for n in SAFETY_NAMES[:-1] if n in s}
         )
         disturbance = None
         if check("disturbance", s.get("disturbance", "none")) == "impact":
@@ -145,7 +147,7 @@ class Scenario:
         out |= {n: getattr(self.model, n) for n in MODEL_NAMES}
         out |= {n: getattr(self.gains, n) for n in GAIN_NAMES}
         out |= {"reference": self.reference, "amplitude": self.amplitude, "duration": self.duration}
-        out |= {"safety": self.safety.enabled} | {n: getattr(self.safety, n) for n in SAFETY_NAMES[1:]}
+        out |= {n: getattr(self.safety, n) for n in SAFETY_NAMES[:-1]} | {"safety": self.safety.enabled}
         out["disturbance"] = "none" if self.disturbance is None else "impact"
         if self.disturbance is not None:
             out |= {n: getattr(self.disturbance, n) for n in PENDULUM_NAMES}

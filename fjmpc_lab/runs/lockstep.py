@@ -31,6 +31,7 @@ from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.realism import Realism
 from fjmpc_lab.engine.references import Reference, make_reference
 from fjmpc_lab.engine.safety import SafetyEnvelope, SafetyStop
+from fjmpc_lab.engine.scenario import Scenario
 from fjmpc_lab.engine.schema import LOG_INDEX, MEASURED, Block
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.runs.simulate import MAX_STEPS, Runner
@@ -183,6 +184,22 @@ class Setup:
     realism: Realism = dataclasses.field(default_factory=Realism)
     safety: SafetyEnvelope = dataclasses.field(default_factory=SafetyEnvelope)
     duration: float | None = None
+
+    @classmethod
+    def of(cls, controllers: Sequence[str], scenario: Scenario, gains: Mapping[str, Gains]) -> Setup:
+        """``controllers``, each with its ``gains``, on the shared settings of ``scenario``."""
+        sc = scenario
+        return cls(
+            tuple(controllers), dict(gains), sc.model, sc.reference, sc.amplitude, sc.disturbance, sc.realism,
+            sc.safety, sc.duration,
+        )  # fmt: skip
+
+    def scenario(self, name: str) -> Scenario:
+        """The run of controller ``name`` as a ``Scenario``."""
+        return Scenario(
+            name, self.joint, self.gains[name], self.realism, self.reference, self.amplitude, self.duration,
+            self.safety, self.disturbance,
+        )  # fmt: skip
 
     def make_reference(self) -> Reference:
         """The reference object of this setup."""

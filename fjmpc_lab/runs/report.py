@@ -35,14 +35,15 @@ from fjmpc_lab.engine.params import GAIN_FIELDS, JointParams
 from fjmpc_lab.engine.realism import Realism
 from fjmpc_lab.engine.references import REFERENCES
 from fjmpc_lab.engine.safety import SafetyEnvelope
+from fjmpc_lab.engine.scenario import GAIN_NAMES, MODEL_NAMES, Scenario
 from fjmpc_lab.engine.specs import SPECS
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.runs.compare import format_table, table_rows
 from fjmpc_lab.runs.lockstep import Lockstep, Setup, run_setup
 from fjmpc_lab.runs.trajectory import Trajectory
 
-#: the pendulum's fields ``fjmpc-lab compare --set`` takes (the others keep their defaults)
-DISTURBANCE_SETS = ("t_impact", "release_angle", "m_p", "contact_stiffness")
+#: the scenario settings ``compare`` gives by its own flags or per controller (NAME.GAIN), not shared ``--set``
+_NOT_SHARED = ("controller", "reference", "duration", "disturbance", *GAIN_NAMES)
 
 
 def _text(value: Any) -> str:
@@ -56,20 +57,16 @@ def _text(value: Any) -> str:
     return str(value)
 
 
-def _changed(obj: Any, default: Any) -> dict[str, Any]:
-    return {
-        f.name: getattr(obj, f.name)
-        for f in dataclasses.fields(obj)
-        if getattr(obj, f.name) != getattr(default, f.name)
-    }
-
-
-def unexpressible(setup: Setup) -> list[str]:
-    """The settings of ``setup`` that ``fjmpc-lab compare`` cannot take (kept at their default there)."""
-    d = setup.disturbance
-    if d is None:
-        return []
-    return sorted(k for k in _changed(d, PendulumImpact()) if k not in DISTURBANCE_SETS)
+def _compared(setup: Setup, name: str) -> tuple[Scenario, Scenario]:
+    """Controller ``name``'s run as a Scenario, and the defaults it is compared with: the same
+    controller, reference and pendulum presence, every value its default (an unset amplitude: the
+    reference's own, so that an amplitude equal to it is no change)."""
+    own = getattr(REFERENCES[setup.reference](), "amplitude", None)
+    sc = dataclasses.replace(setup.scenario(name), amplitude=own if setup.amplitude is None else setup.amplitude)
+    base = Scenario(name, reference=setup.reference, amplitude=own)
+    if setup.disturbance is not None:
+        base = dataclasses.replace(base, disturbance=PendulumImpact())
+    return sc, base
 
 
 def command_argv(setup: Setup) -> list[str]:
@@ -82,23 +79,15 @@ def command_argv(setup: Setup) -> list[str]:
         argv += ["--duration", _text(float(setup.duration))]
     if setup.disturbance is not None:
         argv += ["--disturbance", "impact"]
-    sets = [f"{k}={_text(v)}" for k, v in _changed(setup.joint, JointParams()).items()]
+    sc, base = _compared(setup, setup.controllers[0])  # the shared settings are every run's
+    shared = {n: v for n, v in sc.changed(base).items() if n not in _NOT_SHARED}
+    sets = [f"{k}={_text(v)}" for k, v in shared.items() if k in MODEL_NAMES]
     for name in setup.controllers:
+        sc, base = _compared(setup, name)
         sets += [
-            f"{name}.{k}={_text(v)}" for k, v in _changed(setup.gains[name], PRESETS[name]).items() if k in USES[name]
+            f"{name}.{k}={_text(v)}" for k, v in sc.changed(base).items() if k in GAIN_NAMES and k in USES[name]
         ]  # the gains it does not read change nothing
-    default_amplitude = getattr(REFERENCES[setup.reference](), "amplitude", None)
-    if setup.amplitude is not None and setup.amplitude != default_amplitude:
-        sets.append(f"amplitude={_text(float(setup.amplitude))}")
-    sets += [f"{k}={_text(v)}" for k, v in _changed(setup.safety, SafetyEnvelope()).items() if k != "enabled"]
-    if not setup.safety.enabled:
-        sets.append("safety=false")
-    if setup.disturbance is not None:
-        sets += [
-            f"{k}={_text(v)}" for k, v in _changed(setup.disturbance, PendulumImpact()).items() if k in DISTURBANCE_SETS
-        ]
-    default = Realism().settings()
-    sets += [f"{k}={_text(v)}" for k, v in setup.realism.settings().items() if v != default[k]]
+    sets += [f"{k}={_text(v)}" for k, v in shared.items() if k not in MODEL_NAMES]
     if sets:
         argv += ["--set", *sets]
     return argv
@@ -342,7 +331,6 @@ def render(
     paper = setup.reference == "chirp"
     stamp = (now or datetime.datetime.now(datetime.UTC)).strftime("%Y-%m-%d %H:%M:%S %Z")
     cmd = command_line(setup)
-    missing = unexpressible(setup)
     title = f"fjmpc-lab report: {', '.join(setup.controllers)} on the {setup.reference}"
     parts = [
         "<!DOCTYPE html>",
@@ -354,8 +342,6 @@ def render(
         "<h2>Rerun</h2><p>This command reproduces the metrics table below:</p>",
         f'<pre id="command">{_e(cmd)}</pre>',
     ]
-    if missing:
-        parts.append(f"<p>Not in the command (the CLI keeps their defaults): {_e(', '.join(missing))}.</p>")
     if changes:
         what = "; ".join(f"{what} at t = {t:.3f} s" for t, what in changes)
         parts.append(
@@ -434,12 +420,10 @@ def report_lockstep(
 
 
 __all__ = [
-    "DISTURBANCE_SETS",
     "command_argv",
     "command_line",
     "plots",
     "render",
     "report_lockstep",
-    "unexpressible",
     "write_report",
 ]

@@ -71,8 +71,7 @@ SWEEPABLE = (
     *sorted(MODEL_NAMES),
     *sorted(GROUPS["gains"]),
     "amplitude",
-    *GROUPS["safety"][1:],
-    "safety",
+    *GROUPS["safety"],
     *GROUPS["disturbance"][1:],
     *GROUPS["realism"][1:],
 )

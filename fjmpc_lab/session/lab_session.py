@@ -30,7 +30,7 @@ from fjmpc_lab.engine.realism import NAMES as REALISM_NAMES
 from fjmpc_lab.engine.realism import REALISM, Realism
 from fjmpc_lab.engine.references import Reference
 from fjmpc_lab.engine.safety import SafetyEnvelope, SafetyStop
-from fjmpc_lab.engine.scenario import Scenario
+from fjmpc_lab.engine.scenario import GAIN_NAMES, Scenario, check_names
 from fjmpc_lab.engine.schema import CSV_COLUMNS, CSV_INDEX, csv_rows
 from fjmpc_lab.engine.solvers import available_solvers
 from fjmpc_lab.engine.specs import SPECS
@@ -327,24 +327,11 @@ class LabSession:
         if not isinstance(doc, dict) or doc.get("format") != JSON_FORMAT:
             raise ParameterError("format", JSON_FORMAT)
         try:
-            joint = JointParams(**{k: check_value(k, v) for k, v in doc["joint"].items() if k in CONTROLS})
+            model = {k: check_value(k, v) for k, v in doc["joint"].items() if k in CONTROLS}
             fixed = JointParams()  # Ts, friction and gravity are not adjustable in the lab
             for k, v in doc["joint"].items():
                 if k not in CONTROLS and (k not in JOINT_FIELDS or v != getattr(fixed, k)):
                     raise ParameterError(f"joint.{k}"[:40], f"{getattr(fixed, k, 'absent')} (fixed in the lab)", v)
-            gains_by = dict(PRESETS)
-            for name, g in doc["gains"].items():
-                check_value("controller", name)
-                checked = {
-                    k: (check_value(k, v, self.solvers if k == "solver" else None) if k in CONTROLS else v)
-                    for k, v in g.items()
-                }
-                gains_by[name] = Gains(**checked)
-            for name in doc["gains"]:  # every controller the file names must be buildable, not just the current
-                try:
-                    self._build(joint, gains_by[name], name)
-                except ParameterError as exc:
-                    raise ParameterError(f"gains.{name}.{exc.name}"[:60], exc.allowed, exc.got) from None
             ctrl = check_value("controller", doc["controller"])
             ref = check_value("reference", doc["reference"]["name"])
             amp = check_value("amplitude", doc["reference"]["amplitude"])
@@ -360,7 +347,23 @@ class LabSession:
                 if k not in HARDWARE:
                     raise ParameterError(f"hardware.{k}"[:40], "one of " + ", ".join(HARDWARE))
                 hardware[k] = check_value(k, v)
-            self._realism(joint, hardware, errors)  # every entry valid together, before anything changes
+            realism = self._realism(JointParams(**model), hardware, errors)  # every entry valid together
+            # each controller the file names: one scenario (the shared settings, its gains), buildable
+            shared = {**model, "reference": ref, "amplitude": amp, "safety": safety, **realism.settings()}
+            joint, gains_by = JointParams(**model), dict(PRESETS)
+            for name, g in doc["gains"].items():
+                check_value("controller", name)
+                try:
+                    check_names(g, GAIN_NAMES)  # a gains entry never sets the joint
+                    checked = {
+                        k: (check_value(k, v, self.solvers if k == "solver" else None) if k in CONTROLS else v)
+                        for k, v in g.items()
+                    }
+                    sc = Scenario.from_settings({**shared, **checked, "controller": name})
+                    self._build(sc.model, sc.gains, name)
+                except ParameterError as exc:
+                    raise ParameterError(f"gains.{name}.{exc.name}"[:60], exc.allowed, exc.got) from None
+                joint, gains_by[name] = sc.model, sc.gains
         except (KeyError, TypeError, AttributeError) as exc:
             raise ParameterError("file", "JSON saved by this lab", f"bad entry {exc}") from None
         with self._config_lock:
@@ -629,17 +632,13 @@ class LabSession:
             names = self.compare.names
             duration = min(self.t, make_reference(self.reference_name).duration)
             d = self.runner.disturbance
-            setup = Setup(
-                names,
-                {n: self.gains_by_controller[n] for n in names},
-                self.joint,
-                self.reference_name,
-                self.amplitude,
-                d if d is not None and d.t_impact < duration else None,
-                self.realism,
-                SafetyEnvelope(enabled=self.safety_on),
-                max(duration, self.joint.Ts),
+            sc = dataclasses.replace(
+                self.scenario,
+                duration=max(duration, self.joint.Ts),
+                safety=SafetyEnvelope(enabled=self.safety_on),
+                disturbance=d if d is not None and d.t_impact < duration else None,
             )
+            setup = Setup.of(names, sc, {n: self.gains_by_controller[n] for n in names})
         runs = run_setup(setup).trajectories()  # off the loop: the tab's worker runs this
         csvs = {
             f"{setup.reference}_{n}.csv": ",".join(CSV_COLUMNS).encode()
