@@ -31,7 +31,7 @@ from matplotlib.figure import Figure
 from fjmpc_lab.engine.controllers import CONTROLLERS, PRESETS
 from fjmpc_lab.engine.controllers.registry import USES, color
 from fjmpc_lab.engine.disturbances import PendulumImpact
-from fjmpc_lab.engine.params import GAIN_FIELDS, JointParams
+from fjmpc_lab.engine.params import JointParams
 from fjmpc_lab.engine.realism import Realism
 from fjmpc_lab.engine.references import REFERENCES
 from fjmpc_lab.engine.safety import SafetyEnvelope
@@ -225,7 +225,7 @@ def _setup_html(setup: Setup) -> str:
     )
     for name in setup.controllers:
         g, preset = setup.gains[name], PRESETS[name]
-        used = [f.name for f in dataclasses.fields(g) if f.name in USES.get(name, GAIN_FIELDS)]
+        used = [f.name for f in dataclasses.fields(g) if f.name in USES.get(name, GAIN_NAMES)]
         parts.append(
             _param_table(
                 f"Controller {name}: gains (those it reads)",

@@ -25,12 +25,12 @@ import numpy as np
 
 from fjmpc_lab.engine.controllers import Controller, controller_names, make_controller
 from fjmpc_lab.engine.disturbances import PendulumImpact
-from fjmpc_lab.engine.params import GAIN_FIELDS, JOINT_FIELDS, PRESETS, Gains, JointParams, as_dict
+from fjmpc_lab.engine.params import PRESETS, Gains, JointParams, as_dict
 from fjmpc_lab.engine.realism import NAMES as REALISM_NAMES
 from fjmpc_lab.engine.realism import REALISM, Realism
 from fjmpc_lab.engine.references import Reference
 from fjmpc_lab.engine.safety import SafetyEnvelope, SafetyStop
-from fjmpc_lab.engine.scenario import GAIN_NAMES, Scenario, check_names
+from fjmpc_lab.engine.scenario import GAIN_NAMES, MODEL_NAMES, Scenario, check_names
 from fjmpc_lab.engine.schema import CSV_COLUMNS, CSV_INDEX, csv_rows
 from fjmpc_lab.engine.solvers import available_solvers
 from fjmpc_lab.engine.specs import SPECS
@@ -138,12 +138,12 @@ class LabSession:
 
     def value(self, name: str) -> Any:
         """Current value of the control ``name`` (weights as tuples)."""
-        if name in JOINT_FIELDS:
+        if name in MODEL_NAMES:
             return getattr(self.joint, name)
-        if name in GAIN_FIELDS:
+        if name in GAIN_NAMES:
             return getattr(self.gains, name)
         if name in HARDWARE:
-            if name not in self.hardware and name[6:] in JOINT_FIELDS:  # unset plant.*: the model's value
+            if name not in self.hardware and name[6:] in MODEL_NAMES:  # unset plant.*: the model's value
                 return getattr(self.joint, name[6:])
             return self.hardware.get(name, SPECS[name].default)
         if name.startswith("error."):
@@ -177,13 +177,13 @@ class LabSession:
         if name == "N_P" and v < self.gains.N_C:  # name the parameter that was changed, not N_C
             allowed = f"an integer in [N_C={self.gains.N_C}, {CONTROLS['N_P'].hi:g}] (lower N_C first)"
             raise ParameterError("N_P", allowed, v)
-        if name in JOINT_FIELDS or name in GAIN_FIELDS or name == "controller":
+        if name in MODEL_NAMES or name in GAIN_NAMES or name == "controller":
             with self._config_lock:
                 joint, gains_by = self.joint, dict(self.gains_by_controller)
                 ctrl = self.controller_name
                 if name == "controller":
                     ctrl = v
-                elif name in JOINT_FIELDS:
+                elif name in MODEL_NAMES:
                     joint = dataclasses.replace(joint, **{name: v})
                 else:
                     gains_by[ctrl] = dataclasses.replace(gains_by[ctrl], **{name: v})
@@ -330,7 +330,7 @@ class LabSession:
             model = {k: check_value(k, v) for k, v in doc["joint"].items() if k in CONTROLS}
             fixed = JointParams()  # Ts, friction and gravity are not adjustable in the lab
             for k, v in doc["joint"].items():
-                if k not in CONTROLS and (k not in JOINT_FIELDS or v != getattr(fixed, k)):
+                if k not in CONTROLS and (k not in MODEL_NAMES or v != getattr(fixed, k)):
                     raise ParameterError(f"joint.{k}"[:40], f"{getattr(fixed, k, 'absent')} (fixed in the lab)", v)
             ctrl = check_value("controller", doc["controller"])
             ref = check_value("reference", doc["reference"]["name"])
