@@ -143,3 +143,44 @@ def test_the_call_sites_build_through_scenario(path: str) -> None:
     assert any(m == "fjmpc_lab.engine.scenario" for m, _ in imported), path
     old = {n for m, n in imported if m.startswith("fjmpc_lab.engine.") and m != "fjmpc_lab.engine.scenario"}
     assert not old & OLD_PIECES, (path, old & OLD_PIECES)
+
+
+def test_a_new_model_parameter_is_its_field_and_its_spec_only(tmp_path: Path) -> None:
+    """A copy of the package with one more JointParams field and its registry spec, nothing else:
+    ``run --set``, a sweep's grid, the Scenario round trip and the lab's JSON all take it."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    pkg = tmp_path / "fjmpc_lab"
+    shutil.copytree(Path(fjmpc_lab.__file__).parent, pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    for path, anchor, added in (
+        ("engine/params.py", "    mgl: float = 0.0\n", "    J_load: float = 0.0\n"),
+        (
+            "engine/specs.py",
+            '"Link gravity torque m·g·l", 0.0),\n',
+            '    "J_load": _f(0.0, 1e3, "kg·m²", "J", "Load", 0.0),\n',
+        ),
+    ):
+        text = (pkg / path).read_text(encoding="utf-8")
+        assert text.count(anchor) == 1, path
+        (pkg / path).write_text(text.replace(anchor, anchor + added), encoding="utf-8")
+    probe = """
+import json
+from fjmpc_lab.cli import main
+from fjmpc_lab.engine.scenario import Scenario
+from fjmpc_lab.runs.sweep import parse_spec, run_settings, scenario
+from fjmpc_lab.session.lab_session import LabSession
+assert main(["run", "--controller", "sp", "--duration", "0.01", "--set", "J_load=0.3"]) == 0
+sc = Scenario.from_settings({"J_load": 0.3})
+assert sc.model.J_load == 0.3 and Scenario.from_settings(sc.settings()) == sc
+spec = parse_spec({"controllers": ["sp"], "grid": {"J_load": [0.0, 0.5]}})
+assert [scenario(spec, n, s).model.J_load for n, s in run_settings(spec, [0, 1])] == [0.0, 0.5]
+assert json.loads(LabSession().to_json())["joint"]["J_load"] == 0.0
+print("J_load taken")
+"""
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().endswith("J_load taken")

@@ -23,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fjmpc_lab.engine.disturbances import PendulumImpact
 from fjmpc_lab.engine.params import Gains, JointParams
@@ -33,6 +33,9 @@ from fjmpc_lab.engine.references import Reference, make_reference
 from fjmpc_lab.engine.safety import SafetyEnvelope
 from fjmpc_lab.engine.specs import SPECS, check, check_number, nearest
 from fjmpc_lab.errors import ParameterError
+
+if TYPE_CHECKING:
+    from fjmpc_lab.engine.controllers import Controller
 
 
 def _fields(cls: type) -> tuple[str, ...]:
@@ -172,7 +175,7 @@ class Scenario:
         """The reference object (``amplitude`` None: its own)."""
         return make_reference(self.reference, **({} if self.amplitude is None else {"amplitude": self.amplitude}))
 
-    def make_controller(self) -> Any:
+    def make_controller(self) -> Controller:
         """The controller built on the model with these gains (``fjmpc_lab.engine.controllers``)."""
         from fjmpc_lab.engine.controllers import make_controller
 
