@@ -10,6 +10,12 @@ Headless use::
     from fjmpc_lab import make_realism
     tr = simulate("mpc-fast", "chirp", realism=make_realism("hardware", {"plant.K": 300.0}))
     print(tr.metrics["pos_rmse"], tr.tau_meas[:5])
+
+    # a whole setup from the registry's flat names (those of ``fjmpc-lab run --set``), and back
+    from fjmpc_lab import Scenario
+    sc = Scenario.from_settings({"controller": "sp", "K": 1000.0, "realism": "hardware"})
+    tr = simulate(sc.make_controller(), sc.make_reference(), safety=sc.safety, realism=sc.realism)
+    assert Scenario.from_settings(sc.settings()) == sc
 """
 
 from fjmpc_lab.engine.controllers import CONTROLLERS, PRESETS, make_controller
@@ -18,6 +24,7 @@ from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.realism import REALISM, Realism, make_realism
 from fjmpc_lab.engine.references import REFERENCES, make_reference
 from fjmpc_lab.engine.safety import SafetyEnvelope
+from fjmpc_lab.engine.scenario import Scenario
 from fjmpc_lab.errors import FjmpcLabError, ParameterError, SolverError
 from fjmpc_lab.runs.simulate import Runner, simulate
 from fjmpc_lab.runs.trajectory import Trajectory
@@ -36,6 +43,7 @@ __all__ = [
     "Realism",
     "Runner",
     "SafetyEnvelope",
+    "Scenario",
     "SolverError",
     "Trajectory",
     "make_controller",
