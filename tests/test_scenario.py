@@ -184,3 +184,21 @@ print("J_load taken")
     out = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().endswith("J_load taken")
+
+
+def test_the_lab_json_builds_one_scenario_per_controller_and_keeps_the_joint_out_of_the_gains() -> None:
+    import json
+
+    from fjmpc_lab.session.lab_session import LabSession
+
+    s = LabSession()
+    s.set_value("K", 500.0)
+    s.set_value("realism", "hardware")
+    doc = json.loads(s.to_json())
+    t = LabSession()
+    t.load_json(json.dumps(doc))
+    assert t.scenario == s.scenario and t.to_json() == s.to_json()
+    doc["gains"]["sp"]["K"] = 3.0  # a joint name among the gains: refused, not applied to the joint
+    with pytest.raises(ParameterError, match=r"^parameter 'gains\.sp\.K' must be a gain, one of omega_n"):
+        t.load_json(json.dumps(doc))
+    assert t.joint.K == 500.0

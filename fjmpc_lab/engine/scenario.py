@@ -59,13 +59,15 @@ GROUPS: dict[str, tuple[str, ...]] = {
 NAMES: tuple[str, ...] = tuple(n for names in GROUPS.values() for n in names)
 
 
-def check_names(names: Mapping[str, Any] | tuple[str, ...], allowed: tuple[str, ...] = NAMES) -> None:
+def check_names(
+    names: Mapping[str, Any] | tuple[str, ...], allowed: tuple[str, ...] = NAMES, what: str = "a scenario setting"
+) -> None:
     """Refuse the first name not in ``allowed``, in one line naming it and the nearest allowed one."""
     for name in names:
         if name not in allowed:
             near = nearest(str(name), allowed)
             hint = f" (did you mean {near}?)" if near else ""
-            raise ParameterError(str(name)[:40], f"a scenario setting{hint}, one of " + ", ".join(allowed))
+            raise ParameterError(str(name)[:40], f"{what}{hint}, one of " + ", ".join(allowed))
 
 
 @dataclass(frozen=True)
@@ -118,11 +120,12 @@ class Scenario:
             ParameterError: an unknown name (naming the nearest known one) or a bad value.
         """
         from fjmpc_lab.engine.controllers import PRESETS
+        from fjmpc_lab.engine.controllers.registry import controller_class
 
         check_names(settings)
         s = dict(settings)
         controller = s.get("controller", SPECS["controller"].default)
-        cls(controller=controller)  # the name checked before its preset is read
+        controller_class(controller)  # the name checked before its preset is read
         model = JointParams(**{n: s[n] for n in MODEL_NAMES if n in s})
         gains = dataclasses.replace(PRESETS[controller], **{n: s[n] for n in GAIN_NAMES if n in s})
         realism = make_realism(s.get("realism", "ideal"), {n: s[n] for n in REALISM_NAMES if n in s})

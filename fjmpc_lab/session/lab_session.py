@@ -354,7 +354,7 @@ class LabSession:
             for name, g in doc["gains"].items():
                 check_value("controller", name)
                 try:
-                    check_names(g, GAIN_NAMES)  # a gains entry never sets the joint
+                    check_names(g, GAIN_NAMES, "a gain")  # a gains entry never sets the joint
                     checked = {
                         k: (check_value(k, v, self.solvers if k == "solver" else None) if k in CONTROLS else v)
                         for k, v in g.items()
