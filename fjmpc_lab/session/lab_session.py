@@ -25,11 +25,12 @@ import numpy as np
 
 from fjmpc_lab.engine.controllers import Controller, controller_names, make_controller
 from fjmpc_lab.engine.disturbances import PendulumImpact
-from fjmpc_lab.engine.params import GAIN_FIELDS, JOINT_FIELDS, PRESETS, Gains, JointParams, as_dict
+from fjmpc_lab.engine.params import PRESETS, Gains, JointParams, as_dict
 from fjmpc_lab.engine.realism import NAMES as REALISM_NAMES
 from fjmpc_lab.engine.realism import REALISM, Realism
 from fjmpc_lab.engine.references import Reference
 from fjmpc_lab.engine.safety import SafetyEnvelope, SafetyStop
+from fjmpc_lab.engine.scenario import GAIN_NAMES, MODEL_NAMES, Scenario, check_names
 from fjmpc_lab.engine.schema import CSV_COLUMNS, CSV_INDEX, csv_rows
 from fjmpc_lab.engine.solvers import available_solvers
 from fjmpc_lab.engine.specs import SPECS
@@ -136,12 +137,12 @@ class LabSession:
 
     def value(self, name: str) -> Any:
         """Current value of the control ``name`` (weights as tuples)."""
-        if name in JOINT_FIELDS:
+        if name in MODEL_NAMES:
             return getattr(self.joint, name)
-        if name in GAIN_FIELDS:
+        if name in GAIN_NAMES:
             return getattr(self.gains, name)
         if name in HARDWARE:
-            if name not in self.hardware and name[6:] in JOINT_FIELDS:  # unset plant.*: the model's value
+            if name not in self.hardware and name[6:] in MODEL_NAMES:  # unset plant.*: the model's value
                 return getattr(self.joint, name[6:])
             return self.hardware.get(name, SPECS[name].default)
         if name.startswith("error."):
@@ -175,13 +176,13 @@ class LabSession:
         if name == "N_P" and v < self.gains.N_C:  # name the parameter that was changed, not N_C
             allowed = f"an integer in [N_C={self.gains.N_C}, {CONTROLS['N_P'].hi:g}] (lower N_C first)"
             raise ParameterError("N_P", allowed, v)
-        if name in JOINT_FIELDS or name in GAIN_FIELDS or name == "controller":
+        if name in MODEL_NAMES or name in GAIN_NAMES or name == "controller":
             with self._config_lock:
                 joint, gains_by = self.joint, dict(self.gains_by_controller)
                 ctrl = self.controller_name
                 if name == "controller":
                     ctrl = v
-                elif name in JOINT_FIELDS:
+                elif name in MODEL_NAMES:
                     joint = dataclasses.replace(joint, **{name: v})
                 else:
                     gains_by[ctrl] = dataclasses.replace(gains_by[ctrl], **{name: v})
@@ -265,6 +266,22 @@ class LabSession:
         """The true plant, sensors and impact model the loop runs with now."""
         return self.runner.realism
 
+    @property
+    def scenario(self) -> Scenario:
+        """The selected controller's setup now: model, gains, realism, reference and amplitude, safety,
+        the pendulum once released (the caller holds ``lock`` for a consistent read)."""
+        return Scenario(
+            self.controller_name,
+            self.joint,
+            self.gains,
+            self.realism,
+            self.reference_name,
+            self.amplitude,
+            None,
+            self.runner.safety,
+            self.runner.disturbance,
+        )
+
     def _commit(self, joint: JointParams, gains_by: dict[str, Gains], ctrl: str) -> None:
         controller = self._build(joint, gains_by[ctrl], ctrl)  # the slow part, outside self.lock
         realism = self._realism(joint)  # the plant keeps its errors relative to the new model
@@ -309,24 +326,11 @@ class LabSession:
         if not isinstance(doc, dict) or doc.get("format") != JSON_FORMAT:
             raise ParameterError("format", JSON_FORMAT)
         try:
-            joint = JointParams(**{k: check_value(k, v) for k, v in doc["joint"].items() if k in CONTROLS})
+            model = {k: check_value(k, v) for k, v in doc["joint"].items() if k in CONTROLS}
             fixed = JointParams()  # Ts, friction and gravity are not adjustable in the lab
             for k, v in doc["joint"].items():
-                if k not in CONTROLS and (k not in JOINT_FIELDS or v != getattr(fixed, k)):
+                if k not in CONTROLS and (k not in MODEL_NAMES or v != getattr(fixed, k)):
                     raise ParameterError(f"joint.{k}"[:40], f"{getattr(fixed, k, 'absent')} (fixed in the lab)", v)
-            gains_by = dict(PRESETS)
-            for name, g in doc["gains"].items():
-                check_value("controller", name)
-                checked = {
-                    k: (check_value(k, v, self.solvers if k == "solver" else None) if k in CONTROLS else v)
-                    for k, v in g.items()
-                }
-                gains_by[name] = Gains(**checked)
-            for name in doc["gains"]:  # every controller the file names must be buildable, not just the current
-                try:
-                    self._build(joint, gains_by[name], name)
-                except ParameterError as exc:
-                    raise ParameterError(f"gains.{name}.{exc.name}"[:60], exc.allowed, exc.got) from None
             ctrl = check_value("controller", doc["controller"])
             ref = check_value("reference", doc["reference"]["name"])
             amp = check_value("amplitude", doc["reference"]["amplitude"])
@@ -342,7 +346,23 @@ class LabSession:
                 if k not in HARDWARE:
                     raise ParameterError(f"hardware.{k}"[:40], "one of " + ", ".join(HARDWARE))
                 hardware[k] = check_value(k, v)
-            self._realism(joint, hardware, errors)  # every entry valid together, before anything changes
+            realism = self._realism(JointParams(**model), hardware, errors)  # every entry valid together
+            # each controller the file names: one scenario (the shared settings, its gains), buildable
+            shared = {**model, "reference": ref, "amplitude": amp, "safety": safety, **realism.settings()}
+            joint, gains_by = JointParams(**model), dict(PRESETS)
+            for name, g in doc["gains"].items():
+                check_value("controller", name)
+                try:
+                    check_names(g, GAIN_NAMES, "a gain")  # a gains entry never sets the joint
+                    checked = {
+                        k: (check_value(k, v, self.solvers if k == "solver" else None) if k in CONTROLS else v)
+                        for k, v in g.items()
+                    }
+                    sc = Scenario.from_settings({**shared, **checked, "controller": name})
+                    self._build(sc.model, sc.gains, name)
+                except ParameterError as exc:
+                    raise ParameterError(f"gains.{name}.{exc.name}"[:60], exc.allowed, exc.got) from None
+                joint, gains_by[name] = sc.model, sc.gains
         except (KeyError, TypeError, AttributeError) as exc:
             raise ParameterError("file", "JSON saved by this lab", f"bad entry {exc}") from None
         with self._config_lock:
@@ -609,17 +629,13 @@ class LabSession:
             names = self.compare.names
             duration = min(self.t, make_reference(self.reference_name).duration)
             d = self.runner.disturbance
-            setup = Setup(
-                names,
-                {n: self.gains_by_controller[n] for n in names},
-                self.joint,
-                self.reference_name,
-                self.amplitude,
-                d if d is not None and d.t_impact < duration else None,
-                self.realism,
-                SafetyEnvelope(enabled=self.safety_on),
-                max(duration, self.joint.Ts),
+            sc = dataclasses.replace(
+                self.scenario,
+                duration=max(duration, self.joint.Ts),
+                safety=SafetyEnvelope(enabled=self.safety_on),
+                disturbance=d if d is not None and d.t_impact < duration else None,
             )
+            setup = Setup.of(names, sc, {n: self.gains_by_controller[n] for n in names})
         runs = run_setup(setup).trajectories()  # off the loop: the tab's worker runs this
         csvs = {
             f"{setup.reference}_{n}.csv": ",".join(CSV_COLUMNS).encode()
