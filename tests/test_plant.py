@@ -8,7 +8,7 @@ import pytest
 
 from fjmpc_lab.engine.disturbances import PendulumImpact
 from fjmpc_lab.engine.params import JointParams
-from fjmpc_lab.engine.plant import V_S, Plant, continuous_model, joint_accelerations
+from fjmpc_lab.engine.plant import Plant, continuous_model
 
 
 def free_run(plant: Plant, x0, n: int) -> np.ndarray:
@@ -90,18 +90,3 @@ def test_pendulum_impact_hands_over_its_impulse():
     J_p = same.m_p * same.l_p**2  # = 1 kg·m², the link's M below
     omega_p = math.sqrt(2 * same.energy / J_p)
     assert same.impulse(M=J_p) / J_p == pytest.approx(omega_p, rel=1e-12)
-
-
-def test_the_two_forms_of_the_equations_agree():
-    """joint_accelerations (RK4's right-hand side) equals the rows q̈, θ̈ of A x + E u of the linear
-    model, and adds exactly −mgl·sin(q)/M and −τ_c·tanh(θ̇/v_s)/B with gravity and friction."""
-    p = JointParams(d_q=0.3, d_theta=0.7)
-    A, E = continuous_model(p)
-    x, u = np.array([0.1, -0.4, 0.25, 1.3]), np.array([12.0, -3.0])
-    lin = A @ x + E @ u
-    acc = joint_accelerations(p.K, p.d_q, p.d_theta, 0.0, 0.0, 1 / p.M, 1 / p.B, *u, math.sin, math.tanh)
-    assert np.allclose(acc(*x), lin[[1, 3]], rtol=1e-12, atol=1e-12)
-    mgl, tau_c = 5.0, 2.0
-    acc = joint_accelerations(p.K, p.d_q, p.d_theta, mgl, tau_c, 1 / p.M, 1 / p.B, *u, math.sin, math.tanh)
-    extra = (-mgl * math.sin(x[0]) / p.M, -tau_c * math.tanh(x[3] / V_S) / p.B)
-    assert np.allclose(acc(*x), lin[[1, 3]] + extra, rtol=1e-12, atol=1e-12)

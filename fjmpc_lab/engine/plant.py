@@ -14,11 +14,6 @@ is resolved by the 0.1 ms sub-steps (h·rate ≈ 0.03, far inside RK4's stabilit
 No Stribeck term: its dip below the Coulomb level at low speed is a few tenths of τ_c for
 harmonic drives, of the order of their load and temperature dependence, which no parameter
 here would pin down.
-
-The equations are written here only, in two forms: the linear matrices of
-``continuous_model`` (the exact ZOH of ``Plant``, ``PlantBatch`` and the validity map) and
-``joint_accelerations``, the nonlinear right-hand side that RK4 integrates on floats
-(``Plant``, the collision model's ``Plant.derivative``) or arrays (``PlantBatch``).
 """
 
 from __future__ import annotations
@@ -139,12 +134,15 @@ class Plant:
         self._flat = tuple(np.hstack([self.Ad, self.Bd]).ravel().tolist())
         #: ``step`` for this plant, chosen once (the hot loop calls it without a branch)
         self.stepper: Callable[[Sequence[float], float, float], tuple[float, ...]] = (
-            self._zoh if self.linear else self._rk4
+            self._zoh if self.linear else self._rk4_friction if coulomb else self._rk4_gravity
         )
 
     def step(self, x: Sequence[float], tau_m: float, tau_ext: float = 0.0) -> tuple[float, ...]:
         """State after one period with τ_m and τ_ext [N·m] held, as a tuple (q, q̇, θ, θ̇)."""
         return self.stepper(x, tau_m, tau_ext)
+
+    def _rk4_gravity(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, ...]:
+        return tuple(self._rk4(np.asarray(x, dtype=float), tau_m, tau_ext).tolist())
 
     def _zoh(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, ...]:
         q, dq, th, dth = x
@@ -157,24 +155,41 @@ class Plant:
             d0 * q + d1 * dq + d2 * th + d3 * dth + d4 * u + d5 * w,
         )
 
-    def _accelerations(self, tau_m: float, tau_ext: float) -> Callable[[Any, Any, Any, Any], tuple[Any, Any]]:
+    def _rk4(self, x: np.ndarray, tau_m: float, tau_ext: float) -> np.ndarray:
+        A, E, mgl = self.A, self.E, self.params.mgl
+        u = np.array([tau_m, tau_ext])
+        g = np.array([0.0, -mgl / self.params.M, 0.0, 0.0])
+
+        def f(s: np.ndarray) -> np.ndarray:
+            return A @ s + E @ u + g * np.sin(s[0])
+
+        h = self.params.Ts / self.substeps
+        for _ in range(self.substeps):
+            k1 = f(x)
+            k2 = f(x + 0.5 * h * k1)
+            k3 = f(x + 0.5 * h * k2)
+            k4 = f(x + h * k3)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return x
+
+    def _rk4_friction(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, ...]:
+        """RK4 with Coulomb friction (and gravity if any), in floats: for four states plain
+        arithmetic is ~8× faster than numpy's small-array calls."""
         p = self.params
-        return joint_accelerations(
+        acc = joint_accelerations(
             p.K, p.d_q, p.d_theta, p.mgl, self.coulomb, 1.0 / p.M, 1.0 / p.B, tau_m, tau_ext, math.sin, math.tanh
         )
-
-    def _rk4(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, ...]:
-        """RK4 with gravity and Coulomb friction (either may be 0), in floats: for four states
-        plain arithmetic is ~8× faster than numpy's small-array calls."""
-        p = self.params
-        return rk4_joint(self._accelerations(tau_m, tau_ext), x, p.Ts / self.substeps, self.substeps)
+        return rk4_joint(acc, x, p.Ts / self.substeps, self.substeps)
 
     def derivative(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, float, float, float]:
         """ẋ of eqs. (1)-(2) with friction and gravity, in floats (for integrators that couple
         the joint to another body, e.g. ``fjmpc_lab.engine.contact``)."""
+        p = self.params
         q, dq, th, dth = x
-        ddq, ddth = self._accelerations(tau_m, tau_ext)(q, dq, th, dth)
-        return dq, ddq, dth, ddth
+        tau = p.K * (th - q)
+        friction = p.d_theta * dth + (self.coulomb * math.tanh(dth / V_S) if self.coulomb else 0.0)
+        ddq = (tau - p.d_q * dq - (p.mgl * math.sin(q) if p.mgl else 0.0) + tau_ext) / p.M
+        return dq, ddq, dth, (tau_m - tau - friction) / p.B
 
     def dissipation(self, x: np.ndarray) -> np.ndarray:
         """Power the friction takes from the joint [W] at a state (or rows of states)."""
@@ -234,7 +249,7 @@ class PlantBatch:
 
     def step(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Every run's plant over one period: the ZOH as ``Plant._zoh`` (the same six products, summed
-        left to right), RK4 as ``Plant._rk4``."""
+        left to right), RK4 as ``Plant._rk4_friction``."""
         xu, prod = self._xu, self._prod
         xu[:4] = x
         xu[4] = u

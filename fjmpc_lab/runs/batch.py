@@ -16,7 +16,7 @@ Per step, as ``simulate.Runner`` does it for one run:
 * the drive's limit and NaN rule, the computation delay, the plant (exact ZOH with each
   run's A_d, B_d, the float products of ``Plant._zoh`` summed in its order, or one matrix
   product when every run has the same plant; RK4 with gravity and motor-side Coulomb
-  friction as ``Plant._rk4`` on arrays, ``PlantBatch``) and the safety envelope: a run that trips
+  friction as ``Plant._rk4_friction`` on arrays) and the safety envelope: a run that trips
   it keeps its stop time and reason and the metrics of its logged steps (its row of the
   arrays steps on, unread).
 
