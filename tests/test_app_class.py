@@ -357,7 +357,7 @@ def test_attacks_log_one_bounded_line_each(server: LabServer, caplog) -> None:  
 
 def test_the_viser_internals_the_lab_relies_on_are_there(server: LabServer) -> None:
     """The adapter's checks pass on the installed viser and fail loudly on one without them."""
-    from fjmpc_lab.app import viser_adapter
+    from fjmpc_lab.app.infra import viser_adapter
 
     viser_adapter.check_compatible(server.server)  # raises on a viser that moved them
 
@@ -374,7 +374,7 @@ def test_pushed_frames_go_on_the_wire_as_viser_would_serialise_them() -> None:
     import numpy as np
     from viser import _messages
 
-    from fjmpc_lab.app import viser_adapter
+    from fjmpc_lab.app.infra import viser_adapter
 
     rng = np.random.default_rng(3)
     column = rng.random((200, 3)).astype(np.float32)[:, 1]  # not contiguous: copied to be sent

@@ -262,7 +262,7 @@ def test_a_flood_is_read_one_message_per_loop_turn_within_its_share_of_the_loop(
     import msgspec
     from viser import _messages
 
-    from fjmpc_lab.app import viser_adapter as va
+    from fjmpc_lab.app.infra import viser_adapter as va
 
     good = msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": "u", "updates": {"value": 1.0}})
     frames: list[bytes | str] = [good if i % 10 else b"\xc1\xff garbage" for i in range(2000)]
@@ -341,7 +341,7 @@ def test_a_flood_of_any_kind_leaves_another_tab_its_frames_and_changes(lab_serve
     import subprocess
     import sys
 
-    from fjmpc_lab.app import viser_adapter as va
+    from fjmpc_lab.app.infra import viser_adapter as va
     from fjmpc_lab.devtools.bench_fairness import FLOOD_INPUT
     from fjmpc_lab.devtools.rawclient import RawClient
 

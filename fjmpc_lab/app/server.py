@@ -37,10 +37,12 @@ from fjmpc_lab.app.infra.scheduler import Scheduler
 from fjmpc_lab.app.infra.viser_adapter import (
     MessageGate,
     ShareRefused,
+    ViserIncompatible,
     bounded_loop_errors,
     check_compatible,
     disable_share_tunnel,
     event_loop,
+    handle_id,
     quiet_transport_logs,
 )
 from fjmpc_lab.app.infra.workers import Workers
@@ -150,7 +152,11 @@ class LabServer:
         if port and self.server.get_port() != port:  # viser moves on to the next port when one is busy
             self.server.stop()
             raise ParameterError("--port", f"a free TCP port ({port} on {host} is in use)", port)
-        check_compatible(self.server)
+        try:  # (a missing shortcut's internal only turns the shortcut off, with one log line)
+            check_compatible(self.server)
+        except ViserIncompatible:
+            self.server.stop()
+            raise
         self.host = host
         self.labs: dict[int, ClientLab] = {}
         self.share_requests_refused = 0
@@ -224,7 +230,7 @@ class LabServer:
                 return
             self.labs[cid] = lab
             inputs = {**lab.panel.validators, **lab.analysis.validators, **lab.lessons.validators}
-            self.gate.bind(cid, inputs, uploads=frozenset({lab.panel.load._impl.uuid}))
+            self.gate.bind(cid, inputs, uploads=frozenset({handle_id(lab.panel.load)}))
             self.scheduler.add(cid, lab)
             self.classroom.join(cid, lab.lessons)
         self.heap.settle()

@@ -92,6 +92,7 @@ def bench_fairness(case: str = "none", seconds: float = 20.0, *, heavy_tabs: int
     """
     import threading
 
+    from fjmpc_lab.app.infra.viser_adapter import handle_id
     from fjmpc_lab.app.server import LabServer
 
     flood = case[6:] if case.startswith("flood-") else None
@@ -120,7 +121,7 @@ def bench_fairness(case: str = "none", seconds: float = 20.0, *, heavy_tabs: int
 
             def act() -> None:
                 assert flooder.stdin is not None
-                flooder.stdin.write(labs[0].panel.inputs[FLOOD_INPUT[str(flood)]]._impl.uuid + "\n")
+                flooder.stdin.write(handle_id(labs[0].panel.inputs[FLOOD_INPUT[str(flood)]]) + "\n")
                 flooder.stdin.flush()
 
         watcher = subprocess.Popen(
@@ -133,7 +134,7 @@ def bench_fairness(case: str = "none", seconds: float = 20.0, *, heavy_tabs: int
         (bystander,) = lab.wait_for_labs(n + 1, timeout=60.0)[n:]
         time.sleep(3.0)  # its page has arrived; the window starts
         assert watcher.stdin is not None
-        watcher.stdin.write(f"{bystander.panel.reset._impl.uuid} {3.0 + seconds / 2}\n")
+        watcher.stdin.write(f"{handle_id(bystander.panel.reset)} {3.0 + seconds / 2}\n")
         watcher.stdin.flush()
         runner0 = bystander.session.runner
         t_sim0, t_heavy0, w0 = bystander.session.t, [lb.session.t for lb in labs], time.monotonic()

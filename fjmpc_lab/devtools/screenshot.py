@@ -99,6 +99,7 @@ def take_lecturer_screenshot(
     path: str | Path, *, executable: str = "/usr/bin/chromium", width: int = 1280, height: int = 900
 ) -> Path:
     """Save the lecturer's panel after a pushed step and two students' answers to ``path``."""
+    from fjmpc_lab.app.infra.viser_adapter import handle_id
     from fjmpc_lab.devtools.rawclient import RawClient
 
     def until(cond: Any, timeout: float = 60.0) -> None:
@@ -118,7 +119,7 @@ def take_lecturer_screenshot(
             until(lambda: len(lab.labs) == 4)
             pupils = [lab.labs[c] for c in sorted(lab.labs) if lab.labs[c] is not lecturer]
             for rc, s in zip(students[:2], pupils[:2], strict=True):
-                rc.send_gui_value(s.lessons.follow._impl.uuid, True)
+                rc.send_gui_value(handle_id(s.lessons.follow), True)
             until(lambda: sum(s.lessons.following for s in pupils) == 2)
             page.get_by_role("tab", name="Lessons").click()
             tab = lecturer.lessons
@@ -134,11 +135,11 @@ def take_lecturer_screenshot(
             page.get_by_role("button", name="Push this lesson step to followers", exact=True).click()
             for k, (rc, s) in enumerate(zip(students[:2], pupils[:2], strict=True)):
                 until(lambda s=s: "pushed this step" in s.lessons.followed.content)
-                rc.send_gui_value(s.lessons.run_button._impl.uuid, True)
+                rc.send_gui_value(handle_id(s.lessons.run_button), True)
                 until(lambda s=s: "now Check" in s.lessons.verdict.content, 120.0)
-                rc.send_gui_value(s.lessons.choice._impl.uuid, s.lessons.choice.options[k])
+                rc.send_gui_value(handle_id(s.lessons.choice), s.lessons.choice.options[k])
                 until(lambda s=s, k=k: s.lessons.choice.value == s.lessons.choice.options[k])
-                rc.send_gui_value(s.lessons.check_button._impl.uuid, True)
+                rc.send_gui_value(handle_id(s.lessons.check_button), True)
             page.get_by_text("2 answered", exact=False).first.wait_for(timeout=60_000)
             page.get_by_text("2 answered", exact=False).first.scroll_into_view_if_needed()
             time.sleep(1.0)

@@ -26,8 +26,13 @@ The lab needs six things viser's public API does not give:
   in 30 s at 0.5 MB/s). The lab skips a congested tab's live frames (the next frame
   replaces them) and sends a tab one download at a time.
 
-``check_compatible()`` fails loudly (``ViserIncompatible``) if a new viser moved any of
-these internals; the server calls it at start and a test calls it too.
+Every private name used is in ``INTERNALS``, which tells how to see that it is still there
+and what needs it; ``check_compatible()`` (the server calls it at start) checks them all.
+Without one a guard needs (the gate, the share refusal, the upload and output bounds) the
+lab refuses to start with one line (``ViserIncompatible``); without one a speed shortcut
+needs, that shortcut is off (``FAST``) and viser's public API does the work, with one log
+line. An untested viser minor version is accepted when every name is present. Nothing
+else in the package touches viser's private API (``handle_id`` gives a handle's id).
 """
 
 from __future__ import annotations
@@ -37,20 +42,27 @@ import dataclasses
 import logging
 import math
 import mimetypes
-import threading
 import time
 import uuid as uuidlib
 import weakref
 from collections.abc import Callable
-from typing import Any
+from typing import Any, get_type_hints
 
 import numpy as np
 import viser
 import websockets.asyncio.connection
 from viser import _messages, infra
-from viser.infra import _infra
-from viser.infra._async_message_buffer import AsyncMessageBuffer
-from viser.infra._messages import _prepare_for_serialization, wire_field_names
+
+from fjmpc_lab.errors import FjmpcLabError
+
+try:  # (a viser without them refuses to start in ``check_compatible``, with one line)
+    from viser.infra import _infra
+except ImportError:  # pragma: no cover
+    _infra = None  # type: ignore[assignment]
+try:  # (a viser without them only loses the wire shortcut)
+    from viser.infra._messages import _prepare_for_serialization, wire_field_names
+except ImportError:  # pragma: no cover
+    _prepare_for_serialization = wire_field_names = None  # type: ignore[assignment]
 
 TESTED_MINOR = ("1.1",)  #: viser minor versions whose internals this module was checked against
 MAX_FRAME = 1 << 20  #: largest websocket message a client may send [B] (an upload part is 512 KiB)
@@ -68,66 +80,251 @@ DOWNLOAD_PART = 1 << 20  #: a download's part size [B], as viser's ``send_file_d
 log = logging.getLogger("fjmpc_lab.app")
 
 
-class ViserIncompatible(RuntimeError):
-    """The installed viser lacks an internal this module relies on."""
+# ---- the internals used, checked at start --------------------------------------------------
 
 
-def check_compatible(server: viser.ViserServer | None = None) -> None:
-    """Raise ``ViserIncompatible`` unless viser's internals are as this module expects."""
-    minor = ".".join(viser.__version__.split(".")[:2])
-    problems = [] if minor in TESTED_MINOR else [f"viser {viser.__version__} (tested: {', '.join(TESTED_MINOR)})"]
-    need = {
-        infra.WebsockClientConnection: (
-            "_handle_incoming_message",
-            "register_handler",
-            "queue_message",
-            "get_message_buffer",
+class ViserIncompatible(FjmpcLabError, RuntimeError):
+    """The installed viser lacks an internal a guard of this module needs (one line)."""
+
+    exit_code = 1
+
+
+def _names(func: Any) -> set[str]:
+    """The attribute, global and string names ``func``'s code uses, its nested functions' included."""
+    out: set[str] = set()
+    todo = [getattr(func, "__code__", None)]
+    while todo:
+        code = todo.pop()
+        if code is not None:
+            out.update(code.co_names, (c for c in code.co_consts if isinstance(c, str)))
+            todo += [c for c in code.co_consts if hasattr(c, "co_names")]
+    return out
+
+
+def _annotated(cls: type, name: str) -> bool:
+    return any(name in vars(c).get("__annotations__", {}) for c in cls.__mro__)
+
+
+def _buffer_fields() -> set[str]:
+    buffer = get_type_hints(infra.WebsockClientConnection.get_message_buffer).get("return")
+    return {f.name for f in dataclasses.fields(buffer)} if dataclasses.is_dataclass(buffer) else set()
+
+
+_WS = infra.WebsockServer
+MESSAGE_TYPES = (  #: the message classes the gate, the share refusal, ``push`` and downloads use
+    "GuiUpdateMessage",
+    "SceneNodeUpdateMessage",
+    "ShareUrlRequest",
+    "ShareUrlDisconnect",
+    "FileTransferStartUpload",
+    "FileTransferPart",
+    "ViewerCameraMessage",
+    "FileTransferStartDownload",
+)
+#: the fields each pushed message type puts on the wire, besides ``updates`` (``_Wire``)
+WIRE_FIELDS = {"GuiUpdateMessage": ("uuid", "updates"), "SceneNodeUpdateMessage": ("name", "updates", "owner")}
+
+
+@dataclasses.dataclass(frozen=True)
+class Internal:
+    """One private name of viser (or of what it runs on) this module uses, and how to tell it is there.
+
+    ``shortcut`` names the speed shortcut it serves (``FAST``), which falls back to viser's public
+    API without it; None: a guard (the gate, the share refusal, the upload and output bounds) or a
+    need with no public way, without which the lab refuses to start. ``present(server)`` checks the
+    name where viser uses it (a hook set on an attribute viser no longer reads would be no gate)."""
+
+    name: str
+    used_for: str
+    shortcut: str | None
+    present: Callable[[Any], bool]
+
+
+#: every private name used here, and only those: a test compares it with the names in this
+#: module's source (outside this table) and with its accesses on viser's objects
+INTERNALS = (
+    Internal(
+        "viser._messages",
+        "the gate, share refusal, pushes",
+        None,
+        lambda s: all(hasattr(_messages, n) for n in MESSAGE_TYPES),
+    ),
+    Internal("viser.infra._infra", "paced reads", None, lambda s: _infra is not None),
+    Internal(
+        "_message_consumer",
+        "paced reads",
+        None,
+        lambda s: (
+            callable(getattr(_infra, "_message_consumer", None))
+            and "_message_consumer" in _names(_WS._background_worker)
         ),
-        infra.WebsockServer: ("_handle_incoming_message", "on_client_connect", "unregister_handler"),
-    }
-    if not callable(getattr(_infra, "_message_consumer", None)):  # (``pace_reads`` replaces it)
-        problems.append("viser.infra._infra._message_consumer")
-    for cls, attrs in need.items():
-        problems += [f"{cls.__name__}.{a}" for a in attrs if not hasattr(cls, a) and a not in cls.__dict__]
-    for name in (
-        "GuiUpdateMessage",
-        "SceneNodeUpdateMessage",
-        "ShareUrlRequest",
-        "FileTransferStartUpload",
-        "FileTransferPart",
-        "ViewerCameraMessage",
-        "GuiFormDirtyMessage",
-        "FileTransferStartDownload",
-    ):
-        if not hasattr(_messages, name):
-            problems.append(f"viser._messages.{name}")
-    buffer_fields = {f.name for f in dataclasses.fields(AsyncMessageBuffer)}
-    problems += [
-        f"AsyncMessageBuffer.{a}"
-        for a in ("atomic_counter", "buffer_lock", "message_event", "event_loop", "id_from_redundancy_key")
-        if a not in buffer_fields
-    ]
-    # ``backlog_bytes`` reads the asyncio transport websockets keeps (set in connection_made)
-    if "transport" not in websockets.asyncio.connection.Connection.connection_made.__code__.co_names:
-        problems.append("websockets Connection.transport")
-    for name, fields in WIRE_FIELDS.items():  # what ``_Wire`` writes must be all viser would
-        if hasattr(_messages, name) and wire_field_names(getattr(_messages, name)) != fields:
-            problems.append(f"viser._messages.{name} wire fields")
-    if server is not None:
-        problems += [f"ViserServer.{a}" for a in ("_websock_server", "_connected_clients") if not hasattr(server, a)]
-        ws = getattr(server, "_websock_server", None)
-        for a in ("_incoming_handlers", "_live_connections", "_client_connect_cb", "_background_event_loop"):
-            if not hasattr(ws, a):
-                problems.append(f"WebsockServer.{a}")
-    if problems:
-        raise ViserIncompatible("fjmpc_lab needs viser internals that are missing: " + ", ".join(problems))
+    ),
+    Internal(
+        "_websock_server",
+        "the gate, share refusal",
+        None,
+        lambda s: (
+            "_websock_server" in _names(viser.ViserServer.__init__) and (s is None or hasattr(s, "_websock_server"))
+        ),
+    ),
+    Internal(
+        "_handle_incoming_message",
+        "the gate",
+        None,
+        lambda s: (
+            hasattr(_WS, "_handle_incoming_message")
+            and hasattr(infra.WebsockClientConnection, "_handle_incoming_message")
+            and "_handle_incoming_message" in _names(_WS._background_worker)
+        ),
+    ),
+    Internal(
+        "_incoming_handlers",
+        "share refusal",
+        None,
+        lambda s: (
+            "_incoming_handlers" in _names(_WS._handle_incoming_message)
+            and "unregister_handler" in vars(infra.WebsockMessageHandler)
+        ),
+    ),
+    Internal(
+        "_live_connections",
+        "the gate's frame size, bounded output",
+        None,
+        lambda s: (
+            "_live_connections" in _names(_WS._background_worker)
+            # (``backlog_bytes`` reads the asyncio transport websockets keeps, set in connection_made)
+            and "transport" in _names(websockets.asyncio.connection.Connection.connection_made)
+        ),
+    ),
+    Internal(
+        "_connected_clients",
+        "the upload bound",
+        None,
+        lambda s: "_connected_clients" in _names(viser.ViserServer.__init__),
+    ),
+    Internal(
+        "_current_file_upload_states",
+        "the upload bound",
+        None,
+        lambda s: "_current_file_upload_states" in _names(viser.GuiApi.__init__),
+    ),
+    Internal("_viser_server", "bounded output", None, lambda s: "_viser_server" in _names(viser.ClientHandle.__init__)),
+    Internal(
+        "_websock_connection",
+        "bounded output",
+        None,
+        lambda s: (
+            "_websock_connection" in _names(viser.ClientHandle.__init__)
+            and "id_from_redundancy_key" in _buffer_fields()
+            and hasattr(infra.WebsockClientConnection, "queue_message")
+        ),
+    ),
+    Internal(
+        "_impl",
+        "handle ids, pushes",
+        None,
+        lambda s: (
+            all(_annotated(h, "_impl") for h in (viser.GuiInputHandle, viser.SceneNodeHandle))
+            and {"_impl", "uuid", "gui_api"} <= _names(viser.GuiInputHandle.__init__)
+            and {"_impl", "props"} <= _names(getattr(viser.GuiUplotHandle, "__getattr__", None))
+        ),
+    ),
+    Internal(
+        "_background_event_loop",
+        "ticks on viser's event loop",
+        "loop",
+        lambda s: "_background_event_loop" in _names(_WS._background_worker),
+    ),
+    Internal(
+        "_websock_connection",
+        "frames grouped on the event loop",
+        "frame",
+        lambda s: {"atomic_counter", "buffer_lock", "message_event", "event_loop"} <= _buffer_fields(),
+    ),
+    Internal(
+        "_websock_interface", "fast pushes", "push", lambda s: "_websock_interface" in _names(viser.GuiApi.__init__)
+    ),
+    Internal(
+        "_queue_scene_message",
+        "fast pushes",
+        "push",
+        lambda s: {"_impl", "api", "name", "_queue_scene_message"} <= _names(viser.SceneNodeHandle._queue_update),
+    ),
+    Internal(
+        "_cached_redundancy_key",
+        "cached coalescing keys",
+        "key",
+        lambda s: "_cached_redundancy_key" in _names(_messages.Message.redundancy_key),
+    ),
+    Internal(
+        "viser.infra._messages",
+        "direct serialisation",
+        "wire",
+        lambda s: (
+            wire_field_names is not None
+            and all(
+                wire_field_names(getattr(_messages, n)) == f
+                for n, f in WIRE_FIELDS.items()  # all viser would write
+            )
+        ),
+    ),
+    Internal(
+        "viser.infra._messages._prepare_for_serialization",
+        "direct serialisation",
+        "wire",
+        lambda s: (
+            callable(_prepare_for_serialization)
+            and "_prepare_for_serialization" in _names(_messages.Message.as_serializable_dict)
+        ),
+    ),
+)
+
+#: the speed shortcuts in use (``check_compatible`` turns off those whose internals are missing)
+FAST = {"loop": True, "frame": True, "push": True, "key": True, "wire": True}
+
+
+def check_compatible(server: viser.ViserServer | None = None) -> list[str]:
+    """Check every internal of ``INTERNALS`` on the installed viser (and ``server``).
+
+    Raises ``ViserIncompatible`` (one line) if one a guard needs is missing. A missing
+    shortcut's internal turns that shortcut off (``FAST``) with one log line; a viser minor
+    version not in ``TESTED_MINOR`` with every internal present is accepted with a one-line
+    note. Returns the shortcuts turned off.
+    """
+    missing = [i for i in INTERNALS if not _present(i, server)]
+    minor = ".".join(viser.__version__.split(".")[:2])
+    untested = "" if minor in TESTED_MINOR else f"viser {viser.__version__} (tested: {', '.join(TESTED_MINOR)}): "
+    needed = sorted({f"{i.name} ({i.used_for})" for i in missing if i.shortcut is None})
+    if needed:
+        raise ViserIncompatible(f"{untested}fjmpc-lab cannot run: viser internals missing: {'; '.join(needed)}")
+    off = sorted({i.shortcut for i in missing if i.shortcut is not None})
+    for name in FAST:
+        FAST[name] = name not in off
+    if off:
+        log.warning(
+            "%sspeed shortcuts off, using viser's public API instead: %s (missing: %s)",
+            untested,
+            ", ".join(sorted({i.used_for for i in missing})),
+            ", ".join(sorted({i.name for i in missing})),
+        )
+    elif untested:
+        log.warning("%suntested, but every viser internal fjmpc-lab uses is present", untested)
+    return off
+
+
+def _present(internal: Internal, server: Any) -> bool:
+    try:
+        return bool(internal.present(server))
+    except Exception:  # a moved class or method: as missing
+        return False
 
 
 # ---- fast pushes ------------------------------------------------------------------------
 
 
-#: the fields each pushed message type puts on the wire, besides ``updates`` (``_Wire``)
-WIRE_FIELDS = {"GuiUpdateMessage": ("uuid", "updates"), "SceneNodeUpdateMessage": ("name", "updates", "owner")}
+def handle_id(handle: Any) -> str:
+    """The id viser gives a GUI handle, the one in its client messages (what ``MessageGate.bind`` takes)."""
+    return str(handle._impl.uuid)
 
 
 def push(handle: Any, **props: Any) -> None:
@@ -136,20 +333,26 @@ def push(handle: Any, **props: Any) -> None:
     Values must already have the wire types (float32 arrays for batched poses, float64
     arrays for uPlot data) and must not be mutated by the caller afterwards.
     """
+    if not FAST["push"]:  # viser's public path: one cast, copied message per property
+        for name, value in props.items():
+            setattr(handle, name, value)
+        return
     impl = handle._impl
     for name, value in props.items():
         setattr(impl.props, name, value)
     gui = hasattr(impl, "gui_api")
     msg = _messages.GuiUpdateMessage(impl.uuid, props) if gui else _messages.SceneNodeUpdateMessage(impl.name, props)
-    msg.as_serializable_dict = _Wire(weakref.ref(msg))  # type: ignore[method-assign]
-    # viser formats the message's coalescing key anew for each message (sorted prop names);
-    # it depends only on the handle and the names, so the handle keeps the first one made
-    keys = impl.__dict__.setdefault("_fjmpc_keys", {})
-    names = tuple(props)
-    if names in keys:
-        msg.__dict__["_cached_redundancy_key"] = keys[names]
-    else:
-        keys[names] = msg.redundancy_key()
+    if FAST["wire"]:
+        msg.as_serializable_dict = _Wire(weakref.ref(msg))  # type: ignore[method-assign]
+    if FAST["key"]:
+        # viser formats the message's coalescing key anew for each message (sorted prop names);
+        # it depends only on the handle and the names, so the handle keeps the first one made
+        keys = impl.__dict__.setdefault("_fjmpc_keys", {})
+        names = tuple(props)
+        if names in keys:
+            msg.__dict__["_cached_redundancy_key"] = keys[names]
+        else:
+            keys[names] = msg.redundancy_key()
     if gui:
         impl.gui_api._websock_interface.queue_message(msg)
     else:
@@ -166,10 +369,9 @@ class frame:  # noqa: N801 (a context manager used as a function: ``with frame(c
     __slots__ = ("_buf", "_atomic")
 
     def __init__(self, client: viser.ClientHandle) -> None:
-        self._buf = client._websock_connection.get_message_buffer()
-        # (asyncio's loop records the thread running it; elsewhere viser's own atomic block)
-        on_loop = getattr(self._buf.event_loop, "_thread_id", None) == threading.get_ident()
-        self._atomic = None if on_loop else client.atomic()
+        buf = client._websock_connection.get_message_buffer() if FAST["frame"] else None
+        self._buf: Any = buf if buf is not None and _running_loop() is buf.event_loop else None
+        self._atomic = None if self._buf is not None else client.atomic()  # elsewhere viser's own atomic block
 
     def __enter__(self) -> None:
         if self._atomic is not None:
@@ -188,6 +390,13 @@ class frame:  # noqa: N801 (a context manager used as a function: ``with frame(c
             flush = buf.atomic_counter == 0
         if flush:
             buf.message_event.set()
+
+
+def _running_loop() -> Any:
+    try:
+        return asyncio.get_running_loop()
+    except RuntimeError:  # a worker thread
+        return None
 
 
 class _Wire:
@@ -582,13 +791,14 @@ def quiet_transport_logs(limiter: RateLimitedLog) -> None:
 def event_loop(server: viser.ViserServer) -> Any:
     """The asyncio loop on which viser serialises and sends every client's messages (None
     before it runs): the lab's scheduler ticks on it, so building and sending frames never
-    hand the GIL to each other across threads."""
-    return server._websock_server._background_event_loop
+    hand the GIL to each other across threads. None as well without that internal: the
+    scheduler then ticks in a thread of its own."""
+    return server._websock_server._background_event_loop if FAST["loop"] else None
 
 
 def bounded_loop_errors(server: viser.ViserServer, limiter: RateLimitedLog) -> None:
     """Make exceptions of viser's event-loop tasks one bounded line each (no traceback)."""
-    loop = server._websock_server._background_event_loop
+    loop = event_loop(server)
 
     def handler(_loop: Any, context: dict[str, Any]) -> None:
         exc = context.get("exception")
@@ -600,6 +810,8 @@ def bounded_loop_errors(server: viser.ViserServer, limiter: RateLimitedLog) -> N
 
 
 __all__ = [
+    "FAST",
+    "INTERNALS",
     "MAX_FRAME",
     "MessageGate",
     "RateLimitedLog",
@@ -613,6 +825,7 @@ __all__ = [
     "download_busy",
     "event_loop",
     "frame",
+    "handle_id",
     "push",
     "quiet_transport_logs",
     "send_download",

@@ -28,6 +28,7 @@ from fjmpc_lab.analysis import live
 from fjmpc_lab.analysis.eigen import RATIO_MIN, ZETA_MIN, sp_separation
 from fjmpc_lab.analysis.validity import THRESHOLD
 from fjmpc_lab.app.infra.maps import AnalysisMaps, placeholder
+from fjmpc_lab.app.infra.viser_adapter import handle_id
 from fjmpc_lab.app.views.sweep_panel import SweepPanel
 from fjmpc_lab.engine.controllers import SingularPerturbation
 from fjmpc_lab.engine.controllers.registry import mpc_structures
@@ -81,8 +82,8 @@ class AnalysisTab:
         self._structure.on_update(self._on_structure)
         #: uuid -> raw-value check of this tab's inputs (the server's message gate applies them)
         self.validators = {
-            self._remeasure._impl.uuid: check_click,
-            self._structure._impl.uuid: one_of("MPC structure", structures),
+            handle_id(self._remeasure): check_click,
+            handle_id(self._structure): one_of("MPC structure", structures),
             **(self.sweep.validators if self.sweep is not None else {}),
         }
 

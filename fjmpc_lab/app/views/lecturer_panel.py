@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import viser
 
 from fjmpc_lab.app.infra.classroom import MAX_CODE, Classroom
+from fjmpc_lab.app.infra.viser_adapter import handle_id
 from fjmpc_lab.app.infra.workers import Mailbox
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.lessons import markdown_text  # lesson titles and answer keys: their raw HTML as text
@@ -63,8 +64,8 @@ class LecturerPanel:
         )
         self.counts = gui.add_markdown("", visible=False)
         self.validators: dict[str, Callable[[Any], Any]] = {
-            self.code._impl.uuid: _code_text,
-            **{b._impl.uuid: check_click for b in (self.enter, self.push_setup, self.push_step)},
+            handle_id(self.code): _code_text,
+            **{handle_id(b): check_click for b in (self.enter, self.push_setup, self.push_step)},
         }
         for button, job in (
             (self.enter, self._on_enter),

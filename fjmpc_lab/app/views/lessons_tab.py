@@ -25,6 +25,7 @@ from typing import Any
 import viser
 
 from fjmpc_lab.app.infra.classroom import Classroom
+from fjmpc_lab.app.infra.viser_adapter import handle_id
 from fjmpc_lab.app.infra.workers import Mailbox
 from fjmpc_lab.app.views.lecturer_panel import LecturerPanel
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
@@ -119,13 +120,13 @@ class LessonsTab:
             with gui.add_folder("Lecturer", expand_by_default=False):
                 self.lecturer = LecturerPanel(client, self, classroom, mailbox, refuse)
         self.validators: dict[str, Callable[[Any], Any]] = {
-            self.lesson._impl.uuid: one_of("lesson", self._titles),
-            self.step._impl.uuid: one_of("step", self._step_names),
-            self.choice._impl.uuid: one_of("prediction", lambda: tuple(self.choice.options)),
-            self.number._impl.uuid: _number,
-            self.follow._impl.uuid: _flag,
+            handle_id(self.lesson): one_of("lesson", self._titles),
+            handle_id(self.step): one_of("step", self._step_names),
+            handle_id(self.choice): one_of("prediction", lambda: tuple(self.choice.options)),
+            handle_id(self.number): _number,
+            handle_id(self.follow): _flag,
             **{
-                b._impl.uuid: check_click
+                handle_id(b): check_click
                 for b in (self.setup_button, self.run_button, self.check_button, self.download)
             },
             **(self.lecturer.validators if self.lecturer else {}),

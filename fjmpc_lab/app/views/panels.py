@@ -21,7 +21,7 @@ from typing import Any
 
 import viser
 
-from fjmpc_lab.app.infra.viser_adapter import download_busy, send_download
+from fjmpc_lab.app.infra.viser_adapter import download_busy, handle_id, send_download
 from fjmpc_lab.app.infra.workers import Mailbox
 from fjmpc_lab.engine.params import GAIN_FIELDS
 from fjmpc_lab.engine.specs import SPECS
@@ -123,8 +123,8 @@ class ControlPanel:
                 self._add(name)
         with gui.add_folder("Presets"):
             self.preset = gui.add_dropdown("Preset", tuple(_PRESETS), hint="Table I of the paper")
-            self._names[self.preset._impl.uuid] = "preset"
-            self.validators[self.preset._impl.uuid] = one_of("preset", tuple(_PRESETS))
+            self._names[handle_id(self.preset)] = "preset"
+            self.validators[handle_id(self.preset)] = one_of("preset", tuple(_PRESETS))
             self.apply_preset = self._button("Apply preset", "", self._on_preset)
         with gui.add_folder("Data", expand_by_default=False):
             self.export = self._button("Export run as CSV", "the kept history, as `fjmpc-lab run`", self._on_export)
@@ -164,7 +164,7 @@ class ControlPanel:
             h = gui.add_text(c.label, initial_value=format_weights(value), hint=c.hint)
             wire = None
         self.inputs[name] = h
-        uuid = h._impl.uuid
+        uuid = handle_id(h)
         self._names[uuid] = name
 
         def validate(raw: Any) -> Any:  # the raw client value, before viser's cast
@@ -184,7 +184,7 @@ class ControlPanel:
     def _compare_box(self, name: str) -> None:
         h = self.client.gui.add_checkbox(f"Compare {name}", initial_value=False, hint=SPECS["compare"].hint)
         self.compare_boxes[name] = h
-        uuid = h._impl.uuid
+        uuid = handle_id(h)
         self._names[uuid] = f"compare {name}"
         self.validators[uuid] = lambda raw: bool(check_value("compare", raw))
 
@@ -205,8 +205,8 @@ class ControlPanel:
     def _button(self, label: str, hint: str, action: Callable[[], Any], *, counted: bool = False) -> Any:
         """A button whose clicks queue ``action`` (coalesced; ``counted``: Pause, whose clicks are counted)."""
         h = self.client.gui.add_button(label, hint=hint or None)
-        self._names[h._impl.uuid] = label
-        self.validators[h._impl.uuid] = check_click
+        self._names[handle_id(h)] = label
+        self.validators[handle_id(h)] = check_click
 
         async def on_click(_event: Any) -> None:
             if counted:

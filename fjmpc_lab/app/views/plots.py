@@ -182,7 +182,7 @@ class LivePlots:
 
     def _rebuilt(self, tab: str, old: Any, make: Any) -> Any:
         """``make()`` in the tab ``tab`` at the place of the plot ``old`` (None: at the end)."""
-        order = None if old is None else old._impl.props.order
+        order = None if old is None else old.order
         with self._tabs[tab] if self._tabs[tab] is not None else contextlib.nullcontext():
             new = make(order)
         if old is not None:

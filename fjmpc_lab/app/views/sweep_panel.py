@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fjmpc_lab.app.infra.maps import placeholder
+from fjmpc_lab.app.infra.viser_adapter import handle_id
 from fjmpc_lab.engine.params import GAIN_FIELDS, JOINT_FIELDS, Gains, JointParams
 from fjmpc_lab.engine.realism import Realism
 from fjmpc_lab.engine.safety import SafetyEnvelope
@@ -313,17 +314,17 @@ class SweepPanel:
             self.axis[k].on_update(self._axis_changed(k))
         self.run.on_click(self._on_run)
         self.validators: dict[str, Callable[[Any], Any]] = {
-            self.run._impl.uuid: check_click,
-            self.metric._impl.uuid: one_of("sweep metric", METRICS),
-            self.duration._impl.uuid: lambda raw: check_number("sweep duration", raw, _DURATION),
+            handle_id(self.run): check_click,
+            handle_id(self.metric): one_of("sweep metric", METRICS),
+            handle_id(self.duration): lambda raw: check_number("sweep duration", raw, _DURATION),
         }
         for k in (0, 1):
             n = k + 1
             self.validators |= {
-                self.axis[k]._impl.uuid: one_of(f"sweep axis {n}", AXES if k == 0 else (NONE, *AXES)),
-                self.first[k]._impl.uuid: self._bound_check(k, f"sweep axis {n} from"),
-                self.last[k]._impl.uuid: self._bound_check(k, f"sweep axis {n} to"),
-                self.count[k]._impl.uuid: partial(_count, f"sweep axis {n} values"),
+                handle_id(self.axis[k]): one_of(f"sweep axis {n}", AXES if k == 0 else (NONE, *AXES)),
+                handle_id(self.first[k]): self._bound_check(k, f"sweep axis {n} from"),
+                handle_id(self.last[k]): self._bound_check(k, f"sweep axis {n} to"),
+                handle_id(self.count[k]): partial(_count, f"sweep axis {n} values"),
             }
 
     # ---- inputs ------------------------------------------------------------------------------
