@@ -86,7 +86,8 @@ def test_the_installed_viser_has_every_internal_and_keeps_every_shortcut_on(capl
     caplog.set_level(logging.INFO, logger="fjmpc_lab.app")
     assert [i.name for i in va.INTERNALS if not va._present(i, None)] == []
     assert va.check_compatible() == []
-    assert all(va.FAST.values()) and set(va.FAST) == {i.shortcut for i in va.INTERNALS if i.shortcut}
+    assert all(va.FAST.values())
+    assert set(va.FAST) == set(va.FALLBACK) == {i.shortcut for i in va.INTERNALS if i.shortcut}
     assert not caplog.records  # a tested viser: nothing to say
 
 
@@ -145,6 +146,7 @@ def test_a_missing_shortcut_internal_falls_back_to_viser_s_public_api(
         lines = [r.getMessage() for r in caplog.records if r.name == "fjmpc_lab.app"]
         assert len(lines) == 1 and "shortcuts off" in lines[0] and "\n" not in lines[0]
         assert "_queue_scene_message" in lines[0] and "_cached_redundancy_key" in lines[0]
+        assert "viser's property assignment" in lines[0] and "viser's coalescing keys" in lines[0]
         assert not va.FAST["push"] and not va.FAST["key"] and va.FAST["wire"] and va.FAST["frame"]
         rc = RawClient(server.port, keep=True)
         try:

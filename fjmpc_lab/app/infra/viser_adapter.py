@@ -57,11 +57,11 @@ from fjmpc_lab.errors import FjmpcLabError
 
 try:  # (a viser without them refuses to start in ``check_compatible``, with one line)
     from viser.infra import _infra
-except ImportError:  # pragma: no cover
+except ImportError:
     _infra = None  # type: ignore[assignment]
 try:  # (a viser without them only loses the wire shortcut)
     from viser.infra._messages import _prepare_for_serialization, wire_field_names
-except ImportError:  # pragma: no cover
+except ImportError:
     _prepare_for_serialization = wire_field_names = None  # type: ignore[assignment]
 
 TESTED_MINOR = ("1.1",)  #: viser minor versions whose internals this module was checked against
@@ -127,7 +127,7 @@ WIRE_FIELDS = {"GuiUpdateMessage": ("uuid", "updates"), "SceneNodeUpdateMessage"
 
 @dataclasses.dataclass(frozen=True)
 class Internal:
-    """One private name of viser (or of what it runs on) this module uses, and how to tell it is there.
+    """One private name of viser this module uses, what needs it, and how to tell it is there.
 
     ``shortcut`` names the speed shortcut it serves (``FAST``), which falls back to viser's public
     API without it; None: a guard (the gate, the share refusal, the upload and output bounds) or a
@@ -140,8 +140,8 @@ class Internal:
     present: Callable[[Any], bool]
 
 
-#: every private name used here, and only those: a test compares it with the names in this
-#: module's source (outside this table) and with its accesses on viser's objects
+#: every private name of viser this module uses, and only those: a test compares it with the
+#: private names its code spells outside this table (attributes, imports, strings)
 INTERNALS = (
     Internal(
         "viser._messages",
@@ -279,8 +279,16 @@ INTERNALS = (
     ),
 )
 
+#: what each speed shortcut falls back to without its internals
+FALLBACK = {
+    "loop": "ticks in the scheduler's own thread",
+    "frame": "viser's atomic()",
+    "push": "viser's property assignment",
+    "key": "viser's coalescing keys",
+    "wire": "viser's serialisation",
+}
 #: the speed shortcuts in use (``check_compatible`` turns off those whose internals are missing)
-FAST = {"loop": True, "frame": True, "push": True, "key": True, "wire": True}
+FAST = dict.fromkeys(FALLBACK, True)
 
 
 def check_compatible(server: viser.ViserServer | None = None) -> list[str]:
@@ -302,9 +310,9 @@ def check_compatible(server: viser.ViserServer | None = None) -> list[str]:
         FAST[name] = name not in off
     if off:
         log.warning(
-            "%sspeed shortcuts off, using viser's public API instead: %s (missing: %s)",
+            "%sspeed shortcuts off, instead: %s (missing: %s)",
             untested,
-            ", ".join(sorted({i.used_for for i in missing})),
+            "; ".join(FALLBACK[k] for k in off),
             ", ".join(sorted({i.name for i in missing})),
         )
     elif untested:
@@ -810,6 +818,7 @@ def bounded_loop_errors(server: viser.ViserServer, limiter: RateLimitedLog) -> N
 
 
 __all__ = [
+    "FALLBACK",
     "FAST",
     "INTERNALS",
     "MAX_FRAME",
