@@ -188,6 +188,31 @@ def test_a_missing_gate_hook_refuses_to_start_with_one_line(
         s.bind(("127.0.0.1", port))
 
 
+def _wrapped(cls: type, name: str) -> object:
+    """``cls.name`` behind a lambda: viser still works, but its code no longer shows what it uses."""
+    inner = getattr(cls, name)
+    return lambda *a, **k: inner(*a, **k)
+
+
+@pytest.mark.parametrize(
+    ("owner", "name", "refused"),
+    [
+        ("WebsockServer", "_background_worker", "_handle_incoming_message (the gate)"),
+        ("WebsockServer", "_handle_incoming_message", "_incoming_handlers (share refusal)"),
+        ("GuiApi", "__init__", "_current_file_upload_states (the upload bound)"),
+    ],
+)
+def test_each_guard_refuses_a_viser_without_its_internal(
+    monkeypatch: pytest.MonkeyPatch, restore_fast: None, owner: str, name: str, refused: str
+) -> None:
+    """The gate, the share refusal and the upload bound each refuse a viser that no longer uses the
+    internal they hook (a hook set where viser does not look would guard nothing)."""
+    cls = getattr(viser.infra, owner, None) or getattr(viser, owner)
+    monkeypatch.setattr(cls, name, _wrapped(cls, name))
+    with pytest.raises(va.ViserIncompatible, match=re.escape(refused)):
+        va.check_compatible()
+
+
 def test_an_untested_minor_version_with_every_internal_starts_with_a_note(
     monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture, restore_fast: None
 ) -> None:
