@@ -129,10 +129,11 @@ WIRE_FIELDS = {"GuiUpdateMessage": ("uuid", "updates"), "SceneNodeUpdateMessage"
 class Internal:
     """One private name of viser this module uses, what needs it, and how to tell it is there.
 
-    ``shortcut`` names the speed shortcut it serves (``FAST``), which falls back to viser's public
-    API without it; None: a guard (the gate, the share refusal, the upload and output bounds) or a
-    need with no public way, without which the lab refuses to start. ``present(server)`` checks the
-    name where viser uses it (a hook set on an attribute viser no longer reads would be no gate)."""
+    ``shortcut`` names the speed shortcut it serves (``FAST``), which falls back without it
+    (``FALLBACK``: viser's public API, or the scheduler's own thread); None: a guard (the gate,
+    the share refusal, the upload and output bounds) or a need with no public way, without which
+    the lab refuses to start. ``present(server)`` checks the name where viser uses it (a hook
+    set on an attribute viser no longer reads would be no gate)."""
 
     name: str
     used_for: str
