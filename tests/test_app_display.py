@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 from _util import wait
@@ -192,11 +190,23 @@ def test_showing_the_compared_runs_in_their_boxes_does_not_restart_them(lab) -> 
     runs = lab.session.compare
     lab.panel.refresh()
     assert lab.panel.compare_boxes["sp"].value and lab.panel.compare_boxes["mpc-fast"].value
-    time.sleep(1.0)  # a queued click would have run by now
+    _after_queued_jobs(rc, lab, 4.0)
     assert lab.session.compare is runs
     lab.session.set_compare(())
-    time.sleep(1.0)
+    lab.panel.refresh()  # the boxes untick: no click either
+    assert not lab.panel.compare_boxes["sp"].value
+    _after_queued_jobs(rc, lab, 6.0)
     assert lab.session.compare is None
+
+
+def _after_queued_jobs(rc, lab, plot_back: float) -> None:  # noqa: ANN001
+    """Return once every job the tab had queued so far has run: viser calls a box's callback
+    on its event loop, so a click queued by a tick from code reaches the tab's mailbox before a
+    value this client sends after it; the mailbox runs jobs in order of arrival, so once that
+    value applies (and the mailbox is idle) the queued click has run too."""
+    rc.send_gui_value(lab.panel.inputs["plot_back"]._impl.uuid, plot_back)
+    _wait(lambda: lab.session.plot_back == plot_back, timeout=60.0)
+    assert lab.mailbox.wait_idle(60.0)
 
 
 def test_the_compare_tab_overlays_the_runs_and_shows_each_split_on_demand(lab) -> None:  # noqa: ANN001
