@@ -468,6 +468,9 @@ def _bench_class(a: argparse.Namespace) -> None:
         f"  server RSS: start {r['rss_start_mb']:.0f} MB, each minute [{each}] MB, peak {r['rss_peak_mb']:.0f} MB, "
         f"after the class left {r['rss_end_mb']:.0f} MB; tabs left besides the steady ones: {r['labs_left']}"
     )
+    from fjmpc_lab.devtools.bench_tabs import flood_delay, format_tabs, tabs_opened_and_closed
+
+    print(format_tabs(tabs_opened_and_closed(200), flood_delay()))
 
 
 def cmd_sweep(a: argparse.Namespace) -> int:
@@ -581,7 +584,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         metavar="N",
-        help="only the class benchmark: N tabs stay open while 50 are opened and closed in a loop",
+        help="only the class benchmark: N tabs stay open while 50 are opened and closed in a loop; then 200 "
+        "tabs opened and closed one after another, and a bystander's change during one tab's flood",
     )
     b.add_argument("--class-seconds", type=float, default=300.0, help="wall time of the class benchmark [s]")
     b.add_argument(
