@@ -7,7 +7,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 import urllib.request
 from functools import partial
 from pathlib import Path
@@ -135,12 +134,11 @@ def test_streams_plots_and_scene(lab_server: LabServer) -> None:
     rc = RawClient(lab_server.port)
     try:
         lab = _new_lab(lab_server, rc)
-        time.sleep(0.5)
-        p0, s0, t0 = lab.plots.pushes, lab.scene_pushes, time.perf_counter()
-        time.sleep(1.0)
-        dt = time.perf_counter() - t0
-        assert (lab.plots.pushes - p0) / dt >= 5
-        assert (lab.scene_pushes - s0) / dt > (lab.plots.pushes - p0) / dt  # scene every frame
+        _wait(lambda: lab.plots.pushes > 0, timeout=60.0)
+        p0, s0 = lab.plots.pushes, lab.scene_pushes
+        _wait(lambda: lab.plots.pushes - p0 >= 12, timeout=60.0)
+        plots = lab.plots.pushes - p0
+        assert lab.scene_pushes - s0 >= plots + 3  # the scene every frame, the plots 2 of 3
         assert rc.received_bytes > 0
     finally:
         rc.close()

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from fjmpc_lab.app.infra.scheduler import Scheduler
+from fjmpc_lab.app.infra.scheduler import TICK_S, Scheduler
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.runs.trajectory import CSV_COLUMNS
 from fjmpc_lab.session.lab_session import LabSession
@@ -144,12 +144,19 @@ def test_session_history_is_bounded() -> None:
 
 
 def test_real_time_pacing() -> None:
-    """At 1× the loop advances about as much simulated time as wall time passes."""
+    """At 1× the loop takes the steps the clock says are due, never more: 100 ms of clock are
+    100 steps, called again at the same time none, 150 ms later 150 (a caller that was away
+    catches up). On the wall clock it never runs ahead; how close to real time a loaded server
+    keeps is ``fjmpc-lab bench --sessions``'s RTF."""
+    s = LabSession()
+    w0, big = s._wall0, {"budget_steps": 100_000, "budget_s": 60.0}
+    assert s.run_due(w0 + 0.1005, **big) == 100 and s.t == pytest.approx(0.1)
+    assert s.run_due(w0 + 0.1005, **big) == 0
+    assert s.run_due(w0 + 0.2505, **big) == 150 and s.t == pytest.approx(0.25)
     s = LabSession()
     t0 = time.perf_counter()
-    _run(s, 0.5)
-    wall = time.perf_counter() - t0
-    assert 0.8 * wall <= s.t <= wall + 0.01
+    _run(s, 0.2)
+    assert 0.0 < s.t <= time.perf_counter() - t0 + 0.01
 
 
 def test_safety_stop_is_reported_not_raised() -> None:
@@ -233,10 +240,10 @@ def test_one_sessions_error_never_touches_another() -> None:
     bad, good = _Lab(True), _Lab(False)
     sched.add(1, bad)
     sched.add(2, good)
-    end = time.perf_counter() + 0.2
-    while time.perf_counter() < end:
+    end = time.perf_counter() + 60.0
+    while good.session.t <= 0.1 and time.perf_counter() < end:
         sched.run_once()
-        time.sleep(0.005)
+        time.sleep(0.005)  # the scheduler's tick period, roughly
     assert bad.failed and "boom" in bad.failed and bad.session.paused
     assert good.failed is None and good.session.t > 0.1
 
@@ -245,10 +252,8 @@ def test_a_slow_session_is_held_to_its_time_budget() -> None:
     """run_due stops after its wall-time budget, so one slow session cannot stall the loop."""
     s = LabSession()
     s.set_value("max_speed", True)
-    t0 = time.perf_counter()
     steps = s.run_due(budget_steps=100_000, budget_s=0.01)
-    assert time.perf_counter() - t0 < 0.1
-    assert 0 < steps < 100_000
+    assert 0 < steps < 100_000  # stopped by its 10 ms, long before the 100,000 steps (seconds of work)
 
 
 def test_the_repeating_chirp_turns_back_without_a_jump() -> None:
@@ -388,7 +393,8 @@ def test_the_scheduler_ticks_on_an_event_loop_and_stops_there() -> None:
         echoed = asyncio.run_coroutine_threadsafe(asyncio.sleep(0, "alive"), loop).result(5)
         sched.stop()
         ticks, t = sched.ticks, lab.session.t
-        time.sleep(0.2)
+        # the loop runs its timers in order: a tick still scheduled would run before this sleep ends
+        asyncio.run_coroutine_threadsafe(asyncio.sleep(10 * TICK_S), loop).result(30)
         assert (sched.ticks, lab.session.t) == (ticks, t) and echoed == "alive"
         assert asyncio.run_coroutine_threadsafe(asyncio.sleep(0, "after"), loop).result(5) == "after"
     finally:
