@@ -101,6 +101,9 @@ def _plot_pixels(page) -> str:
     return page.evaluate("() => document.querySelector('.uplot canvas').toDataURL()")
 
 
+_RANKED = (("pos_rmse", ".4f"), ("vel_rmse", ".3f"), ("max_abs_tau_m_cmd", ".1f"))  #: the ranking's figures, rounded
+
+
 def _sim_time(page) -> float:
     text = page.get_by_text(re.compile(r"t = +[0-9.]+ s")).first.inner_text()
     return float(re.search(r"t = +([0-9.]+) s", text).group(1))
@@ -155,12 +158,11 @@ def test_two_pages_are_isolated(browser, lab_server: LabServer) -> None:
         _control(page_a, "Controller").click()
         page_a.get_by_role("option", name="motor-pd", exact=True).click()
         _wait(lambda: lab_a.session.controller_name == "motor-pd")
-        time.sleep(0.3)
-        assert lab_b.session.joint.K == 362.0 and lab_b.session.controller_name == "mpc-fast"
+        t_b = _sim_time(page_b)
+        _wait(lambda: _sim_time(page_b) > t_b + 0.3)  # B runs on: its page has frames sent after A's changes
+        assert lab_b.session.joint.K == 362.0 and lab_b.session.controller_name == "mpc-fast"  # untouched
         assert _slider(page_b, "Joint stiffness K").get_attribute("aria-valuenow") == "362"
         assert _control(page_b, "Controller").input_value() == "mpc-fast"
-        t_b = _sim_time(page_b)
-        _wait(lambda: _sim_time(page_b) > t_b + 0.3)  # B runs on, untouched
     finally:
         page_a.close()
         page_b.close()
@@ -190,9 +192,11 @@ def test_out_of_range_value_from_a_client_is_refused(browser, lab_server: LabSer
 
         # the same through the page: type an out-of-range value into K's number box
         box = _control(page, "Joint stiffness K").locator("xpath=..").locator("input[inputmode]").first
+        refused = len(lab_page.panel.refused)
         box.fill("99999")
         box.press("Enter")
-        time.sleep(0.5)
+        # the page clamps it to the box's range (K = 3000) or the server refuses it (a notice)
+        _wait(lambda: lab_page.session.joint.K != 362.0 or len(lab_page.panel.refused) > refused, timeout=60.0)
         assert lab_page.session.joint.K <= 3000.0
     finally:
         rc.close()
@@ -249,6 +253,12 @@ def test_reloads_and_closed_pages_free_their_sessions(browser, lab_server: LabSe
     _wait(lambda: set(lab_server.labs) == others and not lab_server.building(), timeout=30)
 
 
+_TITLES = """() => [...document.querySelectorAll('.uplot .u-title')]
+    .map(e => [e.textContent, e.getBoundingClientRect()])
+    .filter(([, r]) => r.width > 0 && r.height > 0)
+    .map(([t, r]) => [t, r.left, r.top, r.right, r.bottom])"""  #: the visible plot titles' boxes
+
+
 def test_a_1280x720_projector_shows_every_plot_title(browser, lab_server: LabServer) -> None:
     """On each plots tab every plot title lies inside the 1280 × 720 window, none overlapping another."""
     page, _lab = _open(browser, lab_server, (1280, 720))
@@ -256,14 +266,9 @@ def test_a_1280x720_projector_shows_every_plot_title(browser, lab_server: LabSer
         seen = set()
         for tab in ("Tracking, torque", "Sensor τ", "Solve time, eigenvalues"):
             page.get_by_text(tab, exact=False).first.click()
-            time.sleep(0.5)
-            boxes = page.evaluate(
-                """() => [...document.querySelectorAll('.uplot .u-title')]
-                    .map(e => [e.textContent, e.getBoundingClientRect()])
-                    .filter(([, r]) => r.width > 0 && r.height > 0)
-                    .map(([t, r]) => [t, r.left, r.top, r.right, r.bottom])"""
-            )
-            assert boxes, tab
+            time.sleep(0.5)  # a person's look at the tab after the click: its layout has settled
+            _wait(lambda: page.evaluate(_TITLES), timeout=60.0)  # (a loaded machine draws late)
+            boxes = page.evaluate(_TITLES)
             for title, left, top, right, bottom in boxes:
                 assert 0 <= left and right <= 1280 and 0 <= top and bottom <= 720, (title, top, bottom)
                 seen.add(title)
@@ -330,9 +335,7 @@ def test_the_exported_chirp_turns_back_without_a_jump(browser, lab_server: LabSe
         _wait(lambda: lab.session.reference_name == "chirp")
         lab.session.reset()
         lab.session.set_value("max_speed", True)  # to the turn quickly, then hold there
-        end = time.monotonic() + 120.0
-        while lab.session.t < 21.0 and time.monotonic() < end:
-            time.sleep(0.002)
+        _wait(lambda: lab.session.t >= 21.0, timeout=120.0, step=0.002)  # (polled often: pause soon after)
         lab.session.set_value("paused", True)
         page.get_by_text("Data", exact=True).click()
         with page.expect_download(timeout=PAGE_MS) as dl:
@@ -388,7 +391,9 @@ def test_every_plot_has_labelled_axes_with_no_tick_label_cut(browser, lab_server
         seen = {}
         for tab in ("Tracking, torque", "Sensor τ", "Solve time, eigenvalues"):
             page.get_by_text(tab, exact=False).first.click()
-            time.sleep(1.0)
+            time.sleep(1.0)  # a person's look at the tab after the click
+            # the tab's canvases drawn with their ticks (a loaded machine draws late), then checked
+            _wait(lambda: (runs := page.evaluate(_TICK_RUNS)) and all(len(r[4]) >= 3 for r in runs), timeout=60.0)
             for title, height, k, y_runs, x_runs in page.evaluate(_TICK_RUNS):
                 labels = [(a, b) for a, b in y_runs if b - a >= 5 * k]  # text, not a 1-2 px line
                 assert len(labels) >= 3, (title, y_runs)
@@ -448,10 +453,12 @@ def test_compare_mode_runs_sp_beside_mpc_fast_on_one_clock(browser, lab_server: 
         assert lab.session.runner.stop is None
         lab.session.set_value("paused", True)
         steps = lab.session.clock()
-        time.sleep(1.0)  # the ranking of the paused state reaches the page
-        text = page.get_by_text("Ranked by position RMSE", exact=False).first.locator("xpath=../..").inner_text()
         ls = Lockstep(("mpc-fast", "sp"), reference=LiveReference("chirp", lab.session.amplitude, 0.0), keep=False)
         ls.advance(steps)
+        figures = [f"{m[k]:{f}}" for m in ls.metrics().values() for k, f in _RANKED]
+        ranking = page.get_by_text("Ranked by position RMSE", exact=False).first.locator("xpath=../..")
+        _wait(lambda: all(f in ranking.inner_text() for f in figures), timeout=60.0)  # the paused state's ranking
+        text = ranking.inner_text()
         for name, m in ls.metrics().items():  # the figures the page shows, as it rounds them
             assert f"{m['pos_rmse']:.4f}" in text and f"{m['vel_rmse']:.3f}" in text, (name, m, text)
             assert f"{m['max_abs_tau_m_cmd']:.1f}" in text, (name, m, text)

@@ -75,7 +75,7 @@ def test_a_slow_tab_clicking_export_keeps_the_server_bounded(server_process) -> 
             slow.scan()
             normal.scan()
             peak = max(peak, rss_mb(pid))
-            time.sleep(CLICKS_S)
+            time.sleep(CLICKS_S)  # the pace of the slow tab's clicks (an impatient student), not a wait for a result
         assert peak - base < BOUND_MB, f"server RSS {base:.0f} -> {peak:.0f} MB"
         wait(lambda: slow.scan() or slow.refusals(), timeout=60)
         refusal = slow.refusals()[0]
@@ -107,7 +107,7 @@ def test_a_congested_tab_skips_frames_and_its_queue_stays_small(lab_server) -> N
             slow.click_export()
             slow.scan()
             most = max(most, len(buf.message_from_id))
-            time.sleep(0.25)
+            time.sleep(0.25)  # the pace of its clicks, 4 a second for 10 s, not a wait for a result
         wait(lambda: lab.frames_dropped > 0)
         wait(lambda: any(r.startswith("Export refused: the last export") for r in lab.panel.refused))
         assert most < 500, f"{most} messages queued for the slow tab"

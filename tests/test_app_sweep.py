@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 import time
 
 import numpy as np
@@ -142,7 +143,11 @@ def test_one_sweep_at_a_time_the_largest_allowed_and_a_closed_tab_frees_its_wait
         release.set()
         assert blocker.result(timeout=60) is True
         wait(lambda: fut.done(), timeout=600.0)  # run without the tab, or cancelled while it queued
-    time.sleep(0.1)  # a (wrongly) kept waiter would have run by now
+    # a later job's waiter runs after every earlier job's (one worker, its results handled in
+    # order): once it has run, a (wrongly) kept waiter of the tab would have run too
+    later = threading.Event()
+    maps.submit("sweep", os.getpid, done=lambda _f: later.set())
+    assert later.wait(120.0)
     assert panel.result is None and panel._done is None
 
 
@@ -191,9 +196,9 @@ def test_a_worker_process_ends_when_its_server_is_killed(tmp_path) -> None:  # n
         assert worker != server.pid and _alive(worker)
         server.send_signal(signal.SIGKILL)
         server.wait(10)
-        end = time.monotonic() + 20.0
+        end = time.monotonic() + 60.0
         while _alive(worker) and time.monotonic() < end:
-            time.sleep(0.1)
+            time.sleep(0.1)  # (polling a process's end)
         assert not _alive(worker), "the worker outlived its killed server"
     finally:
         server.kill()
