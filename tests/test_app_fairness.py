@@ -177,7 +177,7 @@ def _fake_map(key, joint, gains):  # noqa: ANN001, ANN202
     """A small real validity map that takes a while (a thread here, not a process)."""
     from fjmpc_lab.analysis import live, validity
 
-    time.sleep(0.05)
+    time.sleep(0.05)  # the map's cost (a real one takes longer), not a wait
     return validity.validity_map(live.LIVE_K[::12], live.LIVE_GAMMA[::12], (key[1],), duration=0.05)
 
 

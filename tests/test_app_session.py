@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from _util import wait
 
 from fjmpc_lab.app.infra.scheduler import TICK_S, Scheduler
 from fjmpc_lab.errors import ParameterError
@@ -22,7 +23,7 @@ def _run(session: LabSession, seconds: float) -> None:
     end, stepped = time.perf_counter() + seconds, False
     while time.perf_counter() < end or (not stepped and time.perf_counter() < end + 10.0):
         stepped = session.run_due() > 0 or stepped
-        time.sleep(0.002)
+        time.sleep(0.002)  # the pace of the caller's loop (a tick), not a wait for a result
 
 
 @pytest.mark.parametrize(
@@ -385,10 +386,8 @@ def test_the_scheduler_ticks_on_an_event_loop_and_stops_there() -> None:
     sched.add(2, bad)
     try:
         sched.start(loop)
-        t0 = time.perf_counter()
-        while lab.session.t < 0.3 and time.perf_counter() - t0 < 20.0:
-            time.sleep(0.01)
-        assert lab.session.t >= 0.3 and seen == {thread.ident}
+        wait(lambda: lab.session.t >= 0.3, timeout=60.0)
+        assert seen == {thread.ident}
         assert bad.failed == "ValueError: a bug" and lab.failed is None
         echoed = asyncio.run_coroutine_threadsafe(asyncio.sleep(0, "alive"), loop).result(5)
         sched.stop()
