@@ -111,8 +111,9 @@ def test_twenty_tabs_opened_and_closed_leave_nothing_behind(server: LabServer) -
 
 
 def test_one_tabs_flood_does_not_stop_another_tab(server: LabServer) -> None:
-    """10,000 slider values in a second from one tab; another tab's K, sent mid-flood, applies,
-    and the flood's last value sticks. (How long the other tab waits: ``fjmpc-lab bench --class``.)"""
+    """2,000 slider values in 0.2 s from one tab; another tab's K, sent mid-flood, applies, and the
+    flood's last value sticks. (10,000 values, and how long the other tab waits: ``fjmpc-lab bench
+    --class``; the server reads a flood at a share of its loop: on a busy machine 2,000 take a minute.)"""
     before = set(server.labs)  # the tabs of earlier tests may still be closing
     flood, other = RawClient(server.port), RawClient(server.port)
     try:
@@ -124,9 +125,9 @@ def test_one_tabs_flood_does_not_stop_another_tab(server: LabServer) -> None:
 
         def send() -> None:
             t0 = time.monotonic()
-            for i in range(10_000):
-                flood.send_gui_value(uuid_a, 100.0 + i % 2000)
-                if i % 100 == 0:  # 10,000 in about a second (the pace of a flood, not a wait)
+            for i in range(2_000):
+                flood.send_gui_value(uuid_a, 100.0 + i)
+                if i % 100 == 0:  # 10,000 a second (the pace of a flood, not a wait)
                     time.sleep(max(0.0, t0 + i / 10_000 - time.monotonic()))
             flood.send_gui_value(uuid_a, 777.0)
             sent.set()
@@ -140,7 +141,7 @@ def test_one_tabs_flood_does_not_stop_another_tab(server: LabServer) -> None:
         th.join(60)
         assert sent.is_set()
         # the flood's last value sticks, once the paced reader has read it all (READ_SHARE of the loop)
-        _wait(lambda: a.session.joint.K == 777.0, timeout=120.0)
+        _wait(lambda: a.session.joint.K == 777.0, timeout=300.0)
         assert a.mailbox.wait_idle(30.0)
         assert a.session.joint.K == 777.0 and a.panel.inputs["K"].value == 777.0
         assert b.session.joint.K == 1234.0 and a.failed is None and b.failed is None

@@ -118,7 +118,7 @@ def flood_delay(values: int = 10_000, seconds: float = 1.0) -> dict[str, Any]:
         other.send_gui_value(uuid_b, 1234.0)
         bystander = _until(lambda: b.session.joint.K == 1234.0, 60.0)
         th.join(120.0)
-        last = _until(lambda: a.session.joint.K == 777.0, 300.0)
+        last = _until(lambda: a.session.joint.K == 777.0, 600.0)
         return {
             "values": values,
             "bystander_s": None if bystander is None else round(bystander, 3),
@@ -131,15 +131,19 @@ def flood_delay(values: int = 10_000, seconds: float = 1.0) -> dict[str, Any]:
         server.stop()
 
 
+def _s(seconds: float | None, limit: float) -> str:
+    return f"not within {limit:g} s" if seconds is None else f"{seconds:g} s"
+
+
 def format_tabs(tabs: dict[str, Any], flood: dict[str, Any]) -> str:
     """The lines ``fjmpc-lab bench --class`` prints after the class."""
     return (
         f"\n{tabs['tabs']} tabs opened and closed one after another (every 4th within 0.2 s): "
         f"{tabs['burst_s']:g} s; a tab's lab built in {tabs['build_median_s']} s (median), "
-        f"{tabs['build_max_s']} s at most; all freed {tabs['freed_s']} s after the last close; left: "
+        f"{tabs['build_max_s']} s at most; all freed {_s(tabs['freed_s'], 120)} after the last close; left: "
         f"{tabs['labs_left']} labs, {tabs['threads_left']} threads, {tabs['reachable']} reachable labs; "
         f"RSS {tabs['rss_start_mb']:.0f} -> peak {tabs['rss_peak_mb']:.0f} -> {tabs['rss_end_mb']:.0f} MB"
         f"\nA flood of {flood['values']:,} K values from one tab (sent in {flood['sent_s']} s): "
-        f"another tab's K, sent mid-flood, applied in {flood['bystander_s']} s; the flood's last value "
-        f"{flood['last_applied_s']} s after its start"
+        f"another tab's K, sent mid-flood, applied in {_s(flood['bystander_s'], 60)}; the flood's last "
+        f"value {_s(flood['last_applied_s'], 600)} after its start"
     )
