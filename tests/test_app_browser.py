@@ -71,14 +71,16 @@ def browser():
 
 # Each headless page renders its WebGL scene in software (about one core for the first page on a
 # 2-core machine), so a page a test opens later waits for the CPU: generous deadlines.
-PAGE_MS = 90_000  #: deadline for what a page shows [ms]
-_wait = partial(wait, timeout=30.0, step=0.05)
+# (90 s was not enough for a page, nor playwright's default 30 s for a click, beside other suites)
+PAGE_MS = 180_000  #: deadline for what a page shows, and for each click (the pages' default) [ms]
+_wait = partial(wait, timeout=60.0, step=0.05)
 
 
 def _open(browser, server: LabServer, size: tuple[int, int] = (1100, 760)):
     """Open a page of ``size`` (width, height), wait until its lab is built; returns (page, its ClientLab)."""
     before = set(server.labs)
     page = browser.new_page(viewport={"width": size[0], "height": size[1]})
+    page.set_default_timeout(PAGE_MS)
     page.goto(server.url)
     page.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=PAGE_MS)
     _wait(lambda: set(server.labs) - before)
