@@ -239,6 +239,7 @@ def test_reloads_and_closed_pages_free_their_sessions(browser, lab_server: LabSe
     try:
         for i in range(6):  # each a tab opened and closed; every third closed before its lab was built
             p = browser.new_page(viewport={"width": 800, "height": 600})
+            p.set_default_timeout(PAGE_MS)
             p.goto(lab_server.url, wait_until="commit" if i % 3 == 0 else "load")
             if i % 3:
                 p.locator("label", has_text="Joint stiffness K").first.wait_for(timeout=PAGE_MS)
