@@ -22,6 +22,8 @@ SLOW = (
     "test_app_browser.py",
     "test_app_output.py::test_a_slow_tab_clicking_export",
     "test_app_output.py::test_a_congested_tab",
+    "test_app_display.py::test_the_feasibility_map_shows",
+    "test_app_server.py::test_a_restart_on_the_same_port",
     "test_app_class.py::test_twenty_tabs",
     "test_app_class.py::test_one_tabs_flood",
     "test_app_class.py::test_nan_flood",

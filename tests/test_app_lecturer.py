@@ -141,7 +141,8 @@ def test_a_lecturer_pushes_a_step_and_a_setup_to_the_followers_only(klass) -> No
     pick(r1, s1.lessons.follow, True)
     pick(r3, s3.lessons.lecturer.push_setup, True)  # a student forges the hidden lecturer button
     wait(lambda: "entered the lecturer code" in s3.lessons.lecturer.status.content)
-    assert s3.panel.refused and "lecturer" in s3.panel.refused[-1]
+    # (the notice is recorded after the status is shown: on a busy machine, a moment later)
+    wait(lambda: s3.panel.refused and "lecturer" in s3.panel.refused[-1], timeout=60.0)
     pick(rl, panel.code, "front-row-41")  # wrong first
     pick(rl, panel.enter, True)
     wait(lambda: "wrong" in panel.status.content)
