@@ -32,8 +32,16 @@ def test_steps_and_blocks_of_runs_and_joints_give_the_numpy_figures() -> None:
     by_step, by_block = Metrics(shape, final, Ts), Metrics(shape, final, Ts)
     tau_max = np.full(shape, 100.0)
     for k in range(steps):
-        by_step.add_step(d["q"][k], d["dq"][k], d["q_d"][k] * np.sign(final + 0.0), d["dq_d"][k], d["cmd"][k],
-                         d["tau_m"][k], tau_max * SAT, tau_max * CLIP)  # fmt: skip
+        by_step.add_step(
+            d["q"][k],
+            d["dq"][k],
+            d["q_d"][k] * np.sign(final + 0.0),
+            d["dq_d"][k],
+            d["cmd"][k],
+            d["tau_m"][k],
+            tau_max * SAT,
+            tau_max * CLIP,
+        )
     q_d = d["q_d"] * np.sign(final + 0.0)
     for part in (slice(0, 150), slice(150, steps)):
         by_block.add_block(

@@ -93,13 +93,14 @@ def flood_delay(values: int = 10_000, seconds: float = 1.0) -> dict[str, Any]:
     and how long after the start of the flood its last value applied [s] (the server reads
     a flooding connection at a bounded share of its loop).
     """
+    from fjmpc_lab.app.infra.viser_adapter import handle_id
     from fjmpc_lab.app.server import LabServer
 
     server = LabServer("127.0.0.1", 0)
     flood, other = RawClient(server.port), RawClient(server.port)
     try:
         a, b = server.wait_for_labs(2, timeout=60.0)[:2]  # a: the flooding tab (first)
-        uuid_a, uuid_b = a.panel.inputs["K"]._impl.uuid, b.panel.inputs["K"]._impl.uuid
+        uuid_a, uuid_b = handle_id(a.panel.inputs["K"]), handle_id(b.panel.inputs["K"])
         sent: list[float] = []
 
         def send() -> None:

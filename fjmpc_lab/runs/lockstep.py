@@ -164,16 +164,30 @@ class Setup:
         """``controllers``, each with its ``gains``, on the shared settings of ``scenario``."""
         sc = scenario
         return cls(
-            tuple(controllers), dict(gains), sc.model, sc.reference, sc.amplitude, sc.disturbance, sc.realism,
-            sc.safety, sc.duration,
-        )  # fmt: skip
+            tuple(controllers),
+            dict(gains),
+            sc.model,
+            sc.reference,
+            sc.amplitude,
+            sc.disturbance,
+            sc.realism,
+            sc.safety,
+            sc.duration,
+        )
 
     def scenario(self, name: str) -> Scenario:
         """The run of controller ``name`` as a ``Scenario``."""
         return Scenario(
-            name, self.joint, self.gains[name], self.realism, self.reference, self.amplitude, self.duration,
-            self.safety, self.disturbance,
-        )  # fmt: skip
+            name,
+            self.joint,
+            self.gains[name],
+            self.realism,
+            self.reference,
+            self.amplitude,
+            self.duration,
+            self.safety,
+            self.disturbance,
+        )
 
     def make_reference(self) -> Reference:
         """The reference object of this setup."""
