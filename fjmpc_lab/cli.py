@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import sys
 import tempfile
@@ -19,9 +20,9 @@ from fjmpc_lab.engine.controllers.registry import USES
 from fjmpc_lab.engine.params import Gains
 from fjmpc_lab.engine.realism import REALISM, Realism
 from fjmpc_lab.engine.references import REFERENCES
+from fjmpc_lab.engine.scenario import GROUPS, Scenario, check_names
 from fjmpc_lab.engine.scenario import NAMES as SCENARIO_NAMES
-from fjmpc_lab.engine.scenario import Scenario, check_names
-from fjmpc_lab.engine.specs import SPECS, check, parse_value
+from fjmpc_lab.engine.specs import SPECS, check, describe, parse_value
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
 
 #: what ``--set NAME=VALUE`` takes: every scenario setting but those with their own flag
@@ -31,14 +32,42 @@ FLAGS = ("controller", "reference", "duration", "disturbance", "realism")
 SETTABLE = tuple(n for n in SCENARIO_NAMES if n not in FLAGS)
 LECTURER_ENV = "FJMPC_LAB_LECTURER_CODE"  #: the lecturer code without putting it on the command line (ps)
 
-SET_HELP = (
-    "NAME=VALUE, NAME one of: "
-    + "; ".join(
-        f"{n} ({SPECS[n].label}{', ' + SPECS[n].unit if SPECS[n].unit and SPECS[n].unit != 'steps' else ''})"
-        for n in SETTABLE
-    )
-    + " (Q_y, Q_u as comma lists, e.g. Q_y=1,5e-3; true/false as on/off)"
+#: ``--set``'s groups, in the order the help lists them (the scenario's groups)
+_SET_GROUPS = (
+    ("model", "the joint, the model every controller is built on (eqs. 1-2, Table I)"),
+    ("gains", "the controller's gains (Table I)"),
+    ("reference", "the reference"),
+    ("safety", "the safety envelope"),
+    ("disturbance", "the pendulum impact (with --disturbance impact)"),
+    ("realism", "the true plant and sensors (after the --realism preset; plant.* default to the model's)"),
 )
+
+
+def _allowed(name: str) -> str:
+    """What ``--set NAME=`` takes, with its unit (the registry's words)."""
+    spec = SPECS[name]
+    if name == "solver":  # its options are the backends installed here: importing them is slow
+        return "daqp, osqp, qpoases or qpsolvers:NAME (those installed here)"
+    text = describe(spec)
+    if spec.kind == "weights":
+        text = text.replace("a list of numbers", "a comma list of numbers")
+    return text + (" steps" if spec.unit == "steps" else "")
+
+
+def set_list() -> str:
+    """Every ``--set`` name, grouped, sorted within its group, one a line with its range and unit."""
+    lines = ["NAME=VALUE for --set (true/false also as on/off, yes/no; weights as comma lists, e.g. Q_y=1,5e-3):"]
+    for group, title in _SET_GROUPS:
+        names = sorted((n for n in GROUPS[group] if n in SETTABLE), key=str.casefold)
+        if not names:
+            continue
+        lines.append(f"  {title}:")
+        width = max(len(n) for n in names)
+        lines += [f"    {n:<{width}}  {SPECS[n].label}: {_allowed(n)}" for n in names]
+    return "\n".join(lines)
+
+
+SET_HELP = "NAME=VALUE: a setting by its registry name, checked against its range (every name: see the list below)"
 
 REALISM_HELP = (
     "the plant and sensors: " + " or ".join(REALISM) + " (default ideal: the plant is the model, "
@@ -130,20 +159,40 @@ def _check_out(path: str | None, is_dir: bool = False, flag: str = "--out") -> P
     return p
 
 
-def _print_metrics(m: dict[str, Any]) -> None:
-    units = {
-        "pos_rmse": "rad",
-        "vel_rmse": "rad/s",
-        "max_abs_tau_m_cmd": "N·m",
-        "settling_time_s": "s",
-        "overshoot_pct": "%",
-        "qp_solve_median_s": "s",
-        "qp_solve_p99_s": "s",
-        "safety_stop_t": "s",
-    }
-    for k, v in m.items():
+#: each metric's unit, as ``fjmpc-lab run`` prints it
+METRIC_UNITS = {
+    "pos_rmse": "rad",
+    "vel_rmse": "rad/s",
+    "max_abs_tau_m_cmd": "N·m",
+    "settling_time_s": "s",
+    "overshoot_pct": "%",
+    "qp_solve_median_s": "s",
+    "qp_solve_p99_s": "s",
+    "safety_stop_t": "s",
+}
+
+
+def _metric_text(k: str, v: Any, m: dict[str, Any]) -> str:
+    """One metric's value and unit; a NaN, which means "does not apply" here, in words."""
+    if not (isinstance(v, float) and math.isnan(v)):
         text = f"{v:.6g}" if isinstance(v, float) else str(v)
-        print(f"  {k:<20} {text} {units.get(k, '')}".rstrip())
+        return f"{text} {METRIC_UNITS.get(k, '')}".rstrip()
+    no_final = isinstance(m.get("overshoot_pct"), float) and math.isnan(m["overshoot_pct"])
+    final = "– (the reference has no final value)"
+    words = {
+        # NaN settling: the run ends outside the 2 % band, or the reference has no final value
+        "settling_time_s": final if no_final else "not settled (outside 2 % at the end)",
+        "overshoot_pct": final,
+        "qp_solve_median_s": "– (no QP)",
+        "qp_solve_p99_s": "– (no QP)",
+        "safety_stop_t": "none",
+    }
+    return words.get(k, "nan")
+
+
+def _print_metrics(m: dict[str, Any]) -> None:
+    for k, v in m.items():
+        print(f"  {k:<20} {_metric_text(k, v, m)}")
 
 
 def cmd_run(a: argparse.Namespace) -> int:
@@ -214,7 +263,15 @@ def cmd_compare(a: argparse.Namespace) -> int:
     steps = _as_int_steps(ref.duration if a.duration is None else a.duration, joint.Ts)
     out = _check_out(a.out, is_dir=True)
     report = _check_out(a.report, flag="--report")
-    if a.controllers is None:  # every registered controller, one run after the other
+    if a.repeat:  # the lab's compare mode headless: on its live reference, in lockstep
+        from fjmpc_lab.session.compare_runs import live_runs
+
+        runs = live_runs(Setup.of(names, sc, {k: c.gains for k, c in ctrls.items()}), steps)
+        print(
+            f"{', '.join(names)} in lockstep on the {a.reference} reference as the lab runs it, repeating past "
+            f"its {ref.duration:g} s (ours: simulation; paper: hardware, Table II)"
+        )
+    elif a.controllers is None:  # every registered controller, one run after the other
         runs = {
             n: simulate(c, ref, duration=a.duration, disturbance=dist, safety=safety, realism=real)
             for n, c in ctrls.items()
@@ -251,7 +308,7 @@ def cmd_compare(a: argparse.Namespace) -> int:
         from fjmpc_lab.runs.report import write_report
 
         setup = Setup.of(names, sc, {k: c.gains for k, c in ctrls.items()})
-        write_report(report, setup, runs, csv_files=written)
+        write_report(report, setup, runs, csv_files=written, repeat=a.repeat)
         print(f"wrote {report}")
     return 0
 
@@ -443,6 +500,8 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         print(f"fjmpc-lab: {e}", file=sys.stderr)
         return 130
     print(f"{r.rows} runs ({r.computed} computed now) in {r.seconds:.1f} s: {r.path}")
+    if r.note:
+        print(f"  {r.note}")
     return 0
 
 
@@ -478,7 +537,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ls.set_defaults(func=cmd_lessons)
 
-    r = sub.add_parser("run", help="simulate one controller on one reference; print metrics, write CSV")
+    r = sub.add_parser(
+        "run",
+        help="simulate one controller on one reference; print metrics, write CSV",
+        epilog=set_list(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     r.add_argument("--controller", default=MPCFast.name, help="one of " + ", ".join(CONTROLLERS))
     r.add_argument("--reference", default="septic", help="one of " + ", ".join(REFERENCES))
     r.add_argument("--disturbance", default=None, help="'impact': the pendulum strikes the link (Fig. 9)")
@@ -488,7 +552,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=None, metavar="FILE.csv", help="write the trajectory as CSV")
     r.set_defaults(func=cmd_run)
 
-    c = sub.add_parser("compare", help="every controller on one reference, beside the paper's Table II")
+    c = sub.add_parser(
+        "compare",
+        help="every controller on one reference, beside the paper's Table II",
+        epilog=set_list().replace(":\n", " (NAME.GAIN=VALUE: one compared controller's gain):\n", 1),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     c.add_argument("--reference", default="chirp", help="one of " + ", ".join(REFERENCES))
     c.add_argument("--duration", type=float, default=None, help="simulated time [s]")
     c.add_argument("--set", nargs="+", action="extend", default=[], metavar="NAME=VALUE", help=SET_HELP)
@@ -502,6 +571,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--set NAME.GAIN=VALUE gives one of them its own gain, e.g. sp.gamma_rf=2",
     )
     c.add_argument("--disturbance", default=None, help="'impact': the pendulum strikes every run's link")
+    c.add_argument(
+        "--repeat",
+        action="store_true",
+        help="the reference as the lab runs it: started at t = 0 and repeated past its duration (step and "
+        "septic out and back, the chirp up and back down), every run in lockstep; what the lab's report reruns",
+    )
     c.add_argument(
         "--report",
         default=None,

@@ -163,7 +163,10 @@ def test_compare_prints_table_ii(capsys, tmp_path):
     assert names[:5] == ("motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast")
     rows = {r[0]: r for r in (ln.split() for ln in out.splitlines()) if r and r[0] in names}
     assert list(rows) == list(names)  # one row each, in this order (a name inside another row would not count)
-    assert rows["mpc-fast"][6:8] == ["0.0803", "0.7692"]  # the paper's MPC-fast RMSEs in its columns
+    assert rows["mpc-fast"][5:7] == ["0.0803", "0.7692"]  # the paper's MPC-fast RMSEs in its columns
+    head = next(ln for ln in out.splitlines() if ln.startswith("controller "))
+    units = ("[rad]", "[rad/s]", "[N·m]", "[%]", "[rad]", "[rad/s]")
+    assert head.count("[") == len(units) and [w for w in head.split() if w.startswith("[")] == list(units)
     assert rows["sp"][-1] == "stop" and rows["sp"][-3:-1] == ["|", "safety"]  # the paper's remark for SP
     assert sorted(p.name for p in tmp_path.glob("*.csv")) == sorted(f"septic_{n}.csv" for n in names)
 

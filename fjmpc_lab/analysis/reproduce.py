@@ -41,20 +41,26 @@ MODEL_ONLY = ("fig4", "fig5")  #: figures of the model and the solver, the same 
 
 
 class Progress:
-    """A one-line text progress bar on stderr: ``label [#####.....]  50 %``."""
+    """A one-line text progress bar on stderr: ``label [#####.....]  50 %``; on a stderr that is
+    no terminal (a log file, a pipe) only the finished line, one per figure, without ``\\r``."""
 
     def __init__(self, label: str, enabled: bool = True, width: int = 30) -> None:
         self.label, self.enabled, self.width = label, enabled, width
         self._last = -1
         self._t0 = time.perf_counter()
+        self._tty = sys.stderr.isatty()
 
     def __call__(self, fraction: float) -> None:
         if not self.enabled:
             return
         pct = int(100 * min(max(fraction, 0.0), 1.0))
-        if pct == self._last:
+        if pct == self._last or (pct < 100 and not self._tty):
             return
         self._last = pct
+        if not self._tty:
+            sys.stderr.write(f"{self.label:<8} done in {time.perf_counter() - self._t0:5.1f} s\n")
+            sys.stderr.flush()
+            return
         n = pct * self.width // 100
         dt = time.perf_counter() - self._t0
         sys.stderr.write(f"\r{self.label:<8} [{'#' * n}{'.' * (self.width - n)}] {pct:3d} % {dt:5.1f} s")
@@ -155,6 +161,7 @@ def reproduce(which: str, out: Path, progress: bool = True, realism: str = "idea
             runs = _experiment(name, bar, real)
             plot: Callable = getattr(figures, f"plot_{name}")
             written += [_write_runs(csv_path, runs), _save(plot(runs), png)]
+        bar(1.0)  # its finished line, had the computation's last report fallen short of 100 %
     return written
 
 

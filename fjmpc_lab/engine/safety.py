@@ -31,10 +31,31 @@ class SafetyEnvelope:
         if not self.enabled:
             return None
         if abs(dq) > self.dq_max:
-            return f"link speed |q̇| = {abs(dq):.3g} rad/s > dq_max = {self.dq_max:g} rad/s"
+            v, lim = _beyond(abs(dq), self.dq_max), _exact(self.dq_max)
+            return f"link speed |q̇| = {v} rad/s > dq_max = {lim} rad/s"
         if abs(th - q) > self.deflection_max:
-            return f"deflection |θ − q| = {abs(th - q):.3g} rad > deflection_max = {self.deflection_max:g} rad"
+            v, lim = _beyond(abs(th - q), self.deflection_max), _exact(self.deflection_max)
+            return f"deflection |θ − q| = {v} rad > deflection_max = {lim} rad"
         return None
+
+
+def _exact(limit: float) -> str:
+    """``limit`` in the fewest digits that read back as it (0.5, not 0.500000000000000)."""
+    for p in range(1, 18):
+        text = f"{limit:.{p}g}"
+        if float(text) == limit:
+            return text
+    return repr(limit)
+
+
+def _beyond(value: float, limit: float) -> str:
+    """``value`` (> ``limit``) in 3 digits, or as many more as it takes to read above the limit:
+    a value just past the limit rounded to 3 digits would read "0.5 rad > 0.5 rad"."""
+    for p in range(3, 18):
+        text = f"{value:.{p}g}"
+        if float(text) > limit:
+            return text
+    return repr(value)
 
 
 @dataclass(frozen=True)

@@ -42,18 +42,33 @@ def table_rows(runs: dict[str, Trajectory]) -> list[dict[str, Any]]:
     return rows
 
 
+#: the table's columns: header (its unit in brackets) and width
+_COLUMNS = (
+    ("controller", 10),
+    ("pos RMSE [rad]", 14),
+    ("vel RMSE [rad/s]", 16),
+    ("max|τ_m,cmd| [N·m]", 18),
+    ("saturated [%]", 13),
+    ("paper pos [rad]", 15),
+    ("paper vel [rad/s]", 17),
+)
+
+
 def format_table(rows: list[dict[str, Any]]) -> str:
-    """Plain-text table like the paper's Table II, ours beside the hardware's."""
-    head = (
-        f"{'controller':<10} {'pos RMSE':>9} {'vel RMSE':>9} {'max|τ_m,cmd|':>13} {'saturated':>9}"
-        f"  {'paper pos':>9} {'paper vel':>9}  remarks (ours | paper)"
-    )
+    """Plain-text table like the paper's Table II, ours beside the hardware's; every header names its unit.
+
+    The RMSEs are of the tracking error e = q_d − q and its rate ė = q̇_d − q̇ (the lab plots e in mrad).
+    """
+    (c, wc), *nums = _COLUMNS
+    head = f"{c:<{wc}}" + "".join(f" {h:>{w}}" for h, w in nums[:4]) + " "
+    head += "".join(f" {h:>{w}}" for h, w in nums[4:]) + "  remarks (ours | paper)"
     lines = [head, "-" * len(head)]
+    w = [width for _, width in nums]
     for r in rows:
         sat = r["saturated_fraction"]
         lines.append(
-            f"{r['controller']:<10} {r['pos_rmse']:>9.4f} {r['vel_rmse']:>9.4f} {r['max_abs_tau_m_cmd']:>10.1f} N·m"
-            f" {sat * 100 if not math.isnan(sat) else math.nan:>8.1f}%  {r['paper_pos_rmse']:>9.4f}"
-            f" {r['paper_vel_rmse']:>9.4f}  {r['stop']} | {r['paper_remark']}"
+            f"{r['controller']:<{wc}} {r['pos_rmse']:>{w[0]}.4f} {r['vel_rmse']:>{w[1]}.4f}"
+            f" {r['max_abs_tau_m_cmd']:>{w[2]}.1f} {sat * 100 if not math.isnan(sat) else math.nan:>{w[3]}.1f}"
+            f"  {r['paper_pos_rmse']:>{w[4]}.4f} {r['paper_vel_rmse']:>{w[5]}.4f}  {r['stop']} | {r['paper_remark']}"
         )
     return "\n".join(lines)

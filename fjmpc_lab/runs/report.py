@@ -8,7 +8,12 @@ the ``fjmpc-lab compare`` command line that reproduces the table. Nothing is fet
 scripts, styles or images from outside the file.
 
 ``command_argv(setup)`` is that command as a list of arguments: every setting that differs
-from its default, floats written with ``repr`` so they parse back to the same bits.
+from its default, floats written with ``repr`` so they parse back to the same bits; with
+``repeat`` (the lab's report: its runs on the live reference, repeating past its duration) it
+asks for ``--repeat``.
+
+The tracking error is the lab's: e = q_d − q, plotted in mrad as in the lab's plots; the RMSE
+figures (Table II's) are of e and ė in rad and rad/s.
 """
 
 from __future__ import annotations
@@ -69,12 +74,15 @@ def _compared(setup: Setup, name: str) -> tuple[Scenario, Scenario]:
     return sc, base
 
 
-def command_argv(setup: Setup) -> list[str]:
-    """The ``fjmpc-lab compare`` arguments that rerun ``setup`` (without the program name)."""
+def command_argv(setup: Setup, repeat: bool = False) -> list[str]:
+    """The ``fjmpc-lab compare`` arguments that rerun ``setup`` (without the program name);
+    ``repeat``: on the lab's live reference, which repeats past its duration (``--repeat``)."""
     argv = ["compare"]
     if tuple(setup.controllers) != tuple(CONTROLLERS):
         argv += ["--controllers", ",".join(setup.controllers)]
     argv += ["--reference", setup.reference]
+    if repeat:
+        argv += ["--repeat"]
     if setup.duration is not None:
         argv += ["--duration", _text(float(setup.duration))]
     if setup.disturbance is not None:
@@ -93,9 +101,9 @@ def command_argv(setup: Setup) -> list[str]:
     return argv
 
 
-def command_line(setup: Setup) -> str:
+def command_line(setup: Setup, repeat: bool = False) -> str:
     """``command_argv`` as one shell line, starting ``fjmpc-lab``."""
-    return shlex.join(["fjmpc-lab", *command_argv(setup)])
+    return shlex.join(["fjmpc-lab", *command_argv(setup, repeat)])
 
 
 # ---- plots ---------------------------------------------------------------------------------
@@ -115,7 +123,8 @@ def _series_plot(runs: Mapping[str, Trajectory], what: str) -> Figure:
         longest = max(runs.values(), key=len)
         ax.plot(longest.t, longest.q_d, color="k", lw=0.9, ls="--", label="q_d", zorder=3)  # over the runs
     for name, tr in runs.items():
-        y = {"q": tr.q, "e": tr.q - tr.q_d, "tau": tr.tau_m_cmd}[what]
+        # e = q_d − q in mrad: the lab's tracking-error plot, so the two read alike
+        y = {"q": tr.q, "e": (tr.q_d - tr.q) * 1e3, "tau": tr.tau_m_cmd}[what]
         ax.plot(tr.t, y, color=color(name), lw=0.9, label=name)
         if tr.stop is not None and len(tr):
             ax.plot(tr.t[-1], y[-1], "x", color=color(name), ms=8)
@@ -123,7 +132,7 @@ def _series_plot(runs: Mapping[str, Trajectory], what: str) -> Figure:
         for s in (-1, 1):
             ax.axhline(s * first.joint.tau_max, color="k", lw=0.8, ls=":")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel({"q": "link position q [rad]", "e": "error q − q_d [rad]", "tau": "τ_m,cmd [N·m]"}[what])
+    ax.set_ylabel({"q": "link position q [rad]", "e": "error e = q_d − q [mrad]", "tau": "τ_m,cmd [N·m]"}[what])
     ax.legend(fontsize=7, ncol=6, loc="upper left")
     ax.grid(alpha=0.3)
     return fig
@@ -147,7 +156,7 @@ def plots(runs: Mapping[str, Trajectory]) -> dict[str, str]:
     """The report's images as base64 PNG, by caption."""
     return {
         "Link position q and the reference q_d (× a safety stop)": _png(_series_plot(runs, "q")),
-        "Tracking error q − q_d": _png(_series_plot(runs, "e")),
+        "Tracking error e = q_d − q [mrad] (as in the lab's plot)": _png(_series_plot(runs, "e")),
         "Commanded torque τ_m,cmd against ±τ_max": _png(_series_plot(runs, "tau")),
         "Each run's slow/fast split: τ_m,slow and τ_m,fast": _png(_split_plot(runs)),
     }
@@ -316,6 +325,8 @@ def render(
     csv_files: Sequence[str] = (),
     changes: Sequence[tuple[float, str]] = (),
     now: datetime.datetime | None = None,
+    repeat: bool = False,
+    clock: float | None = None,
 ) -> str:
     """The report's HTML for the runs of ``setup`` (one Trajectory per controller, by name).
 
@@ -324,13 +335,19 @@ def render(
         changes: settings changed during the runs, as (t [s], what) (``Lockstep.changes``); the
             command then reruns the setup as it was at the end, and the report says so.
         now: the date to print (the current UTC time if None).
+        repeat: the runs are on the lab's live reference, repeating past its duration (the
+            command asks for ``--repeat``).
+        clock: the lab's clock when the report was asked for [s]; if past the runs' end (a
+            report reruns at most its first minute) the report says its table covers less.
     """
     from fjmpc_lab.version import __version__
 
     rows = table_rows(dict(runs))
     paper = setup.reference == "chirp"
     stamp = (now or datetime.datetime.now(datetime.UTC)).strftime("%Y-%m-%d %H:%M:%S %Z")
-    cmd = command_line(setup)
+    cmd = command_line(setup, repeat)
+    ref = setup.make_reference()
+    end = float(setup.duration if setup.duration is not None else ref.duration)
     title = f"fjmpc-lab report: {', '.join(setup.controllers)} on the {setup.reference}"
     parts = [
         "<!DOCTYPE html>",
@@ -342,6 +359,11 @@ def render(
         "<h2>Rerun</h2><p>This command reproduces the metrics table below:</p>",
         f'<pre id="command">{_e(cmd)}</pre>',
     ]
+    if clock is not None and clock > end + setup.joint.Ts / 2:
+        parts.append(
+            f'<p id="clock">The lab\'s clock stood at t = {clock:.3f} s: a report reruns at most the first '
+            f"{end:g} s, so the lab's live ranking, over all {clock:.3f} s, differs from this table.</p>"
+        )
     if changes:
         what = "; ".join(f"{what} at t = {t:.3f} s" for t, what in changes)
         parts.append(
@@ -350,7 +372,15 @@ def render(
         )
     parts += [
         "<h2>Metrics</h2>",
-        "<p>Over the whole run (to its safety stop, if one tripped). Ours: simulation"
+        f'<p id="window">Each run from rest at t = 0 to t = {end:g} s (to its safety stop, if one tripped)'
+        + (
+            f", on the reference as the lab runs it: started at t = 0 and repeated past its {ref.duration:g} s "
+            "(step and septic out and back, the chirp up and back down)"
+            if repeat
+            else ""
+        )
+        + ". The RMSEs are of the tracking error e = q_d − q [rad] and ė = q̇_d − q̇ [rad/s]; the plots "
+        "show e in mrad, as the lab does. Ours: simulation"
         + ("; paper: the hardware's Table II (chirp 0 → 4 Hz, 20 s)." if paper else ".")
         + "</p>",
         _metrics_html(rows, runs, paper),
@@ -379,10 +409,11 @@ def write_report(
     *,
     csv_files: Sequence[str] = (),
     changes: Sequence[tuple[float, str]] = (),
+    repeat: bool = False,
 ) -> Path:
     """Write ``render(setup, runs, ...)`` to ``path`` (UTF-8); returns the path."""
     p = Path(path)
-    p.write_text(render(setup, runs, csv_files=csv_files, changes=changes), encoding="utf-8")
+    p.write_text(render(setup, runs, csv_files=csv_files, changes=changes, repeat=repeat), encoding="utf-8")
     return p
 
 

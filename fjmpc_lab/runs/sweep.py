@@ -148,10 +148,10 @@ def _err(key: str, allowed: str, got: Any = None) -> ParameterError:
     return ParameterError(key, allowed, got)
 
 
-def _unknown(key: str, name: str, allowed: Iterable[str], what: str) -> ParameterError:
+def _unknown(key: str, name: Any, allowed: Iterable[str], what: str) -> ParameterError:
     """An unknown name: the nearest known one first (a typo is the likely cause), then all of them."""
     allowed = tuple(allowed)
-    near = nearest(str(name), allowed)
+    near = nearest(name, allowed) if isinstance(name, str) else None
     hint = f" (did you mean {near}?)" if near else ""
     return _err(key, f"{what}{hint}, one of " + ", ".join(allowed), name)
 
@@ -192,7 +192,8 @@ def _axis(key: str, name: str, value: Any) -> tuple[Any, ...]:
             raise _err(key, f"{{ {kind} = [first, last, count] }} with count in [1, {MAX_AXIS}]", count)
         if kind == "logspace" and not (a > 0 and b > 0):
             raise _err(key, "{ logspace = [first, last, count] } with first, last > 0", arg)
-        values = (np.linspace(a, b, count) if kind == "linspace" else np.geomspace(a, b, count)).tolist()
+        with np.errstate(all="ignore"):  # an overflow gives inf or NaN, refused below in one line
+            values = (np.linspace(a, b, count) if kind == "linspace" else np.geomspace(a, b, count)).tolist()
     else:
         raise _err(
             key, "a list of values, { linspace = [first, last, count] } or { logspace = [first, last, count] }", value
@@ -260,8 +261,8 @@ def parse_spec(data: Mapping[str, Any], text: str = "") -> Spec:
         raise _err("controllers", 'given: a list of controller names, e.g. ["sp", "mpc-fast"]')
     controllers = _names("controllers", data["controllers"], CONTROLLERS, "controllers")
     reference = data.get("reference", "septic")
-    if reference not in REFERENCES:
-        raise _err("reference", "one of " + ", ".join(REFERENCES), reference)
+    if not isinstance(reference, str) or reference not in REFERENCES:  # a list or table is no name either
+        raise _unknown("reference", reference, REFERENCES, "a reference")
     duration = data.get("duration")
     if duration is not None:
         try:
@@ -270,8 +271,8 @@ def parse_spec(data: Mapping[str, Any], text: str = "") -> Spec:
             raise _err("duration", e.allowed, e.got) from None
     metrics = _names("metrics", data.get("metrics", list(DEFAULT_METRICS)), METRICS, "metrics")
     realism = data.get("realism", "ideal")
-    if realism not in REALISM:
-        raise _err("realism", "one of " + ", ".join(REALISM), realism)
+    if not isinstance(realism, str) or realism not in REALISM:
+        raise _unknown("realism", realism, REALISM, "a realism preset")
     disturbance = data.get("disturbance")
     if disturbance is not None and disturbance != "impact":
         raise _err("disturbance", "impact (the pendulum) or absent", disturbance)
@@ -565,13 +566,17 @@ def check_dir(out: Path, spec: Spec) -> bool:
 
 
 class Progress:
-    """A plain-text progress bar on a stream: runs done, rate, time left."""
+    """A plain-text progress bar on a stream: runs done, rate, time left. On a stream that is no
+    terminal (a log file, a pipe) no ``\\r`` redraws: one line at each tenth of the runs."""
 
     def __init__(self, total: int, done: int = 0, stream: Any = None, width: int = 30) -> None:
         self.total, self.done, self.start_done = total, done, done
         self.stream = sys.stderr if stream is None else stream
         self.width = width
         self.t0 = time.monotonic()
+        isatty = getattr(self.stream, "isatty", None)
+        self.tty = bool(isatty and isatty())
+        self._tenth = 10 * done // max(total, 1)  # the last tenth a log line was written for
 
     def update(self, n: int) -> None:
         self.done += n
@@ -580,14 +585,21 @@ class Progress:
         left = (self.total - self.done) / rate if rate > 0 else math.inf
         fill = int(self.width * self.done / max(self.total, 1))
         eta = f"{left:.0f} s left" if math.isfinite(left) else "-- s left"
-        self.stream.write(
-            f"\r[{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} runs  {rate:.1f} runs/s  {eta}   "
-        )
+        text = f"[{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} runs  {rate:.1f} runs/s  {eta}"
+        if self.tty:
+            self.stream.write(f"\r{text}   ")
+        else:
+            tenth = 10 * self.done // max(self.total, 1)
+            if tenth == self._tenth:
+                return
+            self._tenth = tenth
+            self.stream.write(text + "\n")
         self.stream.flush()
 
     def close(self) -> None:
-        self.stream.write("\n")
-        self.stream.flush()
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
 
 
 def chunks(spec: Spec, done: set[int], size: int) -> Iterator[list[int]]:
@@ -633,6 +645,7 @@ class SweepResult:
     rows: int
     computed: int
     seconds: float
+    note: str = ""  #: why a part is missing (no summary figure), else ""
 
 
 def run_sweep(
@@ -735,11 +748,15 @@ def run_sweep(
         import pyarrow.csv as pcsv
 
         pcsv.write_csv(table, out / "results.csv")
-    if figure:
+    note = ""
+    listed = [a for a, values in spec.grid.items() if any(isinstance(v, tuple) for v in values)]
+    if figure and listed:  # the figure's axes are numbers or names; a weight list is neither
+        note = f"no summary.png: the grid axis {listed[0]} has list values (see {RESULTS} for its runs)"
+    elif figure:
         from fjmpc_lab.runs.sweep_figure import summary_figure
 
         summary_figure(spec, table, out / "summary.png")
-    return SweepResult(out / RESULTS, table.num_rows, missing, time.monotonic() - t0)
+    return SweepResult(out / RESULTS, table.num_rows, missing, time.monotonic() - t0, note)
 
 
 __all__ = [

@@ -6,25 +6,36 @@ measurement chain, the same seed), safety envelope and pendulum, stepped the sam
 the same clock. A run whose safety stop trips freezes there while the others go on. For the
 plots and the ranking each run (the selected one too) keeps a small ring of (t, q, q_d,
 τ_m,cmd, τ_m,slow, τ_m,fast) and its ``RunningMetrics``, the figures of ``Trajectory.metrics`` so far.
+
+``live_runs(setup, steps)`` is the same comparison headless: every run from rest at t = 0 on
+the lab's live reference (``LiveReference``, started at 0, repeating past its duration), the
+runs the lab's report and ``fjmpc-lab compare --repeat`` show. Settings changed after the
+start are noted in ``CompareRuns.changes`` (a rerun from t = 0 cannot repeat them).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from fjmpc_lab.engine.controllers import make_controller
 from fjmpc_lab.engine.controllers.registry import controller_class
 from fjmpc_lab.engine.params import Gains, JointParams
+from fjmpc_lab.engine.references import Reference, make_reference
 from fjmpc_lab.engine.schema import LOG_INDEX, Block
-from fjmpc_lab.runs.lockstep import RunningMetrics
+from fjmpc_lab.runs.lockstep import Lockstep, RunningMetrics, Setup
 from fjmpc_lab.runs.simulate import Runner
+from fjmpc_lab.runs.trajectory import Trajectory
+from fjmpc_lab.session.live_reference import LiveReference
 from fjmpc_lab.session.ring import RingBuffer
 
 #: the columns each run keeps for the compare plots, in ring order
 COMPARE_COLUMNS = ("t", "q", "q_d", "tau_m_cmd", "tau_m_slow", "tau_m_fast")
 _LOGGED = [LOG_INDEX[c] for c in ("q", "tau_m_cmd", "tau_m_slow", "tau_m_fast")]
+#: the most simulated time a lab report reruns [s]: 5 runs × 60 s are ~300k rows of CSV, a few
+#: seconds of a tab's worker; a longer run's report covers its first minute and says so
+REPORT_MAX_S = 60.0
 
 
 def block_rows(block: Block) -> np.ndarray:
@@ -49,7 +60,10 @@ class CompareRuns:
         self, main: str, others: tuple[str, ...], main_runner: Runner, gains: dict[str, Gains], steps: int
     ) -> None:
         self.main = main
-        r = main_runner
+        r = self._main_runner = main_runner
+        #: settings changed after the start, as (t [s], what): the report's rerun from t = 0 has them from the start
+        self.changes: list[tuple[float, str]] = []
+        self._main_gains = gains[main]
         self.runners: dict[str, Runner] = {}
         for name in others:
             ctrl = make_controller(name, r.controller.joint, gains[name])
@@ -87,8 +101,20 @@ class CompareRuns:
 
     # ---- shared settings -----------------------------------------------------------------
 
+    def _changed(self, what: str) -> None:
+        """Note a change of ``what`` now, unless the runs have not started (then it is their setup)."""
+        k = max(self._main_runner.k, self.k)
+        if k:
+            self.changes.append((k * self._main_runner.controller.joint.Ts, what))
+
     def set_joint(self, joint: JointParams, gains: dict[str, Gains]) -> None:
-        """Rebuild every compared controller on ``joint`` (each with its own gains)."""
+        """Rebuild every compared controller on ``joint`` (each with its own gains); the session
+        calls this on every change of the joint or of the selected controller's gains."""
+        if gains[self.main] != self._main_gains:
+            self._changed(f"{self.main} gains")
+            self._main_gains = gains[self.main]
+        if any(runner.controller.joint != joint for runner in self.runners.values()):
+            self._changed("joint")
         for name, runner in self.runners.items():
             if runner.controller.joint != joint:
                 runner.set_controller(make_controller(name, joint, gains[name]))
@@ -96,6 +122,13 @@ class CompareRuns:
     def share(self, **settings: Any) -> None:
         """Give every compared run the selected run's ``reference``, ``disturbance``, ``safety``
         or ``realism`` (the last through ``set_realism``)."""
+        first = next(iter(self.runners.values()))  # every compared run has the same shared settings
+        for key, value in settings.items():
+            old = getattr(first, key)
+            if key == "disturbance" and old is None:
+                continue  # the first release: the rerun has the pendulum from the start, striking at its time
+            if value is not old and value != old:
+                self._changed("pendulum released again" if key == "disturbance" else key)
         for runner in self.runners.values():
             for key, value in settings.items():
                 if key == "realism":
@@ -106,3 +139,28 @@ class CompareRuns:
     def rows(self) -> list[dict[str, Any]]:
         """One row per run, in order: its name and metrics so far (``RunningMetrics.as_dict``)."""
         return [{"controller": n, **self.metrics[n].as_dict()} for n in self.names]
+
+
+def live_reference(setup: Setup) -> Reference:
+    """The lab's reference of ``setup``: its reference and amplitude started at t = 0, repeating."""
+    amplitude = setup.amplitude
+    if amplitude is None:  # the reference's own
+        amplitude = float(getattr(make_reference(setup.reference), "amplitude", 0.0))
+    return cast(Reference, LiveReference(setup.reference, amplitude, 0.0, Ts=setup.joint.Ts))
+
+
+def live_runs(setup: Setup, steps: int) -> dict[str, Trajectory]:
+    """The runs of ``setup`` for ``steps`` steps from rest at t = 0 on the lab's live reference, in
+    lockstep, by name: the lab's compare mode headless (the same figures as its ranking when no
+    setting changed on the way)."""
+    ls = Lockstep(
+        setup.controllers,
+        gains=setup.gains,
+        joint=setup.joint,
+        reference=live_reference(setup),
+        disturbance=setup.disturbance,
+        realism=setup.realism,
+        safety=setup.safety,
+    )
+    ls.advance(steps)
+    return ls.trajectories()

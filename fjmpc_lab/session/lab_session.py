@@ -612,38 +612,44 @@ class LabSession:
     def report(self) -> tuple[str, dict[str, bytes]]:
         """The lab report of the comparison: its HTML and each run's CSV (file name → bytes).
 
-        The report reruns the current setup headless from t = 0 for the time run so far (at
-        most the reference's own duration), so the ``fjmpc-lab compare`` command it prints
-        reproduces its table; settings changed on the way are not in it (it says so).
+        The report reruns the comparison headless from t = 0 to now (at most ``REPORT_MAX_S``),
+        on the lab's live reference, with the settings of now (``compare_runs.live_runs``): with
+        no setting changed on the way its table is the live ranking's figures, and the
+        ``fjmpc-lab compare --repeat`` command it prints reproduces its table; changes on the way
+        are listed in it (the rerun has the settings of the end from the start).
 
         Raises:
             ParameterError: compare mode is off (the report compares at least two runs).
         """
-        from fjmpc_lab.engine.references import make_reference
-        from fjmpc_lab.runs.lockstep import Setup, run_setup
+        from fjmpc_lab.runs.lockstep import Setup
         from fjmpc_lab.runs.report import render
+        from fjmpc_lab.session.compare_runs import REPORT_MAX_S, live_runs
 
         with self.lock:
             if self.compare is None:
                 raise ParameterError("compare", "at least one controller ticked under Compare for a report")
             names = self.compare.names
-            duration = min(self.t, make_reference(self.reference_name).duration)
+            clock = self.t
+            steps = max(1, min(self.clock(), round(REPORT_MAX_S / self.joint.Ts)))
+            duration = float(f"{steps * self.joint.Ts:.12g}")  # k·Ts without its rounding error: the same steps
             d = self.runner.disturbance
             sc = dataclasses.replace(
                 self.scenario,
-                duration=max(duration, self.joint.Ts),
+                duration=duration,
                 safety=SafetyEnvelope(enabled=self.safety_on),
                 disturbance=d if d is not None and d.t_impact < duration else None,
             )
             setup = Setup.of(names, sc, {n: self.gains_by_controller[n] for n in names})
-        runs = run_setup(setup).trajectories()  # off the loop: the tab's worker runs this
+            changes = tuple(self.compare.changes)
+        runs = live_runs(setup, steps)  # off the loop: the tab's worker runs this
         csvs = {
             f"{setup.reference}_{n}.csv": ",".join(CSV_COLUMNS).encode()
             + b"\n"
             + format_rows(np.column_stack([tr.columns[c] for c in CSV_COLUMNS]))
             for n, tr in runs.items()
         }
-        return render(setup, runs, csv_files=tuple(csvs)), csvs
+        html = render(setup, runs, csv_files=tuple(csvs), changes=changes, repeat=True, clock=clock)
+        return html, csvs
 
     def csv_bytes(self) -> bytes:
         """The kept history as CSV, the columns of ``fjmpc-lab run`` (``CSV_COLUMNS``)."""
