@@ -113,3 +113,95 @@ def test_the_lab_report_reruns_the_comparison_and_its_command_reproduces_its_tab
     ranking = {r["controller"]: r for r in s.compare.rows()} if s.compare else {}
     for name in ("mpc-fast", "sp"):  # the report's table is the session's runs
         assert f"{ranking[name]['pos_rmse']:.4f}" in pre["table"]
+
+
+def _report_cells(text: str) -> dict[str, dict[str, float]]:
+    """The report's metrics table: each run's figures (the repr of each float, as written)."""
+    import re
+
+    table = text[text.index('<table id="metrics">') :]
+    table = table[: table.index("</table>")]
+    cells: dict[str, dict[str, float]] = {}
+    for row in table.split("<tr>")[2:]:
+        values = dict(re.findall(r'data-key="(\w+)" data-value="([^"]*)"', row))
+        name = values.pop("controller")
+        cells[name] = {k: float(v) for k, v in values.items() if k != "stop"}
+    return cells
+
+
+def _pre(text: str) -> dict[str, str]:
+    import html
+    import re
+
+    return {k: html.unescape(v) for k, v in re.findall(r'<pre id="(\w+)">(.*?)</pre>', text, re.S)}
+
+
+def test_the_lab_report_is_the_live_ranking_from_t_0_to_now(capsys) -> None:  # noqa: ANN001
+    """Past the chirp's 20 s (where the live reference turns back down and the engine's chirp stops),
+    on the hardware realism: the report's table is the live ranking's figures to 1e-9 (it reran only
+    the first 20 s on the engine's chirp: MPC-full 100 N·m and 0.21 % saturated against 56.4 N·m and
+    0 % live), each CSV has every step from t = 0 to now, and the printed command, with --repeat,
+    prints the report's table character for character."""
+    import shlex
+
+    from fjmpc_lab.cli import main
+
+    s = LabSession("mpc-fast", "chirp")
+    s.set_value("realism", "hardware")
+    s.set_compare(("mpc-full",))
+    _run_to(s, 21.0)
+    s.set_value("paused", True)
+    assert s.t > 20.5 and s.compare is not None
+    text, csvs = s.report()
+    cells = _report_cells(text)
+    live = {r["controller"]: r for r in s.compare.rows()}
+    assert list(cells) == ["mpc-fast", "mpc-full"]
+    for name, figures in cells.items():
+        _same(figures, {k: live[name][k] for k in figures})
+    for name in cells:
+        assert len(csvs[f"chirp_{name}.csv"].decode().splitlines()) - 1 == s.clock()
+    assert 'id="changes"' not in text and 'id="clock"' not in text  # nothing changed, the whole window
+    pre = _pre(text)
+    assert "--repeat" in pre["command"] and f"--duration {s.t:.12g}" in pre["command"]
+    capsys.readouterr()
+    assert main(shlex.split(pre["command"])[1:]) == 0
+    assert pre["table"] in capsys.readouterr().out
+
+
+def test_changes_on_the_way_are_listed_in_the_report() -> None:
+    """A change after the start is listed with its time (the rerun has the settings of the end from
+    t = 0); the first pendulum release is none (the rerun has it, striking at its time)."""
+    s = LabSession("mpc-fast", "septic")
+    s.set_compare(("sp",))
+    s.release_pendulum()
+    _run_to(s, 0.2)
+    assert s.compare is not None and s.compare.changes == []
+    s.set_value("K", 1000.0)
+    s.set_value("omega_n", 20.0)  # the selected controller's own gain
+    s.set_value("safety", False)
+    s.release_pendulum()
+    s.set_value("amplitude", 0.3)
+    what = [w for _, w in s.compare.changes]
+    assert what == ["joint", "mpc-fast gains", "safety", "pendulum released again", "reference"]
+    assert all(abs(t - s.t) < 1e-12 for t, _ in s.compare.changes)
+    text, _ = s.report()
+    assert 'id="changes"' in text and f"joint at t = {s.t:.3f} s" in text
+
+
+def test_a_report_past_its_limit_covers_its_first_part_and_says_so(monkeypatch) -> None:  # noqa: ANN001
+    """Past ``REPORT_MAX_S`` the report reruns the first REPORT_MAX_S (its table equals a headless
+    Lockstep of as many steps on the live reference) and says the live ranking covers more."""
+    from fjmpc_lab.session import compare_runs
+
+    monkeypatch.setattr(compare_runs, "REPORT_MAX_S", 0.5)
+    s = LabSession("mpc-fast", "septic")
+    s.set_compare(("sp",))
+    _run_to(s, 0.8)
+    s.set_value("paused", True)
+    text, csvs = s.report()
+    assert len(csvs["septic_sp.csv"].decode().splitlines()) - 1 == 500
+    assert 'id="clock"' in text and f"t = {s.t:.3f} s" in text
+    ls = Lockstep(("mpc-fast", "sp"), reference=LiveReference("septic", s.amplitude, 0.0, Ts=s.joint.Ts), keep=False)
+    ls.advance(500)
+    for name, figures in _report_cells(text).items():
+        _same(figures, {k: ls.metrics()[name][k] for k in figures})

@@ -200,6 +200,36 @@ def test_report_of_a_lockstep_without_history_reruns_the_same_runs(tmp_path):
         report_lockstep(tmp_path / "no.html", lab)
 
 
+def test_compare_repeat_runs_the_lab_reference_and_its_report_reproduces_itself(tmp_path, capsys):
+    """`compare --repeat` past the septic's 3 s: q_d goes back down as the lab's does (0.26 − septic(t − 3),
+    against the engine's septic, which holds 0.26), every run in lockstep; its report asks for --repeat,
+    plots the error as q_d − q in mrad, and its command reruns to the same cells, bit for bit."""
+    import csv
+
+    import numpy as np
+
+    from fjmpc_lab.engine.references import make_reference
+
+    argv = ["compare", "--controllers", "sp,mpc-fast", "--reference", "septic", "--repeat", "--duration", "4.0"]
+    argv += ["--out", str(tmp_path / "csv"), "--report", str(tmp_path / "r.html")]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "as the lab runs it, repeating past its 3 s" in printed
+    with open(tmp_path / "csv" / "septic_sp.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    t, q_d = (np.array([float(r[c]) for r in rows]) for c in ("t", "q_d"))
+    septic = make_reference("septic").evaluate(np.clip(t - 3.0, 0.0, None))[:, 0]
+    back = t > 3.0
+    assert np.any(back) and np.allclose(q_d[back], 0.26 - septic[back], atol=1e-12)
+    assert make_reference("septic").evaluate(np.array([3.9]))[0, 0] == pytest.approx(0.26)  # the engine's holds
+    text = (tmp_path / "r.html").read_text(encoding="utf-8")
+    page = _Page(text)
+    assert "--repeat" in page.pre["command"] and page.pre["table"] in printed
+    assert "e = q_d − q [mrad]" in text and "q − q_d" not in text
+    out, again = _rerun(page, tmp_path / "again.html", capsys)
+    assert page.pre["table"] in out and again.cells == page.cells
+
+
 BAD = [
     (["--controllers", "sp"], "'controllers'"),
     (["--controllers", "sp,sp"], "'controllers'"),

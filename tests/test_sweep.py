@@ -170,6 +170,13 @@ BAD = [
     ('controllers = ["sp"]\n[random]\n"plant.K" = { normal = [362.0, 10.0] }\n', "random.samples"),
     ('controllers = ["sp"]\n[random]\nsamples = 0\n', "random.samples"),
     ('controllers = ["sp"]\n[set]\nomega_n = 10.0\n[grid]\nomega_n = [10.0]\n', "grid.omega_n"),
+    # a list or a table where a name belongs (were TypeError tracebacks, exit 1)
+    ('controllers = ["sp"]\nreference = ["step"]\n', "reference"),
+    ('controllers = ["sp"]\nrealism = { a = 1 }\n', "realism"),
+    ('controllers = ["sp"]\nrealism = ["hardware"]\n', "realism"),
+    ('controllers = [["sp"]]\n', "controllers"),
+    ('controllers = ["sp"]\nmetrics = [{ a = 1 }]\n', "metrics"),
+    ('controllers = ["sp"]\n[grid]\nomega_n = { linspace = [1e308, -1e308, 3] }\n', "grid.omega_n"),  # overflow
 ]
 
 
@@ -180,6 +187,45 @@ def test_bad_specs_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and err.startswith(f"fjmpc-lab: error: parameter '{key}' must be"), err
     assert not out.exists()  # refused before anything ran or was written
+
+
+def test_a_list_valued_axis_runs_and_says_why_it_has_no_figure(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A grid of weight lists (Q_y) runs each point (equal to simulate) and, as the summary figure plots
+    numbers or names, skips it with a line saying so (was an IndexError traceback after the results)."""
+    text = 'controllers = ["mpc-fast"]\nreference = "step"\nduration = 0.1\n[grid]\nQ_y = [[1.0, 5e-3], [2.0, 1e-3]]\n'
+    out = tmp_path / "out"
+    assert main(["sweep", str(_spec(tmp_path, text)), "--out", str(out), "--workers", "0", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "no summary.png: the grid axis Q_y has list values" in printed and not (out / "summary.png").exists()
+    rows = _rows(out / "results.parquet")
+    for r, q_y in zip(rows, [(1.0, 5e-3), (2.0, 1e-3)], strict=True):
+        gains = dataclasses.replace(PRESETS["mpc-fast"], Q_y=q_y)
+        tr = simulate("mpc-fast", "step", gains=gains, duration=0.1)
+        assert np.isclose(r["pos_rmse"], tr.metrics["pos_rmse"], rtol=1e-9)
+
+
+def test_progress_in_a_log_is_lines_without_carriage_returns() -> None:
+    """On a stream that is no terminal the bar writes one line per tenth of the runs, no \\r redraws;
+    on a terminal it redraws one line."""
+    import io
+
+    from fjmpc_lab.runs.sweep import Progress
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    log, tty = io.StringIO(), Tty()
+    for stream in (log, tty):
+        bar = Progress(100, stream=stream)
+        for _ in range(100):
+            bar.update(1)
+        bar.close()
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue() and len(lines) == 10 and lines[-1].startswith("[" + "#" * 30 + "] 100/100 runs")
+    assert tty.getvalue().count("\r") == 100 and tty.getvalue().endswith("\n")
 
 
 def test_bad_options_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

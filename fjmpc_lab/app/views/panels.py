@@ -90,9 +90,13 @@ class ControlPanel:
             self.compare_boxes: dict[str, Any] = {}
             for name in options("controller"):
                 self._compare_box(name)
+            from fjmpc_lab.session.compare_runs import REPORT_MAX_S
+
             self.report = self._button(
                 "Lab report (HTML + CSVs)",
-                "the comparison rerun from t = 0 to now, with the command that reproduces its table",
+                f"the comparison from t = 0 to now (at most its first {REPORT_MAX_S:g} s) rerun headless with "
+                "the settings of now: its table is the live ranking's (changes on the way are listed); with "
+                "the command that reproduces it",
                 self._on_report,
             )
         with gui.add_folder("Pendulum impact (Fig. 9)"):
