@@ -264,12 +264,13 @@ def cmd_compare(a: argparse.Namespace) -> int:
     out = _check_out(a.out, is_dir=True)
     report = _check_out(a.report, flag="--report")
     if a.repeat:  # the lab's compare mode headless: on its live reference, in lockstep
+        from fjmpc_lab.runs.report import live_words
         from fjmpc_lab.session.compare_runs import live_runs
 
         runs = live_runs(Setup.of(names, sc, {k: c.gains for k, c in ctrls.items()}), steps)
         print(
-            f"{', '.join(names)} in lockstep on the {a.reference} reference as the lab runs it, repeating past "
-            f"its {ref.duration:g} s (ours: simulation; paper: hardware, Table II)"
+            f"{', '.join(names)} in lockstep on the {a.reference} reference as the lab runs it: "
+            f"{live_words(a.reference, ref.duration)} (ours: simulation; paper: hardware, Table II)"
         )
     elif a.controllers is None:  # every registered controller, one run after the other
         runs = {

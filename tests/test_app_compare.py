@@ -186,6 +186,7 @@ def test_changes_on_the_way_are_listed_in_the_report() -> None:
     assert all(abs(t - s.t) < 1e-12 for t, _ in s.compare.changes)
     text, _ = s.report()
     assert 'id="changes"' in text and f"joint at t = {s.t:.3f} s" in text
+    assert "the lab's live ranking differs from this table" in text  # the rerun has the settings of the end
 
 
 def test_a_report_past_its_limit_covers_its_first_part_and_says_so(monkeypatch) -> None:  # noqa: ANN001

@@ -214,7 +214,7 @@ def test_compare_repeat_runs_the_lab_reference_and_its_report_reproduces_itself(
     argv += ["--out", str(tmp_path / "csv"), "--report", str(tmp_path / "r.html")]
     assert main(argv) == 0
     printed = capsys.readouterr().out
-    assert "as the lab runs it, repeating past its 3 s" in printed
+    assert "as the lab runs it: out to its amplitude over 3 s and back over the next 3 s, repeating" in printed
     with open(tmp_path / "csv" / "septic_sp.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     t, q_d = (np.array([float(r[c]) for r in rows]) for c in ("t", "q_d"))

@@ -101,6 +101,15 @@ def command_argv(setup: Setup, repeat: bool = False) -> list[str]:
     return argv
 
 
+def live_words(reference: str, duration: float) -> str:
+    """How the lab's live reference ``reference`` (of ``duration`` [s]) goes on past its duration."""
+    if reference in ("step", "septic"):
+        return f"out to its amplitude over {duration:g} s and back over the next {duration:g} s, repeating"
+    if reference == "chirp":
+        return f"up over {duration:g} s and back down over the next {duration:g} s, repeating"
+    return "as the engine's (it runs on unchanged)"
+
+
 def command_line(setup: Setup, repeat: bool = False) -> str:
     """``command_argv`` as one shell line, starting ``fjmpc-lab``."""
     return shlex.join(["fjmpc-lab", *command_argv(setup, repeat)])
@@ -327,6 +336,7 @@ def render(
     now: datetime.datetime | None = None,
     repeat: bool = False,
     clock: float | None = None,
+    rerun: bool = False,
 ) -> str:
     """The report's HTML for the runs of ``setup`` (one Trajectory per controller, by name).
 
@@ -339,6 +349,8 @@ def render(
             command asks for ``--repeat``).
         clock: the lab's clock when the report was asked for [s]; if past the runs' end (a
             report reruns at most its first minute) the report says its table covers less.
+        rerun: ``runs`` are the setup of the end rerun from t = 0 (the lab's report), not the
+            runs the changes happened in: the command gives this table, the live runs differed.
     """
     from fjmpc_lab.version import __version__
 
@@ -367,18 +379,16 @@ def render(
     if changes:
         what = "; ".join(f"{what} at t = {t:.3f} s" for t, what in changes)
         parts.append(
-            f'<p id="changes">Changed during the runs: {_e(what)}. The command runs the settings of the '
+            f'<p id="changes">Changed during the live runs: {_e(what)}. These runs have the settings of the '
+            "end from t = 0, as the command does, so the lab's live ranking differs from this table.</p>"
+            if rerun
+            else f'<p id="changes">Changed during the runs: {_e(what)}. The command runs the settings of the '
             "end from the start, so its table differs from this one.</p>"
         )
     parts += [
         "<h2>Metrics</h2>",
         f'<p id="window">Each run from rest at t = 0 to t = {end:g} s (to its safety stop, if one tripped)'
-        + (
-            f", on the reference as the lab runs it: started at t = 0 and repeated past its {ref.duration:g} s "
-            "(step and septic out and back, the chirp up and back down)"
-            if repeat
-            else ""
-        )
+        + (f", on the reference as the lab runs it: {live_words(setup.reference, ref.duration)}" if repeat else "")
         + ". The RMSEs are of the tracking error e = q_d − q [rad] and ė = q̇_d − q̇ [rad/s]; the plots "
         "show e in mrad, as the lab does. Ours: simulation"
         + ("; paper: the hardware's Table II (chirp 0 → 4 Hz, 20 s)." if paper else ".")
@@ -453,6 +463,7 @@ def report_lockstep(
 __all__ = [
     "command_argv",
     "command_line",
+    "live_words",
     "plots",
     "render",
     "report_lockstep",

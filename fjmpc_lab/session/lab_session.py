@@ -648,7 +648,7 @@ class LabSession:
             + format_rows(np.column_stack([tr.columns[c] for c in CSV_COLUMNS]))
             for n, tr in runs.items()
         }
-        html = render(setup, runs, csv_files=tuple(csvs), changes=changes, repeat=True, clock=clock)
+        html = render(setup, runs, csv_files=tuple(csvs), changes=changes, repeat=True, clock=clock, rerun=True)
         return html, csvs
 
     def csv_bytes(self) -> bytes:
