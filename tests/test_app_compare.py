@@ -105,7 +105,7 @@ def test_the_lab_report_reruns_the_comparison_and_its_command_reproduces_its_tab
     assert text.count("data:image/png;base64,") >= 3 and "<img" in text
     for name in ("mpc-fast", "sp"):
         lines = csvs[f"chirp_{name}.csv"].decode().splitlines()
-        assert lines[0] == ",".join(CSV_COLUMNS) and len(lines) - 1 == round(min(s.t, 20.0) / s.joint.Ts)
+        assert lines[0] == ",".join(CSV_COLUMNS) and len(lines) - 1 == s.clock()
     argv = shlex.split(pre["command"])
     capsys.readouterr()
     assert main(argv[1:]) == 0
@@ -163,6 +163,34 @@ def test_the_lab_report_is_the_live_ranking_from_t_0_to_now(capsys) -> None:  # 
     assert 'id="changes"' not in text and 'id="clock"' not in text  # nothing changed, the whole window
     pre = _pre(text)
     assert "--repeat" in pre["command"] and f"--duration {s.t:.12g}" in pre["command"]
+    capsys.readouterr()
+    assert main(shlex.split(pre["command"])[1:]) == 0
+    assert pre["table"] in capsys.readouterr().out
+
+
+def test_a_pendulum_released_mid_run_is_in_the_reports_rerun(capsys) -> None:  # noqa: ANN001
+    """Released at 0.5 s on the hardware realism (the collision body, noise, delay): the rerun has the
+    pendulum from t = 0, striking at the same time, and gives the live ranking's figures; the printed
+    command (--disturbance impact, its t_impact) prints the report's table."""
+    import shlex
+
+    from fjmpc_lab.cli import main
+
+    s = LabSession("mpc-fast", "hold")
+    s.set_value("realism", "hardware")
+    s.set_compare(("sp", "motor-pd"))
+    _run_to(s, 0.5)
+    t_impact = s.release_pendulum()
+    _run_to(s, t_impact + 0.5)
+    s.set_value("paused", True)
+    assert s.compare is not None and s.compare.changes == []
+    text, _ = s.report()
+    live = {r["controller"]: r for r in s.compare.rows()}
+    for name, figures in _report_cells(text).items():
+        _same(figures, {k: live[name][k] for k in figures})
+    assert max(live[n]["max_abs_tau_m_cmd"] for n in live) > 5.0  # the strike is in the window
+    pre = _pre(text)
+    assert "--disturbance impact" in pre["command"] and f"t_impact={t_impact!r}" in pre["command"]
     capsys.readouterr()
     assert main(shlex.split(pre["command"])[1:]) == 0
     assert pre["table"] in capsys.readouterr().out
