@@ -54,9 +54,11 @@ def _allowed(name: str) -> str:
     return text + (" steps" if spec.unit == "steps" else "")
 
 
-def set_list() -> str:
-    """Every ``--set`` name, grouped, sorted within its group, one a line with its range and unit."""
+def set_list(note: str = "") -> str:
+    """Every ``--set`` name, grouped, sorted within its group, one a line with its range and unit
+    (``note``: a line more under the heading)."""
     lines = ["NAME=VALUE for --set (true/false also as on/off, yes/no; weights as comma lists, e.g. Q_y=1,5e-3):"]
+    lines += [f"  {note}"] if note else []
     for group, title in _SET_GROUPS:
         names = sorted((n for n in GROUPS[group] if n in SETTABLE), key=str.casefold)
         if not names:
@@ -556,7 +558,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser(
         "compare",
         help="every controller on one reference, beside the paper's Table II",
-        epilog=set_list().replace(":\n", " (NAME.GAIN=VALUE: one compared controller's gain):\n", 1),
+        epilog=set_list("a gain also as CONTROLLER.GAIN=VALUE: that compared controller's own, e.g. sp.gamma_rf=3"),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     c.add_argument("--reference", default="chirp", help="one of " + ", ".join(REFERENCES))
