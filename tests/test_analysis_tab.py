@@ -13,18 +13,6 @@ from fjmpc_lab.engine.params import PRESETS, JointParams
 
 viser = pytest.importorskip("viser")
 
-CAMERA = dict(
-    wxyz=(1.0, 0.0, 0.0, 0.0),
-    position=(0.0, 0.0, -3.0),
-    fov=1.0,
-    near=0.01,
-    far=100.0,
-    image_height=600,
-    image_width=800,
-    look_at=(0.0, 0.0, 0.0),
-    up_direction=(0.0, -1.0, 0.0),
-)
-
 
 def _fast_maps(key, joint, gains):  # noqa: ANN001, ANN202
     """Small maps, so the test does not wait for the real ones."""
@@ -65,7 +53,7 @@ def test_analysis_tab_marks_and_follows_the_session() -> None:
 
     rc = RawClient(server.get_port())
     try:
-        rc.send("ViewerCameraMessage", **CAMERA)
+        rc.send_camera(position=(0.0, 0.0, -3.0))
         assert _wait(lambda: bool(tabs))
         tab = tabs[0]
         assert _wait(lambda: "p99" in tab._feas_md.content and "mean |e|" in tab._val_md.content)

@@ -19,21 +19,13 @@ from _util import wait
 from fjmpc_lab.app.infra.viser_adapter import handle_id
 from fjmpc_lab.app.server import LabServer
 from fjmpc_lab.devtools.rawclient import RawClient
+from fjmpc_lab.devtools.screenshot import CHROMIUM_ARGS
 
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection"),
 ]
 
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 HOW_TO = "install them with `pip install playwright` and `apt-get install -y chromium` (not `playwright install`)"
 
 

@@ -15,6 +15,7 @@ from fjmpc_lab.engine.realism import Realism
 from fjmpc_lab.engine.references import Chirp, Septic, Step
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.runs.batch import METRICS, simulate_batch
+from fjmpc_lab.runs.conformance import MEASURED  # a model error, friction and every sensor effect at once
 from fjmpc_lab.runs.simulate import simulate
 
 TIMINGS = ("qp_solve_median_s", "qp_solve_p99_s", "qp_deadline_misses")  # wall times: not comparable
@@ -33,19 +34,6 @@ COLUMNS = (
     "q_meas",
     "dq_meas",
     "tau_ext",
-)
-#: a model error, friction and every sensor effect at once
-MEASURED = Realism(
-    K=320.0,
-    coulomb=1.0,
-    d_theta=0.3,
-    encoder_bits=18,
-    tau_noise=0.05,
-    tau_offset=0.1,
-    dtau="filtered",
-    dtau_cutoff=80.0,
-    delay=1,
-    seed=7,
 )
 
 

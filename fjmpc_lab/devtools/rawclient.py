@@ -14,6 +14,19 @@ from typing import Any
 
 import msgspec.msgpack
 
+#: the camera a browser reports (a 1280×720 view of the joint); viser registers a client on its first one
+CAMERA: dict[str, Any] = dict(
+    wxyz=(1.0, 0.0, 0.0, 0.0),
+    position=(2.0, 2.0, 1.5),
+    fov=1.0,
+    near=0.01,
+    far=100.0,
+    image_height=720,
+    image_width=1280,
+    look_at=(0.0, 0.0, 0.3),
+    up_direction=(0.0, 0.0, 1.0),
+)
+
 
 class RawClient:
     """One websocket connection to a running lab server at ``ws://host:port``.
@@ -42,18 +55,7 @@ class RawClient:
         self._thread = threading.Thread(target=self._drain, name="rawclient-drain", daemon=True)
         self._thread.start()
         # viser registers a client once its first camera message arrives, as a browser sends
-        self.send(
-            "ViewerCameraMessage",
-            wxyz=(1.0, 0.0, 0.0, 0.0),
-            position=(2.0, 2.0, 1.5),
-            fov=1.0,
-            near=0.01,
-            far=100.0,
-            image_height=720,
-            image_width=1280,
-            look_at=(0.0, 0.0, 0.3),
-            up_direction=(0.0, 0.0, 1.0),
-        )
+        self.send_camera()
 
     def _drain(self) -> None:
         try:
@@ -64,6 +66,10 @@ class RawClient:
                     self.frames.append(frame if isinstance(frame, bytes) else frame.encode())
         except Exception:  # connection closed (by us or the server)
             pass
+
+    def send_camera(self, **changes: Any) -> None:
+        """Send the camera message a browser sends (``CAMERA``, with ``changes``)."""
+        self.send("ViewerCameraMessage", **{**CAMERA, **changes})
 
     def send(self, message_type: str, **fields: Any) -> None:
         """Send one client→server message, e.g. ``send("GuiUpdateMessage", uuid=..., updates=...)``."""
@@ -164,18 +170,7 @@ def _flood(port: int, kind: str, count: int) -> dict[str, Any]:
         if kind == "garbage":
             c._ws.send(b"\xc1\xff" + i.to_bytes(4, "little"))  # (0xc1 is never used in msgpack)
         elif kind == "camera":
-            c.send(
-                "ViewerCameraMessage",
-                wxyz=(1.0, 0.0, 0.0, 0.0),
-                position=(2.0 + i % 7 * 0.01, 2.0, 1.5),
-                fov=1.0,
-                near=0.01,
-                far=100.0,
-                image_height=720,
-                image_width=1280,
-                look_at=(0.0, 0.0, 0.3),
-                up_direction=(0.0, 0.0, 1.0),
-            )
+            c.send_camera(position=(2.0 + i % 7 * 0.01, 2.0, 1.5))
         else:
             c.send_gui_value(uuid, FLOODS[kind](i))
     sent = time.monotonic() - t0

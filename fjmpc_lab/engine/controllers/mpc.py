@@ -221,3 +221,29 @@ class MPCController(Controller):
         m = self.mpc
         qp = (m.N_C, m.n, m.exact_check, None if m.Fr is None else m.Fr.shape)
         return (self.joint.Ts, self.preview, self.first, qp)
+
+    def condensed(self, Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, S: np.ndarray | None = None) -> CondensedMPC:
+        """The QP of the model (A_d, B_d, C) with this controller's gains (Q_y, Q_u, N_P, N_C,
+        terminal cost, solver), S the reference state of a row (None: zero reference).
+
+        With a reference (S given) it reads the rows r_1..r_{N_P} if ``gains.preview``, else
+        the row r_0 held over the horizon, and sets ``preview`` and ``first`` to match."""
+        g = self.gains
+        hold = False
+        if S is not None:
+            hold = not g.preview
+            self.preview = g.N_P if g.preview else 0
+            self.first = 1 if g.preview else 0  # the first reference row the QP reads
+        return CondensedMPC(
+            Ad,
+            Bd,
+            C,
+            Q_y=g.Q_y,
+            Q_u=g.Q_u,
+            N_P=g.N_P,
+            N_C=g.N_C,
+            S=S,
+            terminal=g.terminal_cost,
+            solver=g.solver,
+            hold=hold,
+        )

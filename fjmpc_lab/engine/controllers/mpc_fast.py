@@ -26,7 +26,7 @@ import numpy as np
 
 from fjmpc_lab.engine.controllers.arrays import Out, rows, stack
 from fjmpc_lab.engine.controllers.base import ControlOutput, MPCStructure, RefRows
-from fjmpc_lab.engine.controllers.mpc import CondensedMPC, MPCController
+from fjmpc_lab.engine.controllers.mpc import MPCController
 from fjmpc_lab.engine.controllers.mpc_arrays import QPArrays
 from fjmpc_lab.engine.controllers.singular_perturbation import (
     SPLaw,
@@ -118,18 +118,7 @@ class MPCFast(MPCController):
         super().__init__(joint, gains)
         self.law = law = SPLaw(joint, gains)
         Ad, Bd = zoh(*fast_model(joint), joint.Ts)
-        self.mpc = CondensedMPC(
-            Ad,
-            Bd,
-            np.eye(2),
-            Q_y=gains.Q_y,
-            Q_u=gains.Q_u,
-            N_P=gains.N_P,
-            N_C=gains.N_C,
-            S=None,
-            terminal=gains.terminal_cost,
-            solver=gains.solver,
-        )
+        self.mpc = self.condensed(Ad, Bd, np.eye(2))
         self.preview = 1  # one row ahead for the reference's jerk
         # τ̇_fast = τ̇ − (M_r τ̇_d + B_r ġ)/(M + B_d): (M_r, B_r) = (M, B_d) subtracts τ̇_slow, (0, 0) is (16)
         self.M_r, self.B_r = (joint.M, law.B_d) if gains.fast_rate == "corrected" else (0.0, 0.0)

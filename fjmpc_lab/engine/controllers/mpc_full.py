@@ -19,7 +19,7 @@ import numpy as np
 
 from fjmpc_lab.engine.controllers.arrays import Out
 from fjmpc_lab.engine.controllers.base import ControlOutput, MPCStructure, RefRows
-from fjmpc_lab.engine.controllers.mpc import CondensedMPC, MPCController
+from fjmpc_lab.engine.controllers.mpc import MPCController
 from fjmpc_lab.engine.controllers.mpc_arrays import QPArrays
 from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.plant import continuous_model, zoh
@@ -60,21 +60,7 @@ class MPCFull(MPCController):
         C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], third])
         # reference state: link on q_d, motor ahead by the deflection M q̈_d / K
         S = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, M / K], [0.0, 1.0, 0.0]])
-        self.mpc = CondensedMPC(
-            Ad,
-            Bd,
-            C,
-            Q_y=gains.Q_y,
-            Q_u=gains.Q_u,
-            N_P=gains.N_P,
-            N_C=gains.N_C,
-            S=S,
-            terminal=gains.terminal_cost,
-            solver=gains.solver,
-            hold=not gains.preview,
-        )
-        self.preview = gains.N_P if gains.preview else 0
-        self.first = 1 if gains.preview else 0  # the first reference row the QP reads
+        self.mpc = self.condensed(Ad, Bd, C, S)  # sets preview and first
 
     def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:
         x = x[:4]  # the state part (q, q̇, θ, θ̇) of the measurement: MPC-full's model state

@@ -26,7 +26,7 @@ import numpy as np
 
 from fjmpc_lab.engine.controllers.arrays import Out, stack
 from fjmpc_lab.engine.controllers.base import ControlOutput, MPCStructure, RefRows
-from fjmpc_lab.engine.controllers.mpc import CondensedMPC, MPCController
+from fjmpc_lab.engine.controllers.mpc import MPCController
 from fjmpc_lab.engine.controllers.mpc_arrays import QPArrays
 from fjmpc_lab.engine.controllers.singular_perturbation import (
     SPLaw,
@@ -126,21 +126,7 @@ class MPCSlow(MPCController):
         M, B = joint.M, joint.B
         Ad, Bd = zoh(*slow_model(joint, law.inertia if self.shaped else M + B), joint.Ts)
         S = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-        self.mpc = CondensedMPC(
-            Ad,
-            Bd,
-            np.eye(2),
-            Q_y=gains.Q_y,
-            Q_u=gains.Q_u,
-            N_P=gains.N_P,
-            N_C=gains.N_C,
-            S=S,
-            terminal=gains.terminal_cost,
-            solver=gains.solver,
-            hold=not gains.preview,
-        )
-        self.preview = gains.N_P if gains.preview else 0
-        self.first = 1 if gains.preview else 0  # the first reference row the QP reads
+        self.mpc = self.condensed(Ad, Bd, np.eye(2), S)  # sets preview and first
         self.a: float
         self.rho: float
         if self.shaped:  # τ_m = γ(u + g) − K_Tτ − εK_Sτ̇; quasi-steady τ_m = ρu + g
