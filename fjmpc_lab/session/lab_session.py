@@ -25,7 +25,7 @@ import numpy as np
 
 from fjmpc_lab.engine.controllers import Controller, controller_names, make_controller
 from fjmpc_lab.engine.disturbances import PendulumImpact
-from fjmpc_lab.engine.params import PRESETS, Gains, JointParams, as_dict
+from fjmpc_lab.engine.params import PRESETS, Gains, JointParams
 from fjmpc_lab.engine.realism import NAMES as REALISM_NAMES
 from fjmpc_lab.engine.realism import REALISM, Realism
 from fjmpc_lab.engine.references import Reference
@@ -70,6 +70,11 @@ class Script:
 ERRORS = ("K", "B", "M")
 #: the realism entries the lab sets directly (registry names); plant.K/B/M come from ``ERRORS``
 HARDWARE = tuple(n for n in REALISM_NAMES if n not in {f"plant.{p}" for p in ERRORS})
+
+
+def _named(settings: dict[str, Any], names: tuple[str, ...]) -> dict[str, Any]:
+    """The entries ``names`` of a scenario's ``settings()``, tuples as lists (as JSON has them)."""
+    return {n: list(v) if isinstance(v, tuple) else v for n, v in ((n, settings[n]) for n in names)}
 
 
 class LabSession:
@@ -300,14 +305,20 @@ class LabSession:
     # ---- JSON ----------------------------------------------------------------------------
 
     def to_json(self) -> str:
-        """The session's parameters as JSON (joint, every controller's gains, the run)."""
+        """The session's parameters as JSON (joint, every controller's gains, the run).
+
+        The joint, the reference and each controller's gains are read off that controller's
+        ``Scenario`` (``settings()``, the names ``load_json`` gives back to ``from_settings``);
+        the run's pace and the Hardware folder's preset and model errors are the lab's own."""
         with self.lock:
+            sc = self.scenario
+            each = {k: dataclasses.replace(sc, controller=k, gains=g) for k, g in self.gains_by_controller.items()}
             doc = {
                 "format": JSON_FORMAT,
-                "controller": self.controller_name,
-                "reference": {"name": self.reference_name, "amplitude": self.amplitude},
-                "joint": as_dict(self.joint),
-                "gains": {k: as_dict(g) for k, g in self.gains_by_controller.items()},
+                "controller": sc.controller,
+                "reference": {"name": sc.reference, "amplitude": sc.amplitude},
+                "joint": _named(sc.settings(), MODEL_NAMES),
+                "gains": {k: _named(c.settings(), GAIN_NAMES) for k, c in each.items()},
                 "run": {"speed": self.speed, "safety": self.safety_on, "exaggeration": self.exaggeration},
                 "hardware": {
                     "realism": self.realism_preset,

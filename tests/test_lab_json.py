@@ -1,0 +1,74 @@
+"""The lab session's JSON: written from each controller's Scenario, in the file format it always had."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+from fjmpc_lab.engine.params import PRESETS
+from fjmpc_lab.engine.scenario import Scenario
+from fjmpc_lab.session.lab_session import JSON_FORMAT, LabSession
+
+
+def _session() -> LabSession:
+    """A session with a value changed in every part the file holds."""
+    s = LabSession()
+    for name, value in (
+        ("K", 800.0),
+        ("tau_max", 80.0),
+        ("controller", "sp"),
+        ("omega_n", 12.5),
+        ("gamma_rf", 3.0),
+        ("controller", "mpc-slow"),
+        ("N_P", 30),
+        ("Q_y", (2.0, 0.01)),
+        ("reference", "chirp"),
+        ("amplitude", 0.2),
+        ("realism", "hardware"),
+        ("error.K", -7.0),
+        ("sensor.delay", 2),
+        ("safety", False),
+        ("speed", 0.5),
+    ):
+        s.set_value(name, value)
+    return s
+
+
+def _plain(obj: object) -> dict:
+    """A dataclass as JSON has it (tuples as lists): the format's own writing, independent of Scenario."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(obj).items()}  # type: ignore[call-overload]
+
+
+def test_the_file_keeps_its_format() -> None:
+    s = _session()
+    doc = json.loads(s.to_json())
+    assert list(doc) == ["format", "controller", "reference", "joint", "gains", "run", "hardware"]
+    assert doc["format"] == JSON_FORMAT and doc["controller"] == "mpc-slow"
+    assert doc["reference"] == {"name": "chirp", "amplitude": 0.2}
+    assert doc["joint"] == _plain(s.joint) and list(doc["joint"]) == list(_plain(s.joint))
+    assert doc["gains"] == {k: _plain(g) for k, g in s.gains_by_controller.items()}
+    assert doc["gains"]["sp"]["omega_n"] == 12.5 and doc["gains"]["mpc-slow"]["Q_y"] == [2.0, 0.01]
+    assert doc["gains"]["mpc-fast"] == _plain(PRESETS["mpc-fast"])  # untouched: its preset
+    assert doc["run"] == {"speed": 0.5, "safety": False, "exaggeration": s.exaggeration}
+    assert doc["hardware"]["realism"] == "hardware" and doc["hardware"]["errors"]["K"] == -7.0
+    assert doc["hardware"]["settings"]["sensor.delay"] == 2
+
+
+def test_round_trip_through_another_session() -> None:
+    s = _session()
+    text = s.to_json()
+    t = LabSession()
+    t.load_json(text)
+    assert t.to_json() == text
+    assert t.scenario == s.scenario and t.gains_by_controller == s.gains_by_controller
+    assert t.realism == s.realism and t.realism.delay == 2 and t.realism.K == 800.0 * 0.93
+
+
+def test_each_controllers_entry_is_its_scenario() -> None:
+    """joint + a controller's gains + the reference, read by Scenario.from_settings, is that controller's setup."""
+    s = _session()
+    doc = json.loads(s.to_json())
+    for name, gains in doc["gains"].items():
+        flat = {**doc["joint"], **gains, "controller": name, "reference": "chirp", "amplitude": 0.2}
+        sc = Scenario.from_settings(flat)
+        assert sc.model == s.joint and sc.gains == s.gains_by_controller[name], name
