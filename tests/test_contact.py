@@ -13,6 +13,7 @@ from fjmpc_lab.engine.contact import CAUGHT, HOLD, SWING, Collision
 from fjmpc_lab.engine.disturbances import G
 from fjmpc_lab.engine.plant import Plant
 from fjmpc_lab.engine.realism import Realism
+from fjmpc_lab.errors import ParameterError
 
 COLLISION = Realism(impact="collision")
 
@@ -31,9 +32,10 @@ def _strike(impact: PendulumImpact, substeps: int = 20, steps: int = 800) -> tup
     return c, torques, states
 
 
-def test_the_swing_time_is_the_pendulums_quarter_period() -> None:
+@pytest.mark.parametrize("phi0", [1.2, 3.0])  # 3 rad: the largest release angle (specs)
+def test_the_swing_time_is_the_pendulums_quarter_period(phi0: float) -> None:
     """K(sin²(φ₀/2))/√(g/l) against integrating φ̈ = −(g/l) sin φ from rest at φ₀ to φ = 0."""
-    p = PendulumImpact(release_angle=1.2, l_p=0.7)
+    p = PendulumImpact(release_angle=phi0, l_p=0.7)
     hit = solve_ivp(
         lambda t, s: [s[1], -G / p.l_p * math.sin(s[0])],
         (0, 5),
@@ -43,6 +45,14 @@ def test_the_swing_time_is_the_pendulums_quarter_period() -> None:
         atol=1e-12,
     )
     assert p.swing_time == pytest.approx(hit.t_events[0][0], rel=1e-9)
+
+
+@pytest.mark.parametrize("phi0", [math.pi, math.pi - 1e-9, 3.0001, -0.1, math.nan])
+def test_a_release_angle_without_a_finite_swing_is_refused_in_one_line(phi0: float) -> None:
+    """Upright (φ₀ = π) the pendulum never swings: its swing time would be infinite."""
+    one_line = r"^parameter 'release_angle' must be a number in \[0, 3\] rad, got [^\n]*$"
+    with pytest.raises(ParameterError, match=one_line):
+        PendulumImpact(release_angle=phi0)
 
 
 def test_a_pendulum_released_at_a_step_goes_at_that_step() -> None:

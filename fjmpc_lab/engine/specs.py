@@ -266,8 +266,11 @@ SPECS: dict[str, Spec] = {
         lo_open=True,
     ),
     "l_p": _f(0.0, 10.0, "m", "l_p", "Pendulum arm l_p", 0.5, lo_open=True),
+    # at most 3 rad (172°), not π: released upright at φ₀ = π the pendulum balances and never
+    # swings (swing_time = ∞), near π its swing time grows as ln(1/(π − φ₀)) and sin²(φ₀/2)
+    # rounds to 1 (∞ again) within 1e-8 of π; from 3 rad it swings in 0.91 s (l_p = 0.5 m)
     "release_angle": _f(
-        0.0, math.pi, "rad", "φ₀", "Release angle φ₀", 0.6, "how far the pendulum is pulled aside", (0.05, 1.5, 0.05)
+        0.0, 3.0, "rad", "φ₀", "Release angle φ₀", 0.6, "how far the pendulum is pulled aside", (0.05, 1.5, 0.05)
     ),
     "restitution": _f(0.0, 1.0, "", "e", "Restitution", 0.5),
     "t_impact": _f(0.0, 3600.0, "s", "", "Impact time", 0.5),
