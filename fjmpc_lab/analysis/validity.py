@@ -1,10 +1,9 @@
 """Where singular perturbation is valid (paper Fig. 5): a map over K × γ_rf for several ω_n.
 
 Each grid point is the SP-controlled joint (``SingularPerturbation``: torque loop (3) under
-the link-side PD (10)) stepped at Ts with the exact ZOH plant of ``fjmpc_lab.engine.plant.Plant``
-and the drive of ``fjmpc_lab.engine.drive`` (commands clipped to ±τ_max, as in
-``simulate.Runner``). All grid points are stepped together as numpy arrays, one Python loop
-over time only.
+the link-side PD (10)) stepped at Ts with the exact ZOH plant and the drive of
+``fjmpc_lab.engine.drive`` (commands clipped to ±τ_max, as in ``simulate.Runner``). All grid
+points are stepped together as numpy arrays, one Python loop over time only.
 
 Criterion (paper Sec. IV-A): SP is *invalid* where the mean absolute link position error
 over five seconds exceeds 0.26 rad.
@@ -25,11 +24,10 @@ The eigen-separation boundary (``eigen.separated_batch``, the ideal-vs-closed-lo
 criterion) and the linear stability boundary are evaluated on the same grid for the overlay.
 Gravity is not supported here (mgl must be 0: the exact ZOH needs the linear joint).
 
-The loop is its own, not ``runs.kernel`` (the layers allow it: analysis sits above runs):
-the map steps only the SP law, from rest, without τ_ext or an envelope, with a 5-column ZOH
-[A_d | B_d,τm] applied by one einsum; the kernel's ``PlantBatch`` (6 columns, τ_ext) and
-``batch`` law give other roundings, and the published map would move. It shares the
-plant's model (``continuous_model``, ``zoh``), the SP law's functions and the drive.
+Each point is the SP controller (``SingularPerturbation``) on its true plant, all stepped by
+``runs.kernel.Kernel`` with the controller's array law (``SPArrays``) and ``PlantBatch``
+without τ_ext (its 5-column ZOH [A_d | B_d,τm], the products summed left to right): the
+kernel of batches and the lab's sessions, and the same bits as the map's own loop before.
 """
 
 from __future__ import annotations
@@ -41,17 +39,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from fjmpc_lab.analysis.eigen import closed_loop_poles_batch, separated_batch
-from fjmpc_lab.engine.controllers.singular_perturbation import (
-    desired_torque,
-    quasi_steady_torque,
-    sp_gains,
-    torque_loop,
-)
-from fjmpc_lab.engine.drive import drive_torques
-from fjmpc_lab.engine.params import JointParams
-from fjmpc_lab.engine.plant import continuous_model, zoh
+from fjmpc_lab.engine.controllers.singular_perturbation import SingularPerturbation, SPArrays
+from fjmpc_lab.engine.params import Gains, JointParams
+from fjmpc_lab.engine.plant import PlantBatch
 from fjmpc_lab.engine.references import Step
 from fjmpc_lab.errors import ParameterError
+from fjmpc_lab.runs.kernel import Kernel, ideal_measurement
 
 THRESHOLD = 0.26  #: mean absolute link error above which SP is invalid [rad]
 DURATION = 5.0  #: window of the criterion [s]
@@ -99,52 +92,41 @@ def simulate_sp_batch(
     shape = Kb.shape
     Kf, gf, wf = Kb.ravel(), gb.ravel(), wb.ravel()
     n = Kf.size
-    M, B, Ts, tau_max = j.M, j.B, j.Ts, j.tau_max
-    # per-point gains of the SP law, the controllers' own functions on arrays
-    sp = sp_gains(M, B, Kf, gf, wf, zeta, zeta_f)
-    # exact ZOH of each distinct K: G[i, c, p] maps column c of [x; τ_m] to x_i⁺ at point p
-    G = np.empty((4, 5, n))
-    Ku, inv = np.unique(Kf, return_inverse=True)
-    for u, k in enumerate(Ku):
-        A, E = continuous_model(dataclasses.replace(j, K=float(k)))
-        Ad, Bd = zoh(A, E[:, :1], Ts)
-        G[:, :, inv == u] = np.hstack([Ad, Bd])[:, :, None]
-    steps = round(duration / Ts)
-    t = np.arange(steps) * Ts
+    # each point's SP controller (the map's gains, ``sp_gains``, are its law's) and its exact
+    # ZOH plant, stepped by the kernel of batches and the lab (law, drive, plant)
+    points = [
+        SingularPerturbation(dataclasses.replace(j, K=k), Gains(omega_n=w, zeta=zeta, gamma_rf=g, zeta_f=zeta_f))
+        for k, g, w in zip(Kf.tolist(), gf.tolist(), wf.tolist(), strict=True)
+    ]
+    plant = PlantBatch([c.joint for c in points], [0.0] * n, tau_ext=False)
+    kernel = Kernel(SPArrays(points), plant, np.full(n, j.tau_max), np.inf, np.inf)
+    steps = round(duration / j.Ts)
+    t = np.arange(steps) * j.Ts
     R = reference.evaluate(t)
-    X = np.zeros((5, n))  # rows q, q̇, θ, θ̇, τ_m
+    x = np.zeros((4, n))  # q, q̇, θ, θ̇ of every point, from rest
     err_sum = np.zeros(n)
     max_cmd = np.zeros(n)
     alive = np.ones(n, bool)
     every = max(1, steps // 20)
-    for k in range(steps):
-        q, dq, th, dth = X[0], X[1], X[2], X[3]
-        qd, dqd, ddqd = R[k]
-        err_sum += np.abs(q - qd)
-        tau = Kf * (th - q)
-        dtau = Kf * (dth - dq)
-        tau_d = desired_torque(0.0, q, dq, qd, dqd, ddqd, sp.inertia, sp.K_q, sp.D_q)  # (10), no gravity
-        ts = quasi_steady_torque(tau_d, 0.0, M, sp.B_d, sp.inertia)  # (14)
-        slow, fast = torque_loop(tau_d, ts, tau, dtau, sp.gamma, sp.K_T, sp.eps_K_S)  # (3) as (8)
-        cmd = np.asarray(slow + fast)
-        np.maximum(max_cmd, np.abs(cmd), out=max_cmd)
-        X[4] = drive_torques(cmd, tau_max)
-        Xn = np.einsum("icp,cp->ip", G, X)
-        X[:4] = Xn
-        if k % 64 == 63:
-            bad = ~(np.abs(X[0]) + np.abs(X[1]) + np.abs(X[2]) < DIVERGED)
-            if bad.any():
-                alive &= ~bad
-                X[:, bad] = np.nan_to_num(X[:, bad], nan=DIVERGED, posinf=DIVERGED, neginf=-DIVERGED)
-        if progress is not None and k % every == 0:
-            progress(k / steps)
+    with np.errstate(all="ignore"):  # a diverging point overflows before it is frozen
+        for k in range(steps):
+            err_sum += np.abs(x[0] - R[k, 0])
+            out, _, x, _ = kernel.step(x, ideal_measurement(x, plant.K), R[k : k + 1], k, alive, None)
+            np.maximum(max_cmd, np.abs(out[0]), out=max_cmd)
+            if k % 64 == 63:
+                bad = ~(np.abs(x[0]) + np.abs(x[1]) + np.abs(x[2]) < DIVERGED)
+                if bad.any():
+                    alive &= ~bad
+                    x[:, bad] = np.nan_to_num(x[:, bad], nan=DIVERGED, posinf=DIVERGED, neginf=-DIVERGED)
+            if progress is not None and k % every == 0:
+                progress(k / steps)
     if progress is not None:
         progress(1.0)
     err = err_sum / steps
     err[~alive] = np.inf
     return BatchResult(
         mean_abs_error=err.reshape(shape),
-        q_final=X[0].reshape(shape),
+        q_final=x[0].reshape(shape),
         max_abs_tau_cmd=max_cmd.reshape(shape),
         diverged=(~alive).reshape(shape),
     )

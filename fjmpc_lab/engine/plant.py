@@ -215,24 +215,31 @@ class PlantBatch:
     Args:
         plants: each run's true joint.
         coulomb: each run's motor Coulomb friction [N·m].
+        tau_ext: the plants take τ_ext. False: they take τ_m only, the ZOH of [x; τ_m]
+            (5 columns, ``E[:, :1]``), its products summed left to right even for one plant;
+            the SP validity map's model, whose published map keeps its last bit so.
     """
 
-    def __init__(self, plants: Sequence[JointParams], coulomb: Sequence[float]) -> None:
+    def __init__(self, plants: Sequence[JointParams], coulomb: Sequence[float], *, tau_ext: bool = True) -> None:
         tp = list(plants)
         n = len(tp)
         self.Ts = Ts = tp[0].Ts
         self.coulomb = _stack(list(coulomb))
         self.K = _stack([p.K for p in tp])
-        # the exact ZOH of every distinct plant in one expm of the stack: G[i, c] maps
-        # [x; τ_m; τ_ext][c] to x_i⁺
+        # the exact ZOH of every distinct plant in one expm of the stack (scipy's expm takes each
+        # matrix of a stack alone: the same bits as one by one): G[i, c] maps [x; τ_m; τ_ext][c] to x_i⁺
         distinct: dict[JointParams, int] = {}
         where = np.array([distinct.setdefault(p, len(distinct)) for p in tp])
         models = [continuous_model(p) for p in distinct]
-        Ad, Bd = zoh(np.stack([A for A, _ in models]), np.stack([E for _, E in models]), Ts)
+        inputs = slice(None) if tau_ext else slice(0, 1)
+        Ad, Bd = zoh(np.stack([A for A, _ in models]), np.stack([E[:, inputs] for _, E in models]), Ts)
         phi = np.concatenate([Ad, Bd], axis=2)  # rows of [A_d | B_d]
-        self.G = np.ascontiguousarray(phi[where].transpose(1, 2, 0))  # (4, 6, n)
-        self.G1 = phi[0] if len(distinct) == 1 else None  # one plant for every run: one matrix product
-        self._xu, self._prod = np.empty((6, n)), np.empty((4, 6, n))  # [x; τ_m; τ_ext] and the products
+        self.tau_ext = tau_ext
+        self.G = np.ascontiguousarray(phi[where].transpose(1, 2, 0))  # (4, 6 or 5, n)
+        #: one plant for every run: one matrix product
+        self.G1 = phi[0] if len(distinct) == 1 and tau_ext else None
+        cols = self.G.shape[1]
+        self._xu, self._prod = np.empty((cols, n)), np.empty((4, cols, n))  # [x; τ_m; τ_ext] and the products
         self.linear = np.array([not p.mgl for p in tp]) & (self.coulomb == 0.0)
         self.rk4 = np.flatnonzero(~self.linear)
         if self.rk4.size:
@@ -247,17 +254,19 @@ class PlantBatch:
                 1.0 / _stack([tp[i].B for i in s]),
             )
 
-    def step(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+    def step(self, x: np.ndarray, u: np.ndarray, w: np.ndarray | None) -> np.ndarray:
         """Every run's plant over one period: the ZOH as ``Plant._zoh`` (the same six products, summed
-        left to right), RK4 as ``Plant._rk4_friction``."""
+        left to right), RK4 as ``Plant._rk4_friction``; x (4, runs), τ_m u and τ_ext w (runs,) [N·m]
+        (w unread without ``tau_ext``)."""
         xu, prod = self._xu, self._prod
         xu[:4] = x
         xu[4] = u
-        xu[5] = w
+        if self.tau_ext:
+            xu[5] = w
         out = self.G1 @ xu if self.G1 is not None else np.multiply(self.G, xu, out=prod).sum(axis=1)
         if self.rk4.size:
             s = self.rk4
-            acc = joint_accelerations(*self.rk, u[s], w[s], np.sin, np.tanh)
+            acc = joint_accelerations(*self.rk, u[s], 0.0 if w is None else w[s], np.sin, np.tanh)
             out[:, s] = np.stack(rk4_joint(acc, x[:, s], self.Ts / SUBSTEPS, SUBSTEPS))
         return out
 

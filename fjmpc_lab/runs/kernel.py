@@ -1,16 +1,19 @@
 """One period of many closed-loop runs as arrays: the step that ``batch`` and ``runner_batch`` share.
 
-A run's state is a column of x (4, runs) = [q; q̇; θ; θ̇] [rad, rad/s]. ``Kernel.step``
+A run's state is a column of x (4, runs) = [q; q̇; θ; θ̇] [rad, rad/s], or for a chain of
+joints x (4, joints, runs), each of q, q̇, θ, θ̇ a vector per run (the law, the drive and the
+plant then take and give (joints, runs) arrays; a run is outside the box if any joint is). ``Kernel.step``
 takes the measurement y the loop made of it, and returns the law's outputs, the torque
 τ_m the drive holds (``fjmpc_lab.engine.drive``, after an optional computation delay), the
 plant's state one period later (``fjmpc_lab.engine.plant.PlantBatch``) and which runs left
 the safety envelope's box (the loop then asks the envelope itself, which words the reason).
 
+The SP validity map (``analysis.validity``) steps its grid through it too, with the SP
+controller's array law and a ``PlantBatch`` without τ_ext.
+
 ``simulate.Runner`` steps one run on floats with the same pieces' float twins
 (``drive_torque``, ``Plant.stepper``): for four states a numpy call costs more than the
-arithmetic, and its 1 kHz loop spends ~5 µs a step. ``analysis.validity`` steps its SP map
-on its own: its 5-column ZOH (no τ_ext) and einsum give other roundings than ``PlantBatch``,
-and its map must stay the one published.
+arithmetic, and its 1 kHz loop spends ~5 µs a step.
 """
 
 from __future__ import annotations
@@ -58,13 +61,13 @@ class Kernel:
         r: np.ndarray,
         k: int,
         alive: np.ndarray,
-        w: np.ndarray,
+        w: np.ndarray | None,
         hold: Callable[[int, np.ndarray], np.ndarray] | None = None,
     ) -> tuple[Out, np.ndarray, np.ndarray, np.ndarray]:
         """Period k: (the law's outputs, τ_m applied [N·m], x one period later, outside the box).
 
         ``r`` is the reference window, ``alive`` the runs whose command counts, ``w`` τ_ext
-        [N·m] per run, ``hold`` the computation delay (``DelayLine``) if any.
+        [N·m] per run (None for plants without it), ``hold`` the computation delay (``DelayLine``) if any.
         """
         out = self.law.step(y, r, k, alive)
         tm = drive_torques(out[0], self.tau_max)
@@ -75,6 +78,8 @@ class Kernel:
         defl = th - q
         dq_ok, defl_ok = self.dq_ok, self.defl_ok
         outside = ~((-dq_ok < dq) & (dq < dq_ok) & (-defl_ok < defl) & (defl < defl_ok))
+        if outside.ndim > 1:  # (joints, runs): a run is outside if any of its joints is
+            outside = outside.any(axis=0)
         return out, tm, x, outside
 
 
