@@ -92,8 +92,8 @@ def simulate_sp_batch(
     shape = Kb.shape
     Kf, gf, wf = Kb.ravel(), gb.ravel(), wb.ravel()
     n = Kf.size
-    # each point's SP controller (the map's gains, ``sp_gains``, are its law's) and its exact
-    # ZOH plant, stepped by the kernel of batches and the lab (law, drive, plant)
+    # each point an SP controller on its own exact-ZOH plant, all stepped by the kernel of the
+    # batches and the lab's sessions (law, drive, plant); gains out of their specs' ranges are refused
     points = [
         SingularPerturbation(dataclasses.replace(j, K=k), Gains(omega_n=w, zeta=zeta, gamma_rf=g, zeta_f=zeta_f))
         for k, g, w in zip(Kf.tolist(), gf.tolist(), wf.tolist(), strict=True)
