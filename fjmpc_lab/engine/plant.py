@@ -156,6 +156,9 @@ class Plant:
         )
 
     def _rk4(self, x: np.ndarray, tau_m: float, tau_ext: float) -> np.ndarray:
+        # the gravity-only joint keeps the matrix form A s + E u + g sin q rather than
+        # ``joint_accelerations``: the two round differently (~1e-15), and every gravity run of
+        # ``simulate`` would move by that (results are kept bit for bit)
         A, E, mgl = self.A, self.E, self.params.mgl
         u = np.array([tau_m, tau_ext])
         g = np.array([0.0, -mgl / self.params.M, 0.0, 0.0])
@@ -183,7 +186,10 @@ class Plant:
 
     def derivative(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, float, float, float]:
         """ẋ of eqs. (1)-(2) with friction and gravity, in floats (for integrators that couple
-        the joint to another body, e.g. ``fjmpc_lab.engine.contact``)."""
+        the joint to another body, e.g. ``fjmpc_lab.engine.contact``).
+
+        Written apart from ``joint_accelerations`` (division by M and B, the friction summed
+        first): through it the collision runs would move by ~1e-15 in the state."""
         p = self.params
         q, dq, th, dth = x
         tau = p.K * (th - q)
