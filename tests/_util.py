@@ -8,6 +8,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from fjmpc_lab.app.infra.viser_adapter import handle_id
+
 
 def wait(cond: Callable[[], object], timeout: float = 20.0, step: float = 0.02) -> float:
     """Poll ``cond`` until it is true; returns the seconds it took, or fails after ``timeout`` [s]."""
@@ -21,7 +23,7 @@ def wait(cond: Callable[[], object], timeout: float = 20.0, step: float = 0.02) 
 
 def pick(rc: Any, handle: Any, value: Any) -> None:
     """Send ``value`` for the GUI element ``handle`` from the raw client ``rc``, as a browser would."""
-    rc.send_gui_value(handle._impl.uuid, value)
+    rc.send_gui_value(handle_id(handle), value)
 
 
 def stop_process(p: subprocess.Popen) -> None:

@@ -171,7 +171,7 @@ def test_out_of_range_value_from_a_client_is_refused(browser, lab_server: LabSer
     try:
         _wait(lambda: len(lab_server.labs) >= 2)
         raw_lab = next(lb for lb in lab_server.labs.values() if lb is not lab_page)
-        uuid = raw_lab.panel.inputs["K"]._impl.uuid
+        uuid = handle_id(raw_lab.panel.inputs["K"])
         rc.send_gui_value(uuid, 1e9)
         _wait(lambda: len(raw_lab.panel.refused) >= 1)
         rc.send_gui_value(uuid, float("nan"))

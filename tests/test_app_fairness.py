@@ -19,6 +19,7 @@ from _util import pick, wait
 from fjmpc_lab.app.infra.budget import StepBudget, fair_shares
 from fjmpc_lab.app.infra.maps import AnalysisMaps
 from fjmpc_lab.app.infra.scheduler import Scheduler
+from fjmpc_lab.app.infra.viser_adapter import handle_id
 from fjmpc_lab.engine.schema import CSV_COLUMNS
 from fjmpc_lab.lessons import lab_lessons, run_step, setup
 from fjmpc_lab.session.lab_session import LabSession
@@ -365,7 +366,7 @@ def test_a_flood_of_any_kind_leaves_another_tab_its_frames_and_changes(lab_serve
         wait(lambda: b.session.t > 0.5, timeout=60.0)
         n0 = read()
         assert flooder.stdin is not None
-        flooder.stdin.write(a.panel.inputs[FLOOD_INPUT[kind]]._impl.uuid + "\n")
+        flooder.stdin.write(handle_id(a.panel.inputs[FLOOD_INPUT[kind]]) + "\n")
         flooder.stdin.flush()
         wait(lambda: read() - n0 > 200, timeout=60.0)
         frames0, t0 = other.received_messages, b.session.t

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 from _util import stop_process, wait
 
+from fjmpc_lab.app.infra.viser_adapter import handle_id
 from fjmpc_lab.app.server import LabServer, ShareRefused
 from fjmpc_lab.devtools.rawclient import RawClient
 
@@ -84,10 +85,10 @@ def test_out_of_range_values_over_the_wire_are_refused(lab_server: LabServer) ->
         # in a burst may be seen only as the last one (each still validated)
         for i, (uuid, bad) in enumerate(
             [
-                (k._impl.uuid, 1e9),
-                (k._impl.uuid, float("nan")),
-                (k._impl.uuid, -1.0),
-                (lab.panel.inputs["controller"]._impl.uuid, "rm -rf /"),
+                (handle_id(k), 1e9),
+                (handle_id(k), float("nan")),
+                (handle_id(k), -1.0),
+                (handle_id(lab.panel.inputs["controller"]), "rm -rf /"),
             ],
             start=1,
         ):
@@ -98,7 +99,7 @@ def test_out_of_range_values_over_the_wire_are_refused(lab_server: LabServer) ->
         assert lab.session.controller_name == "mpc-fast"
         t = lab.session.t
         _wait(lambda: lab.session.t > t + 0.2)
-        rc.send_gui_value(k._impl.uuid, 500.0)  # a good value still goes through
+        rc.send_gui_value(handle_id(k), 500.0)  # a good value still goes through
         _wait(lambda: lab.session.joint.K == 500.0)
     finally:
         rc.close()
@@ -154,7 +155,7 @@ def test_safety_stop_is_notified_and_the_server_carries_on(lab_server: LabServer
         _wait(lambda: lab._stop_notice is not None)
         _wait(lambda: "safety stop" in lab.status.content)
         assert not lab.failed
-        rc.send_gui_value(lab.panel.reset._impl.uuid, True)  # the Reset button, as clicked
+        rc.send_gui_value(handle_id(lab.panel.reset), True)  # the Reset button, as clicked
         _wait(lambda: lab.session.stop_event is None and lab.session.t > 0.1)
         _wait(lambda: lab._stop_notice is None and "safety stop" not in lab.status.content)  # the notice goes too
         _wait(lambda: "of 0 steps" not in lab.status.content and "since reset" in lab.status.content)
@@ -168,7 +169,7 @@ def test_a_new_connection_gets_a_fresh_session(lab_server: LabServer) -> None:
     """A reload is a new client: it starts from the paper's defaults, not the old tab's values."""
     rc = RawClient(lab_server.port)
     lab = _new_lab(lab_server, rc)
-    rc.send_gui_value(lab.panel.inputs["K"]._impl.uuid, 1000.0)
+    rc.send_gui_value(handle_id(lab.panel.inputs["K"]), 1000.0)
     _wait(lambda: lab.session.joint.K == 1000.0)
     rc.close()
     rc2 = RawClient(lab_server.port)
