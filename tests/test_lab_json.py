@@ -72,3 +72,18 @@ def test_each_controllers_entry_is_its_scenario() -> None:
         flat = {**doc["joint"], **gains, "controller": name, "reference": "chirp", "amplitude": 0.2}
         sc = Scenario.from_settings(flat)
         assert sc.model == s.joint and sc.gains == s.gains_by_controller[name], name
+
+
+def test_what_the_file_cannot_hold_the_session_refuses() -> None:
+    """Ts, friction and gravity are fixed in the lab: ``set_value`` refuses them as ``load_json`` does."""
+    import pytest
+
+    from fjmpc_lab.errors import ParameterError
+
+    s = LabSession()
+    for name, value in (("d_q", 0.5), ("Ts", 1e-5), ("mgl", 3.0), ("d_theta", 1.0)):
+        with pytest.raises(ParameterError, match=f"{name}.*fixed in the lab"):
+            s.set_value(name, value)
+    t = LabSession()
+    t.load_json(s.to_json())  # what it saves, it loads
+    assert t.to_json() == s.to_json()

@@ -177,6 +177,8 @@ class LabSession:
                 the resulting controller cannot be built (e.g. N_C > N_P); nothing changes
                 then.
         """
+        if name in MODEL_NAMES and name not in CONTROLS:  # as ``load_json``: Ts, friction and gravity stay
+            raise ParameterError(name, f"{getattr(JointParams(), name)} (fixed in the lab)", value)
         v = check_value(name, value, self.solvers if name == "solver" else None)
         if name == "N_P" and v < self.gains.N_C:  # name the parameter that was changed, not N_C
             allowed = f"an integer in [N_C={self.gains.N_C}, {CONTROLS['N_P'].hi:g}] (lower N_C first)"
