@@ -15,14 +15,13 @@ _wait = wait
 
 
 def test_the_torque_split_can_be_seen_at_its_own_scale(lab) -> None:  # noqa: ANN001
-    """'components' rebuilds the torque plot, in its place, with τ_m,slow and τ_m,fast alone, so its
-    axis autoscales to MPC-fast's small split (hiding the others by NaN data left uPlot's axis with
-    no range at all); 'limits' brings the total, the command and ±τ_max back."""
+    """'components' rebuilds the torque plot, in its place, with τ_m,slow and τ_m,fast alone;
+    'limits' brings the total and the command back."""
     rc, lab = lab
-    _wait(lambda: lab.session.t > 1.2)  # into the septic's move: both components non-zero
+    _wait(lambda: lab.session.t > 1.2 and lab.plots.pushes > 3)  # into the septic's move: both components non-zero
     old = lab.plots.torque
-    data = old._impl.props.data
-    assert len(data) == 7 and np.all(np.asarray(data[5]) == lab.session.joint.tau_max)  # limits shown by default
+    labels = [s["label"] for s in old._impl.props.series[1:]]
+    assert labels == ["τ_m,slow", "τ_m,fast", "τ_m", "τ_m,cmd"]  # MPC-fast's few N·m: no ±τ_max lines
     order = old._impl.props.order
     rc.send_gui_value(lab.panel.inputs["torque_view"]._impl.uuid, "components")
     _wait(lambda: lab.plots.torque is not old)
@@ -35,7 +34,83 @@ def test_the_torque_split_can_be_seen_at_its_own_scale(lab) -> None:  # noqa: AN
     assert np.all(np.isfinite(slow)) and np.all(np.isfinite(fast))
     assert np.max(np.abs(slow)) < 0.2 * lab.session.joint.tau_max  # the split is small next to the limits
     rc.send_gui_value(lab.panel.inputs["torque_view"]._impl.uuid, "limits")
-    _wait(lambda: len(lab.plots.torque._impl.props.series) == 7)
+    _wait(lambda: len(lab.plots.torque._impl.props.series) == 5)
+
+
+def test_the_limit_lines_come_and_go_with_two_thresholds() -> None:
+    """±τ_max is drawn from half of τ_max on and taken away below 0.4 of it (no toggling near one)."""
+    from fjmpc_lab.app.views.plots import LIMITS_FROM, LIMITS_HIDE, limits_wanted
+
+    assert (LIMITS_FROM, LIMITS_HIDE) == (0.5, 0.4)
+    assert not limits_wanted(False, 49.9, 100.0) and limits_wanted(False, 50.0, 100.0)
+    assert limits_wanted(True, 45.0, 100.0) and limits_wanted(True, 40.0, 100.0)
+    assert not limits_wanted(True, 39.9, 100.0)
+
+
+def test_the_torque_axis_fits_the_torque_and_the_limits_come_when_it_nears_them(lab) -> None:  # noqa: ANN001
+    """At the default ±100 N·m MPC-fast's few N·m have no ±τ_max lines beside them (the axis
+    fits the torque, uPlot autoscaling to the data sent); with τ_max set to 1.5 × the window's
+    peak the peak is past half of it, and the ±τ_max lines come, at exactly ±τ_max, black
+    dashed (not SP's red)."""
+    from matplotlib.colors import to_hex
+
+    from fjmpc_lab.engine.controllers.registry import color
+
+    rc, lab = lab
+    _wait(lambda: lab.session.t > 1.2 and lab.plots.pushes > 3)
+    plot = lab.plots.torque
+    assert "y" not in (plot._impl.props.scales or {})  # autoscaled: no fixed y range
+    data = [np.asarray(d) for d in plot._impl.props.data]
+    assert len(data) == 5
+    peak = max(float(np.max(np.abs(d))) for d in data[1:])
+    assert 0.5 < peak < 0.2 * lab.session.joint.tau_max
+    tau_max = round(1.5 * peak, 3)
+    lab.session.set_value("tau_max", tau_max)
+    _wait(lambda: len(lab.plots.torque._impl.props.series) == 7 and lab.session.joint.tau_max == tau_max)
+    pushes = lab.plots.pushes
+    _wait(lambda: lab.plots.pushes > pushes + 2)
+    series = lab.plots.torque._impl.props.series
+    assert [s["label"] for s in series[5:]] == ["+τ_max", "−τ_max"]
+    assert {s["stroke"] for s in series[5:]} == {"#000"} and to_hex(color("sp")) != "#000000"
+    data = [np.asarray(d) for d in lab.plots.torque._impl.props.data]
+    assert np.all(data[5] == np.float32(tau_max)) and np.all(data[6] == -np.float32(tau_max))
+
+
+def test_a_plot_without_data_has_empty_fixed_axes_not_0_to_100(lab) -> None:  # noqa: ANN001
+    """Reset while paused leaves the history empty: the plots are cleared to a fixed x range of
+    the plot window and a fixed y range, no curve (uPlot ranged the zeros a plot was built
+    with 0–100 on both axes); with data again, the axes autoscale to it."""
+    from fjmpc_lab.app.views.plots import blank
+
+    rc, lab = lab
+    _wait(lambda: lab.plots.pushes > 2)
+    lab.session.set_value("paused", True)
+    lab.session.reset()
+    plots = (lab.plots.position, lab.plots.error, lab.plots.torque, lab.plots.tau, lab.plots.dtau)
+    _wait(lambda: all(np.all(np.isnan(np.asarray(p._impl.props.data[1]))) for p in plots))
+    for p in plots:
+        scales = p._impl.props.scales
+        assert scales["x"]["range"] == (0.0, lab.session.plot_window) and scales["y"]["range"] == (-1.0, 1.0)
+        assert all(np.all(np.isnan(np.asarray(d))) for d in p._impl.props.data[1:])
+    solve = lab.plots.solve._impl.props.scales["y"]
+    assert solve["distr"] == 3 and solve["range"] == (1.0, 1e5)  # a fixed axis keeps its own range
+    lab.session.set_value("paused", False)
+    _wait(lambda: "y" not in lab.plots.position._impl.props.scales)
+    assert np.all(np.isfinite(np.asarray(lab.plots.position._impl.props.data[1])))
+    empty = blank(3, 5.0)
+    assert empty["scales"]["x"]["range"] == (0.0, 5.0) and len(empty["data"]) == 3
+
+
+def test_a_stopped_runs_traces_end_at_its_stop() -> None:
+    """A compared run's columns on the clock's times: its values where it ran (interpolated),
+    NaN after its last step instead of its last values held."""
+    from fjmpc_lab.app.views.plots import _until_stop
+
+    t = np.arange(10) * 0.01
+    r = np.column_stack([t[:6], np.arange(6.0), np.zeros(6), 270.0 * np.ones(6)])  # stopped after t = 0.05
+    q = _until_stop(t, r, 1, 0.01)
+    assert np.array_equal(q[:6], np.arange(6.0)) and np.all(np.isnan(q[6:]))
+    assert np.all(np.isnan(_until_stop(t, r, 3, 0.01)[6:]))
 
 
 def test_the_eigen_view_says_whose_loop_it_shows(lab) -> None:  # noqa: ANN001
@@ -211,13 +286,13 @@ def _after_queued_jobs(rc, lab, plot_back: float) -> None:  # noqa: ANN001
 
 def test_the_compare_tab_overlays_the_runs_and_shows_each_split_on_demand(lab) -> None:  # noqa: ANN001
     """Compare mode builds the Compare tab's plots with one curve per run (registry colours), q_d
-    and ±τ_max beside them; the components view swaps the command plot for each run's slow
-    and fast parts; compare off removes them."""
+    beside them (±τ_max only once a command nears it: not on the septic); the components view
+    swaps the command plot for each run's slow and fast parts; compare off removes them."""
     rc, lab = lab
     lab.session.set_compare(("sp",))
     _wait(lambda: lab.plots.cmp_q is not None and lab.plots.pushes > 3)
     labels = [s["label"] for s in lab.plots.cmp_cmd._impl.props.series[1:]]
-    assert labels == ["mpc-fast", "sp", "+τ_max", "−τ_max"]
+    assert labels == ["mpc-fast", "sp"]
     q_d, q_fast, q_sp = (np.asarray(d) for d in lab.plots.cmp_q._impl.props.data[1:])
     assert np.all(np.isfinite(q_fast)) and np.all(np.isfinite(q_sp)) and len(q_d) == len(q_sp) > 1
     _wait(lambda: "| 0." in lab.plots.ranking.content and "sp" in lab.plots.ranking.content)

@@ -4,11 +4,18 @@ Four time plots over the session's last ``plot_window`` seconds (5 s by default,
 30 s kept), ``POINTS`` points each: link position
 q against q_d; tracking error q_d − q; the motor torque split into τ_m,slow and τ_m,fast
 with the applied total τ_m, the command τ_m,cmd and ±τ_max (the paper's Fig. 7 bottom), or
-the two components alone, autoscaled (``torque_view``: MPC-fast's ≈3 N·m and ≈0.07 N·m lie
-flat on zero at the ±100 N·m scale);
+the two components alone (``torque_view``); every time plot autoscales to its data, and the
+±τ_max lines are drawn only once the torque comes near them (``LIMITS_FROM``: at a fixed
+±100 N·m scale MPC-fast's ≈3 N·m lay flat on zero);
 the QP solve time per step against the 1 ms deadline (bucket maxima, so no slow step is
-hidden by decimation). A fifth plot, the s-plane of the SP loop, is drawn by
-``EigenView``.
+hidden by decimation). A fifth plot, the s-plane of the running controller's loop, is drawn
+by ``EigenView``.
+
+uPlot, as viser ships it, draws nothing at all when one series of an autoscaled plot has no
+finite value, and ranges flat data (the zeros a plot is built with) 0–100 on both axes: a
+plot without data is therefore sent as ``blank`` (a fixed, labelled range), a series is never
+all NaN (a compared run that stopped before the window is left out of the plot), and a series
+may end in NaN (a stopped run's traces end at its stop).
 """
 
 from __future__ import annotations
@@ -24,6 +31,11 @@ from fjmpc_lab.app.infra.viser_adapter import push
 from fjmpc_lab.session.lab_session import COL, LabSession
 
 POINTS = 200  # points per series after decimation
+#: the ±τ_max lines are drawn once the window's peak |τ_m| or |τ_m,cmd| reaches this share of
+#: τ_max, and taken away below ``LIMITS_HIDE`` (apart, so a peak near the threshold does not
+#: rebuild the plot back and forth); below it the axis fits the torque alone
+LIMITS_FROM, LIMITS_HIDE = 0.5, 0.4
+LIMIT_COLOR = "#000"  #: ±τ_max: black dashed (red is SP's colour in every figure)
 
 _X = {"x": U.Scale(time=False, auto=True)}
 # one cursor across the time plots (the same t on each); no drag-to-zoom: a zoomed plot left
@@ -43,7 +55,8 @@ GUIDE = (
     (
         "Motor torque",
         "The command split as in Fig. 7: τ_m,slow moves the link, τ_m,fast damps the spring's "
-        "vibration. Watch τ_m hit ±τ_max (SP on the chirp); 'components' in View scales to the split alone.",
+        "vibration. The axis fits the data; the dashed black ±τ_max lines appear once |τ_m| passes "
+        "half of τ_max (SP on the chirp); 'components' in View shows the split alone.",
     ),
     (
         "QP solve time",
@@ -51,9 +64,10 @@ GUIDE = (
         "missed deadlines: at 1 kHz on hardware the command would be late.",
     ),
     (
-        "SP eigenvalues",
-        "The closed loop's four eigenvalues (black) beside the ideal slow and fast subsystems: "
-        "the two time scales exist while black sits near blue (slow) and orange (fast), far apart.",
+        "Eigenvalues",
+        "The running controller's closed loop (black; its name is in the plot's title) beside the "
+        "ideal slow and fast subsystems: the two time scales exist while black sits near blue "
+        "(slow) and orange (fast), far apart. Red rings: the same controller on the true plant.",
     ),
 )
 
@@ -85,6 +99,41 @@ def compact_axes(x_label: str, y_label: str, **y: Any) -> tuple[U.Axis, U.Axis]:
 
 def _axes(y_label: str, **y: Any) -> tuple[U.Axis, U.Axis]:
     return compact_axes("t [s]", y_label, **y)
+
+
+def _limit_series() -> tuple[U.Series, U.Series]:
+    return (_series("+τ_max", LIMIT_COLOR, 1.0, (8, 4)), _series("−τ_max", LIMIT_COLOR, 1.0, (8, 4)))
+
+
+def limits_wanted(shown: bool, peak: float, tau_max: float) -> bool:
+    """Whether the ±τ_max lines belong on a torque plot whose window peaks at ``peak`` [N·m]
+    (``shown``: they are drawn now; the two thresholds keep a peak near one from toggling)."""
+    return peak >= (LIMITS_HIDE if shown else LIMITS_FROM) * tau_max
+
+
+def blank(n_series: int, window: float, y: U.Scale | None = None) -> dict[str, Any]:
+    """Props of a plot without data: x over [0, ``window``] s and y fixed (``y``, else −1 to 1); no curve.
+
+    (Zeros, what a plot is built with, are ranged 0–100 on both axes by uPlot, and an
+    all-NaN series on an autoscaled axis leaves the plot empty, axes and all.)"""
+    x = np.array([0.0, max(window, 1e-3)])
+    nan = np.full(2, np.nan)
+    y = U.Scale(auto=False, range=(-1.0, 1.0)) if y is None or y.get("auto", True) else y
+    scales = {"x": U.Scale(time=False, auto=False, range=(0.0, float(x[1]))), "y": y}
+    return {"data": (x,) + (nan,) * (n_series - 1), "scales": scales}
+
+
+def _peak(*arrays: np.ndarray) -> float:
+    finite = [np.abs(a[np.isfinite(a)]) for a in arrays]
+    return max((float(f.max()) for f in finite if len(f)), default=0.0)
+
+
+def _until_stop(t: np.ndarray, r: np.ndarray, col: int, dt: float) -> np.ndarray:
+    """Column ``col`` of a compared run's rows ``r`` on the clock's times ``t``, NaN outside the
+    run's own times (a stopped run's trace ends at its stop instead of holding its last value)."""
+    y = np.interp(t, r[:, 0], r[:, col])
+    y[(t > r[-1, 0] + 0.5 * dt) | (t < r[0, 0] - 0.5 * dt)] = np.nan
+    return y.astype(np.float32)
 
 
 def ranking_table(rows: list[dict[str, Any]]) -> str:
@@ -144,33 +193,23 @@ class LivePlots:
         gui = client.gui
         self._gui, self._height = gui, height
         self._tabs = {"tracking": tracking_tab, "compare": compare_tab}
+        self._auto: dict[int, tuple[Any, dict[str, U.Scale]]] = {}  # id -> (blank plot, its scales for data)
         with gui.add_folder("What the plots show", expand_by_default=False):
             self.guide = gui.add_markdown("\n\n".join(f"**{title}.** {text}" for title, text in GUIDE))
         z = np.zeros(2)
         t = _series("t [s]", "#000")
-        self.position = gui.add_uplot(
-            padding=PADDING,
-            data=(z, z, z),
+        self.position = self._plot(
             title="Link position q vs desired q_d [rad]",
-            height=height,
-            scales=_X,
-            cursor=_CURSOR,
             series=(t, _series("q_d", "#2ca02c", dash=(6, 4)), _series("q", "#1f77b4")),
             axes=_axes("rad"),
         )
-        self.error = gui.add_uplot(
-            padding=PADDING,
-            data=(z, z),
-            title="Tracking error q_d − q [mrad]",
-            height=height,
-            scales=_X,
-            cursor=_CURSOR,
-            series=(t, _series("q_d − q", "#d62728")),
-            axes=_axes("mrad"),
+        self.error = self._plot(
+            title="Tracking error q_d − q [mrad]", series=(t, _series("q_d − q", "#d62728")), axes=_axes("mrad")
         )
         self._t_series = t
         self._torque_view = "limits"
-        self.torque = self._torque_plot("limits")
+        self._torque_built = ("limits", False)  # (view, ±τ_max drawn) of the torque plot as built
+        self.torque = self._torque_plot("limits", False)
         with timing_tab if timing_tab is not None else contextlib.nullcontext():
             self._add_solve_plot(gui, t, z, height)
         with sensor_tab if sensor_tab is not None else contextlib.nullcontext():
@@ -180,49 +219,62 @@ class LivePlots:
         self.pushes = 0  # plot updates sent (for the benchmark's plot rate)
         self._lines: tuple = ((),)  # (n, τ_max, deadline) and the constant lines for them (``_const``)
 
+    def _plot(self, scales: dict[str, U.Scale] = _X, order: float | None = None, **kw: Any) -> Any:
+        """A time plot in the current container, built ``blank`` until its first data (``_send``)."""
+        n = len(kw["series"])
+        empty = blank(n, 5.0, scales.get("y"))
+        plot = self._gui.add_uplot(padding=PADDING, height=self._height, cursor=_CURSOR, order=order, **empty, **kw)
+        self._auto[id(plot)] = (plot, scales)
+        return plot
+
+    def _send(self, plot: Any, data: tuple) -> None:
+        """``data`` to ``plot``, with its autoscaled axes again if it was blank."""
+        was_blank = self._auto.pop(id(plot), None)
+        if was_blank is not None:
+            push(plot, data=data, scales=was_blank[1])
+        else:
+            push(plot, data=data)
+
+    def _blank(self, plot: Any, window: float) -> None:
+        """Clear ``plot`` to its fixed empty axes over ``window`` [s] (once; again after new data)."""
+        if plot is None or id(plot) in self._auto:
+            return
+        scales = dict(plot.scales) if plot.scales else dict(_X)
+        self._auto[id(plot)] = (plot, scales)
+        push(plot, **blank(len(plot.series), window, scales.get("y")))
+
     def _rebuilt(self, tab: str, old: Any, make: Any) -> Any:
         """``make()`` in the tab ``tab`` at the place of the plot ``old`` (None: at the end)."""
         order = None if old is None else old.order
         with self._tabs[tab] if self._tabs[tab] is not None else contextlib.nullcontext():
             new = make(order)
         if old is not None:
+            self._auto.pop(id(old), None)
             old.remove()
         return new
 
-    def _torque_plot(self, view: str, old: Any = None) -> Any:
-        """The torque plot: τ_m,slow, τ_m,fast, τ_m, τ_m,cmd and ±τ_max, or ('components') the split alone."""
+    def _torque_plot(self, view: str, limits: bool, old: Any = None) -> Any:
+        """The torque plot: τ_m,slow, τ_m,fast, τ_m, τ_m,cmd, and ±τ_max if ``limits``; or
+        ('components') the split alone. Its axis fits the data it has."""
         series: tuple[U.Series, ...] = (self._t_series, _series("τ_m,slow", "#1f77b4"), _series("τ_m,fast", "#ff7f0e"))
-        title = "Motor torque τ_m [N·m]: slow, fast, total, command, limits"
-        if view == "components":
-            title = "Motor torque components τ_m,slow and τ_m,fast [N·m], autoscaled"
-        else:
-            limits = (_series("+τ_max", "#d62728", 1.0, (8, 4)), _series("−τ_max", "#d62728", 1.0, (8, 4)))
-            series += (_series("τ_m", "#000", 2.0), _series("τ_m,cmd", "#9467bd", 1.0, (3, 3)), *limits)
-        z = np.zeros(2)
+        title = "Motor torque components τ_m,slow and τ_m,fast [N·m]"
+        if view != "components":
+            title = "Motor torque τ_m [N·m]: slow, fast, total, command" + (
+                ", ±τ_max" if limits else f" (±τ_max from |τ_m| > {LIMITS_FROM:g} τ_max)"
+            )
+            series += (_series("τ_m", "#000", 2.0), _series("τ_m,cmd", "#9467bd", 1.0, (3, 3)))
+            series += _limit_series() if limits else ()
+        self._torque_built = (view, limits)
 
         def make(order: float | None) -> Any:
-            return self._gui.add_uplot(
-                data=(z,) * len(series),
-                title=title,
-                height=self._height,
-                scales=_X,
-                axes=_axes("N·m"),
-                cursor=_CURSOR,
-                series=series,
-                order=order,
-                padding=PADDING,
-            )
+            return self._plot(title=title, axes=_axes("N·m"), series=series, order=order)
 
         return self._rebuilt("tracking", old, make) if old is not None else make(None)
 
     def _add_solve_plot(self, gui: Any, t: U.Series, z: np.ndarray, height: int) -> None:
         # log axis to 100 ms (a slow solve stays on the chart), no tick label at its top edge (it was cut off)
-        self.solve = gui.add_uplot(
-            padding=PADDING,
-            data=(z, z, z),
+        self.solve = self._plot(
             title="QP solve time per step [µs] vs the 1 ms deadline",
-            height=height,
-            cursor=_CURSOR,
             scales={"x": U.Scale(time=False, auto=True), "y": U.Scale(distr=3, auto=False, range=(1.0, 1e5))},
             series=(t, _series("solve (max per point)", "#8c564b"), _series("deadline Ts", "#d62728", 1.0, (8, 4))),
             axes=_axes("µs", splits=(1.0, 10.0, 100.0, 1e3, 1e4)),
@@ -231,25 +283,16 @@ class LivePlots:
 
     def _add_sensor_plots(self, gui: Any, t: U.Series, z: np.ndarray, height: int) -> None:
         # what the controller measured beside the truth (the Hardware folder's sensor effects)
-        self.tau = gui.add_uplot(
-            padding=PADDING,
-            data=(z, z, z),
+        self.tau = self._plot(
             title="Joint torque τ: true and as measured [N·m]",
-            height=height,
-            scales=_X,
-            cursor=_CURSOR,
             axes=_axes("N·m"),
             series=(t, _series("τ true", "#000", 2.0), _series("τ measured", "#ff7f0e", 1.0)),
         )
-        self.dtau = gui.add_uplot(
-            padding=PADDING,
-            data=(z, z, z),
-            title="Torque rate τ̇: true and as the controller had it [N·m/s]",
-            height=height,
-            scales=_X,
-            cursor=_CURSOR,
+        # dτ/dt, not τ̇: the page's fonts have no τ with a combining dot (Chromium drew "ŧ")
+        self.dtau = self._plot(
+            title="Torque rate dτ/dt: true and as the controller had it [N·m/s]",
             axes=_axes("N·m/s"),
-            series=(t, _series("τ̇ true", "#000", 2.0), _series("τ̇ measured", "#ff7f0e", 1.0)),
+            series=(t, _series("dτ/dt true", "#000", 2.0), _series("dτ/dt measured", "#ff7f0e", 1.0)),
         )
 
     def _add_compare_plots(self, gui: Any, t: U.Series, z: np.ndarray, height: int) -> None:
@@ -257,16 +300,17 @@ class LivePlots:
         self.cmp_q = self.cmp_err = self.cmp_cmd = None  # built for the runs compared (``_show_runs``)
         self._compared: tuple[str, ...] = ()
         self._compared_view = "limits"
+        self._compared_limits = False  # ±τ_max drawn on the compared commands
 
-    def _show_runs(self, names: tuple[str, ...]) -> None:
-        """Build the compare plots for the runs ``names``, each in its figures' colour (() removes them)."""
+    def _show_runs(self, names: tuple[str, ...], limits: bool = False) -> None:
+        """Build the compare plots for the runs ``names``, each in its figures' colour (() removes
+        them), with ±τ_max on the command plot if ``limits``."""
         from matplotlib.colors import to_hex
 
         from fjmpc_lab.engine.controllers.registry import color
 
         runs = tuple(_series(n, to_hex(color(n))) for n in names)
-        t, z, h = self._t_series, np.zeros(2), self._height
-        limits = (_series("+τ_max", "#d62728", 1.0, (8, 4)), _series("−τ_max", "#d62728", 1.0, (8, 4)))
+        t = self._t_series
         if self._torque_view == "components":  # each run's split, autoscaled: slow solid, fast dashed
             split = tuple(
                 x
@@ -275,7 +319,10 @@ class LivePlots:
             )
             torque = ("Motor torque split of each run: τ_m,slow (solid), τ_m,fast (dashed) [N·m]", (t, *split))
         else:
-            torque = ("Commanded torque τ_m,cmd of each run vs ±τ_max [N·m]", (t, *runs, *limits))
+            title = "Commanded torque τ_m,cmd of each run [N·m]" + (
+                ", ±τ_max" if limits else f" (±τ_max from |τ_m,cmd| > {LIMITS_FROM:g} τ_max)"
+            )
+            torque = (title, (t, *runs, *(_limit_series() if limits else ())))
         specs = (
             (
                 "cmp_q",
@@ -290,26 +337,18 @@ class LivePlots:
             old = getattr(self, attr)
             if not names:
                 if old is not None:
+                    self._auto.pop(id(old), None)
                     old.remove()
                 setattr(self, attr, None)
                 continue
 
             def make(order: float | None, title: str = title, unit: str = unit, series: Any = series) -> Any:
-                return self._gui.add_uplot(
-                    padding=PADDING,
-                    data=(z,) * len(series),
-                    title=title,
-                    height=h,
-                    scales=_X,
-                    cursor=_CURSOR,
-                    axes=_axes(unit),
-                    series=series,
-                    order=order,
-                )
+                return self._plot(title=title, axes=_axes(unit), series=series, order=order)
 
             setattr(self, attr, self._rebuilt("compare", old, make))
         self._compared = names
         self._compared_view = self._torque_view
+        self._compared_limits = limits
 
     def _update_compare(self, session: LabSession, n_win: int, stride: int, skip: int) -> None:
         """The compare plots and ranking from each run's ring (the same window as the others)."""
@@ -319,8 +358,6 @@ class LivePlots:
                 self._show_runs(())
                 self.ranking.content = NO_COMPARE
             return
-        if cmp.names != self._compared or self._compared_view != self._torque_view:
-            self._show_runs(cmp.names)
         with session.lock:
             cols = {
                 n: ring.window(min(n_win, len(ring) - skip), stride, 0, skip=skip)[0] if len(ring) > skip + 1 else None
@@ -332,25 +369,32 @@ class LivePlots:
         if not kept:
             return
         main = max(kept, key=lambda r: r[-1, 0])  # the clock's times: a run still going (a stopped one ends)
-        t = main[:, 0].astype(np.float32)
+        t = main[:, 0].astype(np.float64)
+        dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+        # a run that stopped before this window has no point in it: left out (an all-NaN series
+        # empties an autoscaled uPlot); the ranking still lists it, stopped
+        runs = {n: r for n, r in cols.items() if r is not None and len(r) and r[-1, 0] >= t[0]}
+        shown = tuple(n for n in cmp.names if n in runs)
         qs, errs, cmds, split = [], [], [], []
-        for name in cmp.names:
-            r = cols.get(name)
-            if r is None or len(r) == 0:  # frozen before this window: its last values
-                last = cmp.rings[name].newest()
-                r = np.zeros((1, 6)) if last is None else last[None, :]
-            # on the clock's times; a frozen run holds its last values (NaN would unscale the plot)
-            q = np.interp(t, r[:, 0], r[:, 1]).astype(np.float32)
-            cmd = np.interp(t, r[:, 0], r[:, 3]).astype(np.float32)
-            split += [np.interp(t, r[:, 0], r[:, c]).astype(np.float32) for c in (4, 5)]
+        for name in shown:
+            r = runs[name]
+            q = _until_stop(t, r, 1, dt)  # on the clock's times, ending at the run's stop
+            split += [_until_stop(t, r, c, dt) for c in (4, 5)]
             qs.append(q)
             errs.append(1e3 * (main[:, 2].astype(np.float32) - q))
-            cmds.append(cmd)
+            cmds.append(_until_stop(t, r, 3, dt))
+        limits = limits_wanted(self._compared_limits, _peak(*cmds), tau_max) and self._torque_view != "components"
+        if (shown, self._torque_view, limits) != (self._compared, self._compared_view, self._compared_limits):
+            self._show_runs(shown, limits)
+        tt = t.astype(np.float32)
         lim = np.full(len(t), tau_max, dtype=np.float32)
         assert self.cmp_q is not None and self.cmp_err is not None and self.cmp_cmd is not None
-        push(self.cmp_q, data=(t, main[:, 2].astype(np.float32), *qs))
-        push(self.cmp_err, data=(t, *errs))
-        push(self.cmp_cmd, data=(t, *split) if self._compared_view == "components" else (t, *cmds, lim, -lim))
+        self._send(self.cmp_q, (tt, main[:, 2].astype(np.float32), *qs))
+        self._send(self.cmp_err, (tt, *errs))
+        cmd_data = (
+            (tt, *split) if self._compared_view == "components" else (tt, *cmds) + ((lim, -lim) if limits else ())
+        )
+        self._send(self.cmp_cmd, cmd_data)
         self.ranking.content = ranking_table(rows)
 
     def _const(self, n: int, tau_max: float, deadline_us: float) -> tuple[np.ndarray, ...]:
@@ -373,7 +417,9 @@ class LivePlots:
             tau_max = session.joint.tau_max
             skip = min(len(hist) - 2, int(round(session.plot_back / Ts)))  # scrolled back this far
             n_win = min(len(hist) - max(skip, 0), int(round(session.plot_window / Ts)))
-            if n_win < 2:
+            if n_win < 2:  # nothing to draw (a reset): empty axes, not the last run's traces
+                for plot in (self.position, self.error, self.torque, self.solve, self.tau, self.dtau):
+                    self._blank(plot, session.plot_window)
                 return False
             stride = max(1, n_win // POINTS)
             n_win -= n_win % stride
@@ -386,24 +432,26 @@ class LivePlots:
         t = c[COL["t"]]
         q, qd = c[COL["q"]], c[COL["q_d"]]
         lim, neg_lim, deadline = self._const(len(t), tau_max, Ts * 1e6)
-        if session.torque_view != self._torque_view:  # the plot of this view, once per change
-            self._torque_view = session.torque_view
-            self.torque = self._torque_plot(self._torque_view, self.torque)
-        solve_us = (solve * 1e6).astype(np.float32)
-        solve_us[solve_us <= 0.0] = np.nan  # controllers without a QP
-        push(self.position, data=(t, qd, q))
-        push(self.error, data=(t, 1e3 * (qd - q)))
-        split = (t, c[COL["tau_m_slow"]], c[COL["tau_m_fast"]])
-        push(
-            self.torque,
-            data=split
-            if self._torque_view == "components"
-            else (*split, c[COL["tau_m"]], c[COL["tau_m_cmd"]], lim, neg_lim),
+        self._torque_view = session.torque_view
+        tau_m, tau_cmd = c[COL["tau_m"]], c[COL["tau_m_cmd"]]
+        limits = self._torque_view != "components" and limits_wanted(
+            self._torque_built[1], _peak(tau_m, tau_cmd), tau_max
         )
-        push(self.solve, data=(t, solve_us, deadline))
+        if (self._torque_view, limits) != self._torque_built:  # the plot of this view, once per change
+            self.torque = self._torque_plot(self._torque_view, limits, self.torque)
+        solve_us = (solve * 1e6).astype(np.float32)
+        solve_us[solve_us <= 0.0] = np.nan  # controllers without a QP (fixed axis: NaN is safe there)
+        self._send(self.position, (t, qd, q))
+        self._send(self.error, (t, 1e3 * (qd - q)))
+        split = (t, c[COL["tau_m_slow"]], c[COL["tau_m_fast"]])
+        if self._torque_view == "components":
+            self._send(self.torque, split)
+        else:
+            self._send(self.torque, (*split, tau_m, tau_cmd) + ((lim, neg_lim) if limits else ()))
+        self._send(self.solve, (t, solve_us, deadline))
         self._update_compare(session, n_win, stride, max(skip, 0))
-        push(self.tau, data=(t, c[COL["tau"]], c[COL["tau_meas"]]))
+        self._send(self.tau, (t, c[COL["tau"]], c[COL["tau_meas"]]))
         dtau = K_true * (c[COL["dtheta"]] - c[COL["dq"]])
-        push(self.dtau, data=(t, dtau, c[COL["dtau_meas"]]))
+        self._send(self.dtau, (t, dtau, c[COL["dtau_meas"]]))
         self.pushes += 1
         return True
