@@ -77,7 +77,8 @@ def test_analysis_tab_marks_and_follows_the_session() -> None:
         from fjmpc_lab.analysis.eigen import sp_separation
 
         sep = sp_separation(JointParams(K=2000.0), PRESETS["sp"])  # the verdict shown is the analysis' own
-        assert ("✅ time scales separated" in tab._sep_md.content) is bool(sep.separated)
+        assert ("✔ SP law: time scales separated" in tab._sep_md.content) is bool(sep.separated)
+        assert "✅" not in tab._sep_md.content and "\ufe0f" not in tab._sep_md.content  # no emoji font on the page
         # each verdict says which question it answers; the ideal ratio is the ideal subsystems' own
         assert "Do the two time scales exist?" in tab._sep_md.content
         assert "Does SP still track?" in tab._val_md.content

@@ -127,6 +127,37 @@ def test_the_eigen_view_says_whose_loop_it_shows(lab) -> None:  # noqa: ANN001
     _wait(lambda: "motor-pd does not use the SP law" in lab.eigen.text.content)
 
 
+def test_the_eigen_plot_names_the_loop_it_shows_and_rings_the_true_plant(lab) -> None:  # noqa: ANN001
+    """Its title and verdict name the controller (MPC-fast's own loop by default; for motor-PD,
+    the SP law, not motor-PD's), so they cannot be read against the Analysis tab's verdict on
+    the SP law; the true plant's eigenvalues are open rings larger than the model's points."""
+    rc, lab = lab
+    _wait(lambda: "mpc-fast's loop" in lab.eigen.plot._impl.props.title)
+    assert "verdict on **mpc-fast**" in lab.eigen.text.content
+    ring = lab.eigen.plot._impl.props.series[4]["points"]
+    dot = lab.eigen.plot._impl.props.series[1]["points"]
+    assert ring["fill"] == "rgba(0,0,0,0)" and ring["size"] > dot["size"] and ring["width"] >= 2
+    rc.send_gui_value(lab.panel.inputs["controller"]._impl.uuid, "motor-pd")
+    _wait(lambda: "SP law (not motor-pd's)'s loop" in lab.eigen.plot._impl.props.title)
+    assert "verdict on **SP law (not motor-pd's)**" in lab.eigen.text.content
+
+
+def test_the_page_writes_no_glyph_its_fonts_lack(lab) -> None:  # noqa: ANN001
+    """No input label or hint, plot title or series label carries a combining dot (τ̇ drew as
+    "ŧ" in Debian's Chromium) or an emoji (✅ drew as an empty box): dτ/dt instead."""
+    rc, lab = lab
+    _wait(lambda: lab.plots.pushes > 1)
+    texts = []
+    for h in lab.panel.inputs.values():
+        texts += [h._impl.props.label, h._impl.props.hint or ""]
+    plots = (lab.plots.position, lab.plots.error, lab.plots.torque, lab.plots.solve, lab.plots.tau, lab.plots.dtau)
+    for p in (*plots, lab.eigen.plot):
+        texts += [p._impl.props.title] + [s["label"] for s in p._impl.props.series]
+    bad = [t for t in texts if any(g in t for g in ("\u0307", "\u0308", "✅", "\ufe0f"))]
+    assert not bad
+    assert any("dτ/dt" in t for t in texts)  # the torque rate, written out
+
+
 def test_a_preset_says_what_it_changed(lab) -> None:  # noqa: ANN001
     """Applying Table I after a change lists the change it undid."""
     rc, lab = lab

@@ -135,12 +135,15 @@ class AnalysisTab:
             if p.imag < 0:
                 continue  # listed with its conjugate
             modes.append(f"{wn:.1f} rad/s ζ {z:.2f}" + (" (pair)" if p.imag > 0 else ""))
-        status = "✅ time scales separated" if sep.separated else f"⚠️ {sep.warning}"
+        # ✔ and ⚠ as text glyphs (DejaVu has them; ✅ and the emoji ⚠️ were empty boxes in Debian's Chromium)
+        status = "✔ SP law: time scales separated" if sep.separated else f"⚠ SP law: {sep.warning}"
         ideal_ratio = sep.fast_wn[0] / max(sep.slow_wn[0], 1e-12)
         self._sep_md.content = (
-            "*Do the two time scales exist? The eigenvalues of the linearised SP loop against the "
+            "*Do the two time scales exist? The eigenvalues of the linearised SP law's loop (3) + (10), "
+            "with the session's gains, against the "
             f"ideal slow (9) and fast subsystems; separated when min|λ_fast| / max|λ_slow| ≥ {RATIO_MIN:g} "
-            f"and every mode keeps ζ ≥ {ZETA_MIN:g}.*  \n"
+            f"and every mode keeps ζ ≥ {ZETA_MIN:g}. (The Lab tab's eigen plot shows the running "
+            "controller's own loop, e.g. MPC-fast's: its verdict can differ.)*  \n"
             f"**SP closed-loop modes:** {'; '.join(modes)}; their ratio {sep.ratio:.2f}  \n"
             f"ideal: slow ω_n = {gains.omega_n:g} rad/s (ζ {gains.zeta:g}), fast ω_f = {sep.fast_wn[0]:.1f} rad/s "
             f"(ζ_f {gains.zeta_f:g}), ratio ω_f/ω_n = {ideal_ratio:.2f}; ε = 1/√K = {sep.epsilon:.3g}  \n"

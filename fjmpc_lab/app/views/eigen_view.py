@@ -1,4 +1,4 @@
-"""The SP eigenvalue separation, live: s-plane points and the separation verdict.
+"""The eigenvalue separation of the running controller's loop, live: s-plane points and verdict.
 
 The closed-loop eigenvalues of the linearised SP-controlled joint are drawn beside those
 of the ideal slow and fast subsystems (``fjmpc_lab.analysis.eigen.sp_separation``); the
@@ -7,7 +7,9 @@ that moves smoothly with K, γ_rf and ω_n), ε, the verdict with its thresholds
 analysis' warning when the two time scales are no longer separated. A controller that
 declares its own analysis (``Controller.separation``: MPC-fast, MPC-slow) shows its own loop,
 another user of the SP law the SP loop with its gains; the controllers without the SP law
-(motor-PD, MPC-full) the SP controller's, with its gains, and say so.
+(motor-PD, MPC-full) the SP controller's, with its gains, and say so. The plot's title and
+the verdict name the loop shown (``loop_name``), so that they cannot be read against the
+Analysis tab's verdict on the SP law.
 """
 
 from __future__ import annotations
@@ -60,25 +62,43 @@ def _points(label: str, color: str, size: float) -> U.Series:
     return U.Series(label=label, stroke=color, width=0, points=U.Series_Points(show=True, size=size, fill=color))
 
 
+def _rings(label: str, color: str, size: float) -> U.Series:
+    """Open rings, drawn over the filled points: the true plant's eigenvalues sit on the model's."""
+    ring = U.Series_Points(show=True, size=size, width=2.0, stroke=color, fill="rgba(0,0,0,0)")
+    return U.Series(label=label, stroke=color, width=0, points=ring)
+
+
+def loop_name(controller: str, own: bool, uses_sp: bool) -> str:
+    """Whose loop the plot shows: the controller's own, or the SP law's (of another controller)."""
+    if own or uses_sp:
+        return controller
+    return f"SP law (not {controller}'s)"
+
+
+def title(loop: str) -> str:
+    return f"Eigenvalues of {loop}'s loop vs ideal slow and fast [1/s]"
+
+
 class EigenView:
     """s-plane plot and verdict text in the current GUI container of ``client``."""
 
     def __init__(self, client: viser.ClientHandle, height: int = 230) -> None:
         gui = client.gui
-        z = np.zeros(1)
+        empty = (np.array([-1.0, 0.0]),) + (np.full(2, np.nan),) * 4  # fixed axes until the first points
+        self._title = title("the controller")
         self.plot = gui.add_uplot(
             padding=PADDING,
-            data=(z,) * 5,
-            title="SP eigenvalues: closed loop vs ideal slow and fast [1/s]",
+            data=empty,
+            title=self._title,
             height=height,
             series=(
                 U.Series(label="Re"),
                 _points("closed loop", "#000", 9),
                 _points("ideal slow", "#1f77b4", 12),
                 _points("ideal fast", "#ff7f0e", 12),
-                _points("on the true plant", "#d62728", 6),
+                _rings("on the true plant", "#d62728", 16),
             ),
-            scales={"x": U.Scale(time=False, auto=True)},
+            scales=plane_scales(empty),
             axes=compact_axes("Re λ [1/s]", "Im λ [1/s]"),
         )
         self.text = gui.add_markdown("*eigenvalues appear here*")
@@ -95,7 +115,7 @@ class EigenView:
         worst = s[np.argmax(s.real)]
         state = "<span style='color:#c00'>**unstable**</span>" if worst.real > 0 else "stable"
         line = (
-            f"<span style='color:#d62728'>●</span> on the true plant (K = {plant.K:g}, B = {plant.B:g}, "
+            f"<span style='color:#d62728'>○</span> on the true plant (K = {plant.K:g}, B = {plant.B:g}, "
             f"M = {plant.M:g}, d_θ = {plant.d_theta:g}), built on the model: {state}, rightmost "
             f"{worst.real:.2f} ± {abs(worst.imag):.2f}j 1/s (friction's Coulomb part, sensors and delay "
             "not in this linear picture)"
@@ -123,6 +143,7 @@ class EigenView:
         try:
             own = eigen.declared_separation(controller)
             uses = controller in SP_USERS
+            loop = loop_name(controller, own is not None, uses)
             if own is not None:
                 sep = own(joint, gains)
                 shown = f"the closed loop of **{controller}** (linearised, its bounds inactive)"
@@ -142,15 +163,19 @@ class EigenView:
             except Exception as exc:  # e.g. a controller that cannot be linearised
                 plant_line = f"on the true plant: not computed ({type(exc).__name__}: {exc})"[:200]
         data = eigen_series(sep, on_plant)
-        push(self.plot, data=data, scales=plane_scales(data))
+        if title(loop) != self._title:
+            self._title = title(loop)
+            push(self.plot, data=data, scales=plane_scales(data), title=self._title)
+        else:
+            push(self.plot, data=data, scales=plane_scales(data))
         lines = [
             f"Shown: {shown}, beside its ideal slow and fast subsystems.",
             f"coupling **{sep.coupling:.3f}** (0 = the ideal separation; falls as K rises) · ε = {sep.epsilon:.3g}",
-            f"verdict: separation ratio {sep.ratio:.2f} (separated at ≥ {eigen.RATIO_MIN:g}, every ζ ≥ "
+            f"verdict on **{loop}**: separation ratio {sep.ratio:.2f} (separated at ≥ {eigen.RATIO_MIN:g}, every ζ ≥ "
             f"{eigen.ZETA_MIN:g}) · " + ("**separated**" if sep.separated else "**NOT separated**"),
         ]
         if sep.warning:
-            lines.append(f"<span style='color:#c00'>⚠ {sep.warning}</span>")
+            lines.append(f"<span style='color:#c00'>⚠ {sep.warning}</span>")  # ⚠ without U+FE0F: a text glyph
         if plant_line:
             lines.append(plant_line)
         self.text.content = "\n\n".join(lines)

@@ -23,6 +23,7 @@ import viser
 
 from fjmpc_lab.app.infra.viser_adapter import download_busy, handle_id, send_download
 from fjmpc_lab.app.infra.workers import Mailbox
+from fjmpc_lab.app.views.plots import page_text
 from fjmpc_lab.engine.params import GAIN_FIELDS
 from fjmpc_lab.engine.specs import SPECS
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
@@ -146,6 +147,7 @@ class ControlPanel:
 
     def _add(self, name: str) -> None:
         c, gui, value = CONTROLS[name], self.client.gui, self.session.value(name)
+        c = c._replace(label=page_text(c.label), hint=page_text(c.hint))  # Chromium drew τ̇ as "ŧ"
         h: Any
         choices = self.session.solvers if name == "solver" else None
         if c.kind in ("float", "int"):
