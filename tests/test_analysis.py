@@ -237,3 +237,47 @@ def test_coupling_falls_monotonically_with_K_to_the_ideal_separation() -> None:
     at = sp_separation(JointParams(), sp).coupling
     assert sp_separation(JointParams(), dataclasses.replace(sp, gamma_rf=4.0)).coupling != pytest.approx(at)
     assert sp_separation(JointParams(), dataclasses.replace(sp, omega_n=8.0)).coupling < at
+
+
+def _synthetic_feasibility(p99_us: np.ndarray, N_C: tuple[int, ...] = (1, 2, 5, 10)):  # noqa: ANN202
+    """A FeasibilityMap of one structure and solver with the given p99 [µs] per (N_P, N_C) cell."""
+    from fjmpc_lab.analysis.feasibility import FeasibilityMap
+
+    p99 = np.asarray(p99_us, float)[None, None] * 1e-6
+    step = p99[:, 0]
+    return FeasibilityMap(("mpc-fast",), ("daqp",), (10, 20), N_C, p99, p99, 0 * p99, step, step, 1e-3)
+
+
+def test_the_feasibility_border_never_encloses_an_infeasible_cell() -> None:
+    """Row N_P = 10 has one outlier (N_C = 2 over 0.5 ms, as on a busy machine) with feasible
+    cells after it: the border stops before it, and every cell inside is feasible; the line
+    drawn runs up each row's right edge. N_C listed out of order is read in ascending order."""
+    from fjmpc_lab.app.infra.maps import border_line
+
+    fm = _synthetic_feasibility([[100.0, 900.0, 120.0, 130.0], [100.0, 200.0, 300.0, 700.0]])
+    top = fm.border(0, 0)
+    assert list(top) == [0, 2]
+    ok = fm.feasible()[0, 0]
+    for a, b in enumerate(top):
+        assert np.all(ok[a, : b + 1])  # inside: all feasible
+    assert ok[0, 2] and ok[0, 3]  # feasible cells outside the border (after the outlier) exist
+    x, y = border_line(top)
+    assert list(x) == [0.5, 0.5, 2.5, 2.5] and list(y) == [-0.5, 0.5, 0.5, 1.5]
+    shuffled = _synthetic_feasibility([[120.0, 100.0, 900.0, 130.0], [300.0, 100.0, 200.0, 700.0]], (5, 1, 2, 10))
+    assert list(shuffled.border(0, 0)) == [1, 0]  # the N_C index of 1 and of 5 in (5, 1, 2, 10)
+    none = _synthetic_feasibility([[900.0] * 4, [100.0, 900.0, 100.0, 100.0]])
+    assert list(none.border(0, 0)) == [-1, 0]
+
+
+def test_the_live_maps_are_drawn_for_the_side_panel_readably() -> None:
+    """At the side panel's ≈380 px the maps' text is ≥ 11 px (it was ≈7 px): the figure's width
+    and font sizes, and the rendered image's pixels, follow from FIGSIZE, DPI and FONT."""
+    from fjmpc_lab.app.infra import maps
+
+    px_per_pt = 380 / (maps.FIGSIZE[0] * 72)
+    assert maps.FONT * px_per_pt >= 11
+    fm = _synthetic_feasibility([[100.0, 900.0, 120.0, 130.0], [100.0, 200.0, 300.0, 700.0]])
+    m = maps.render(fm)
+    assert m.rgb.shape[:2] == (round(maps.FIGSIZE[1] * maps.DPI), round(maps.FIGSIZE[0] * maps.DPI))
+    r, c = (int(round(v)) for v in m.to_pixel[0](10, 1))
+    assert 0 <= r < m.rgb.shape[0] and 0 <= c < m.rgb.shape[1]

@@ -212,6 +212,20 @@ class FeasibilityMap:
         with np.errstate(invalid="ignore"):
             return np.nan_to_num(self.p99, nan=np.inf) <= m * self.Ts
 
+    def border(self, s: int, v: int, margin: float | None = None) -> np.ndarray:
+        """Per N_P (row), the largest N_C index up to which every cell of structure ``s`` and
+        solver ``v`` is feasible (−1: not even the first), with N_C in ascending order.
+
+        The map's border is drawn after it, so it never encloses an infeasible cell: on a busy
+        machine one cell in the middle of a row can miss (a scheduling outlier in its p99)
+        while larger N_C pass; those lie outside the border (the same QP grows with N_C, so a
+        cell is only as usable as every smaller one)."""
+        ok = self.feasible(margin)[s, v][:, np.argsort(self.N_C)]
+        run = np.cumprod(ok, axis=1)  # 1 while every cell so far is feasible
+        last = run.sum(axis=1) - 1
+        order = np.argsort(self.N_C)
+        return np.where(last >= 0, order[np.maximum(last, 0)], -1)
+
     def rows(self) -> list[dict[str, object]]:
         """One row per measured cell, for CSV."""
         ok = self.feasible()

@@ -35,6 +35,11 @@ from fjmpc_lab.analysis.validity import ValidityMap
 from fjmpc_lab.engine.params import Gains, JointParams
 
 MAX_CACHED = 32  #: rendered maps kept (oldest dropped first)
+#: the maps' size [in] and resolution [dpi]: drawn for the ≈380 px of the side panel, where a
+#: point is ≈1.4 px (text 9 pt ≈ 12 px; the 4.6 in figures at 100 dpi had ≈7 px text), at
+#: twice that in pixels so viser's enlarged view (hover, ⤢) stays sharp
+FIGSIZE, DPI = (3.8, 3.3), 200
+FONT = 9  #: [pt] tick labels, axis labels, titles
 _RENDERING = threading.Lock()  #: held while a map renders (the maps of two kinds finish in two threads)
 log = logging.getLogger("fjmpc_lab.app")
 #: niceness added to a kind's worker process: the live loops and the pages come first (a map
@@ -284,12 +289,12 @@ class RenderedMap:
         img = self.rgb.copy()
         for to_px, (x, y) in zip(self.to_pixel, points, strict=True):
             r, c = to_px(x, y)
-            _paint_marker(img, int(round(r)), int(round(c)))
+            _paint_marker(img, int(round(r)), int(round(c)), radius=7 * DPI // 100)
         return img
 
     @classmethod
     def of_validity(cls, vm: ValidityMap) -> RenderedMap:
-        fig = Figure(figsize=(4.6, 3.6), dpi=100)
+        fig = Figure(figsize=FIGSIZE, dpi=DPI)
         ax = fig.add_subplot()
         KK, GG = np.meshgrid(vm.K, vm.gamma_rf)
         err = np.log10(np.clip(vm.mean_abs_error[0], 1e-3, 1e2))
@@ -298,11 +303,17 @@ class RenderedMap:
         ax.contour(KK, GG, vm.stable[0].astype(float), levels=[0.5], colors="w", linestyles="--", linewidths=1)
         ax.contour(KK, GG, vm.separated[0].astype(float), levels=[0.5], colors="w", linestyles=":", linewidths=1)
         ax.set_xscale("log")
-        ax.set_xlabel("K [N·m/rad]")
-        ax.set_ylabel("γ_rf")
-        title = f"SP validity, ω_n = {vm.omega_n[0]:g} rad/s\ncyan: mean|e| = 0.26 rad, --: stability, ··: separation"
-        ax.set_title(title, fontsize=8)
-        fig.colorbar(im, ax=ax, label="log10 mean |e| [rad]")
+        ax.set_xlabel("K [N·m/rad]", fontsize=FONT)
+        ax.set_ylabel("γ_rf", fontsize=FONT)
+        ax.tick_params(labelsize=FONT)
+        title = (
+            f"SP validity, ω_n = {vm.omega_n[0]:g} rad/s\n"
+            f"cyan: mean |e| = {vm.threshold:g} rad\nwhite --: stability, ··: separation"
+        )
+        ax.set_title(title, fontsize=FONT)
+        bar = fig.colorbar(im, ax=ax)
+        bar.set_label("log10 mean |e| [rad]", fontsize=FONT)
+        bar.ax.tick_params(labelsize=FONT)
         fig.tight_layout()
         rgb, px = _render(fig, [ax])
         x_lo, x_hi, y_lo, y_hi = vm.K[0], vm.K[-1], vm.gamma_rf[0], vm.gamma_rf[-1]
@@ -347,27 +358,38 @@ class RenderedMap:
 
         maps: dict[str, RenderedMap] = {}
         for s, name in enumerate(fm.structures):
-            fig = Figure(figsize=(4.6, 3.6), dpi=100)
+            fig = Figure(figsize=FIGSIZE, dpi=DPI)
             ax = fig.add_subplot()
             im = ax.imshow(
                 np.log10(fm.p99[s, 0] * 1e6), origin="lower", cmap="viridis", aspect="auto", vmin=0.5, vmax=4.0
             )
-            top = np.array([np.max(np.flatnonzero(ok[s, 0, a]), initial=-1) for a in ys], float)
-            ax.step(top + 0.5, ys, where="mid", color="r", lw=2)
-            ax.set_xticks(xs, [str(n) for n in fm.N_C], fontsize=7)  # labels as matplotlib would print them
-            ax.set_yticks(ys, [str(n) for n in fm.N_P], fontsize=7)
-            ax.set_xlabel("control horizon N_C [steps]", fontsize=8)
-            ax.set_ylabel("prediction horizon N_P [steps]", fontsize=8)
-            ax.set_title(
-                f"{name}: p99 QP time, {fm.solvers[0]}\nred line: the ≤ {fm.margin * fm.Ts * 1e3:g} ms border",
-                fontsize=8,
-            )
-            fig.colorbar(im, ax=ax, label="log10 p99 QP time [µs] (3 = 1 ms)")
+            top = fm.border(s, 0).astype(float)  # every cell inside is feasible
+            ax.plot(*border_line(top), color="r", lw=2)
+            late = np.isfinite(fm.p99[s, 0]) & ~ok[s, 0]  # measured and over the limit: crossed
+            for a, b in zip(*np.nonzero(late), strict=True):
+                ax.plot(b, a, "x", color="w", ms=5, mew=1.2)
+            ax.set_xticks(xs, [str(n) for n in fm.N_C], fontsize=FONT)  # labels as matplotlib would print them
+            ax.set_yticks(ys, [str(n) for n in fm.N_P], fontsize=FONT)
+            ax.set_xlabel("control horizon N_C [steps]", fontsize=FONT)
+            ax.set_ylabel("prediction horizon N_P [steps]", fontsize=FONT)
+            limit = f"{fm.margin * fm.Ts * 1e3:g} ms"
+            ax.set_title(f"{name}: p99 QP time, {fm.solvers[0]}\nred: all ≤ {limit} inside; ×: over it", fontsize=FONT)
+            bar = fig.colorbar(im, ax=ax)
+            bar.set_label("log10 p99 QP [µs] (3 = 1 ms)", fontsize=FONT)
+            bar.ax.tick_params(labelsize=FONT)
             fig.tight_layout()
             rgb, px = _render(fig, [ax])
             maps[name] = cls(rgb, [panel(px[0])], fm, lookup)
         first = maps[fm.structures[0]]
         return cls(first.rgb, first.to_pixel, fm, lookup, maps)
+
+
+def border_line(top: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) of the line around the cells (row a, columns 0..top[a]) of an image drawn with
+    cell centres at integers: up each row's right edge, across at the rows' boundaries."""
+    x = np.repeat(np.asarray(top, float) + 0.5, 2)
+    y = np.repeat(np.arange(len(top) + 1) - 0.5, 2)[1:-1]
+    return x, y
 
 
 def _render(fig: Figure, axes: list) -> tuple[np.ndarray, list[_ToPixel]]:
@@ -401,4 +423,4 @@ def _paint_marker(img: np.ndarray, r: int, c: int, radius: int = 7) -> None:
         img[ys[keep], xs[keep]] = color
 
 
-__all__ = ["AnalysisMaps", "RenderedMap", "placeholder", "render"]
+__all__ = ["AnalysisMaps", "RenderedMap", "border_line", "placeholder", "render"]

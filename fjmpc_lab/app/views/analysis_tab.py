@@ -39,6 +39,10 @@ if TYPE_CHECKING:
     from fjmpc_lab.session.lab_session import LabSession
 
 
+#: under each map: viser's image shows an enlarge button on hover (the maps are drawn at 2× for it)
+ENLARGE = "<small>Hover a map and click its corner button to see it enlarged.</small>"
+
+
 class AnalysisTab:
     """SP validity (Fig. 5) and feasibility (Fig. 4) maps with the session's point marked.
 
@@ -68,6 +72,7 @@ class AnalysisTab:
         with gui.add_folder("SP validity (paper Fig. 5)"):
             self._val_md = gui.add_markdown("Computing the validity map …")
             self._val_img = gui.add_image(placeholder(), format="png")
+            gui.add_markdown(ENLARGE)
             self._sep_md = gui.add_markdown("")
         with gui.add_folder("Real-time feasibility (paper Fig. 4)"):
             self._feas_md = gui.add_markdown("Measuring QP solve times (a few seconds, in the background) …")
@@ -75,7 +80,8 @@ class AnalysisTab:
             self._structure = gui.add_dropdown(
                 "MPC structure", structures, initial_value=structures[0], hint="whose QP times the map shows"
             )
-            self._feas_img = gui.add_image(placeholder((360, 460)), format="png")
+            self._feas_img = gui.add_image(placeholder((330, 380)), format="png")
+            gui.add_markdown(ENLARGE)
             self._remeasure = gui.add_button("Re-measure solve times", hint="time the QP again on this machine")
         self.sweep = None if session is None else SweepPanel(client, session, maps, request)
         self._remeasure.on_click(self._on_remeasure)
