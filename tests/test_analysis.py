@@ -252,7 +252,7 @@ def test_the_feasibility_border_never_encloses_an_infeasible_cell() -> None:
     """Row N_P = 10 has one outlier (N_C = 2 over 0.5 ms, as on a busy machine) with feasible
     cells after it: the border stops before it, and every cell inside is feasible; the line
     drawn runs up each row's right edge. N_C listed out of order is read in ascending order."""
-    from fjmpc_lab.app.infra.maps import border_line
+    from fjmpc_lab.analysis.feasibility import border_line
 
     fm = _synthetic_feasibility([[100.0, 900.0, 120.0, 130.0], [100.0, 200.0, 300.0, 700.0]])
     top = fm.border(0, 0)
@@ -281,3 +281,50 @@ def test_the_live_maps_are_drawn_for_the_side_panel_readably() -> None:
     assert m.rgb.shape[:2] == (round(maps.FIGSIZE[1] * maps.DPI), round(maps.FIGSIZE[0] * maps.DPI))
     r, c = (int(round(v)) for v in m.to_pixel[0](10, 1))
     assert 0 <= r < m.rgb.shape[0] and 0 <= c < m.rgb.shape[1]
+
+
+def test_fig8_shows_each_command_whole_and_says_why_mpc_full_spikes_at_the_end() -> None:
+    """Each torque row's axis holds its run's whole command (SP's ≈318 N·m was cut at ±160);
+    MPC-full's jump in the last 50 ms is its preview of the chirp's end (q̇_d from 3.77 rad/s
+    to 0 at T = 20 s: without the preview it stays low there), and the figure says so."""
+    import matplotlib.pyplot as plt
+
+    from fjmpc_lab.analysis.figures import plot_fig8
+    from fjmpc_lab.runs.simulate import simulate
+
+    runs = {n: simulate(n, "chirp") for n in ("sp", "mpc-full")}
+    fig = plot_fig8(runs)
+    try:
+        for i, tr in enumerate(runs.values()):
+            lo, hi = fig.axes[2 * i + 1].get_ylim()
+            peak = float(np.max(np.abs(tr.tau_m_cmd)))
+            assert -lo >= peak and hi >= peak
+        assert float(np.max(np.abs(runs["sp"].tau_m_cmd))) > 1.6 * runs["sp"].joint.tau_max  # the case that was cut
+        notes = [t.get_text() for t in fig.axes[3].texts]
+        assert any("preview sees the chirp stop at 20 s" in t for t in notes)
+    finally:
+        plt.close(fig)
+    full = runs["mpc-full"]
+    t, cmd = full.t, full.tau_m_cmd
+    assert np.max(np.abs(cmd[t >= 19.95])) > 1.5 * np.max(np.abs(cmd[(t >= 18.95) & (t < 19.95)]))
+    blind = simulate("mpc-full", "chirp", gains=dataclasses.replace(PRESETS["mpc-full"], preview=False))
+    assert np.max(np.abs(blind.tau_m_cmd[t >= 19.95])) < 0.5 * np.max(np.abs(cmd[t >= 19.95]))
+
+
+def test_fig4_numbers_are_readable_and_one_border_per_map() -> None:
+    """fig4 writes its cell numbers at ≥ 9 pt (was 6) and draws one border per map (the default
+    solver's; the other solvers' as a table below, not six overlapping lines)."""
+    import matplotlib.pyplot as plt
+
+    from fjmpc_lab.analysis.figures import plot_fig4
+
+    fm = _synthetic_feasibility([[100.0, 900.0, 120.0, 130.0], [100.0, 200.0, 300.0, 700.0]])
+    fig = plot_fig4(fm)
+    try:
+        numbers = [t for ax in fig.axes for t in ax.texts]
+        assert numbers and min(t.get_fontsize() for t in numbers) >= 8
+        assert min(t.get_fontsize() for t in numbers if t.get_text().isdigit()) >= 9
+        red = [ln for ln in fig.axes[0].lines if ln.get_color() == "r"]
+        assert len(red) == 1
+    finally:
+        plt.close(fig)

@@ -258,6 +258,24 @@ class FeasibilityMap:
         return out
 
 
+def outside_veil(top: np.ndarray, shape: tuple[int, int], alpha: float = 0.6) -> np.ndarray:
+    """RGBA (rows, columns, 4) to draw over a map: white at ``alpha`` on the cells right of the
+    border ``top`` (per row, the last column inside), clear inside, so the inside reads at once."""
+    veil = np.zeros(shape + (4,))
+    cols = np.arange(shape[1])[None, :]
+    veil[cols > np.asarray(top)[:, None]] = (1.0, 1.0, 1.0, alpha)
+    return veil
+
+
+def border_line(top: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) of the line around the cells (row a, columns 0..top[a]) of a map drawn with cell
+    centres at integers (``FeasibilityMap.border``): up each row's right edge, across at the
+    rows' boundaries."""
+    x = np.repeat(np.asarray(top, float) + 0.5, 2)
+    y = np.repeat(np.arange(len(top) + 1) - 0.5, 2)[1:-1]
+    return x, y
+
+
 def feasibility_map(
     structures: tuple[str, ...] | None = None,
     N_P: tuple[int, ...] = N_P_GRID,
@@ -334,6 +352,8 @@ __all__ = [
     "N_P_GRID",
     "STRUCTURES",
     "FeasibilityMap",
+    "border_line",
+    "outside_veil",
     "feasibility_map",
     "record_problems",
     "solver_iterations",

@@ -30,7 +30,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from fjmpc_lab.analysis import live
-from fjmpc_lab.analysis.feasibility import FeasibilityMap
+from fjmpc_lab.analysis.feasibility import FeasibilityMap, border_line, outside_veil
 from fjmpc_lab.analysis.validity import ValidityMap
 from fjmpc_lab.engine.params import Gains, JointParams
 
@@ -364,6 +364,7 @@ class RenderedMap:
                 np.log10(fm.p99[s, 0] * 1e6), origin="lower", cmap="viridis", aspect="auto", vmin=0.5, vmax=4.0
             )
             top = fm.border(s, 0).astype(float)  # every cell inside is feasible
+            ax.imshow(outside_veil(top, ok.shape[2:]), origin="lower", aspect="auto")  # outside: faded
             ax.plot(*border_line(top), color="r", lw=2)
             late = np.isfinite(fm.p99[s, 0]) & ~ok[s, 0]  # measured and over the limit: crossed
             for a, b in zip(*np.nonzero(late), strict=True):
@@ -382,14 +383,6 @@ class RenderedMap:
             maps[name] = cls(rgb, [panel(px[0])], fm, lookup)
         first = maps[fm.structures[0]]
         return cls(first.rgb, first.to_pixel, fm, lookup, maps)
-
-
-def border_line(top: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(x, y) of the line around the cells (row a, columns 0..top[a]) of an image drawn with
-    cell centres at integers: up each row's right edge, across at the rows' boundaries."""
-    x = np.repeat(np.asarray(top, float) + 0.5, 2)
-    y = np.repeat(np.arange(len(top) + 1) - 0.5, 2)[1:-1]
-    return x, y
 
 
 def _render(fig: Figure, axes: list) -> tuple[np.ndarray, list[_ToPixel]]:
@@ -423,4 +416,4 @@ def _paint_marker(img: np.ndarray, r: int, c: int, radius: int = 7) -> None:
         img[ys[keep], xs[keep]] = color
 
 
-__all__ = ["AnalysisMaps", "RenderedMap", "border_line", "placeholder", "render"]
+__all__ = ["AnalysisMaps", "RenderedMap", "placeholder", "render"]
