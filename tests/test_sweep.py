@@ -605,3 +605,50 @@ def test_a_frozen_cluster_is_reported_and_parts_kept(tmp_path: Path, cluster: _C
     assert list((out / "parts").glob("runs-*.parquet"))
     r = run_sweep(load_spec(spec_path), out, workers=0, progress=False, figure=False)
     assert r.rows == len(load_spec(spec_path)) and r.computed < r.rows
+
+
+def test_the_summary_heat_maps_share_one_colour_scale_and_read_their_ticks(tmp_path: Path) -> None:
+    """Two controllers' heat maps over a 2-D grid: one colour range over both (0.07 and 0.17
+    were both yellow, each on its own scale), one colour bar, the cell values written, and
+    grid values as short distinct ticks ("302", not "301.667")."""
+    import matplotlib.pyplot as plt
+    import pyarrow as pa
+
+    from fjmpc_lab.runs.sweep_figure import draw_summary, tick_labels
+
+    text = EXAMPLE.split("[random]")[0].replace("omega_n = { linspace = [10.0, 20.0, 3] }", "omega_n = [10.0, 20.0]")
+    import tomllib
+
+    spec = parse_spec(tomllib.loads(text), text)
+    rows = [
+        (c, g, w, (0.07 if c == "sp" else 0.17) + 0.001 * g * w)
+        for c in ("sp", "mpc-fast")
+        for g in (1.0, 2.0, 4.0)
+        for w in (10.0, 20.0)
+    ]
+    table = pa.table(
+        {
+            "controller": [r[0] for r in rows],
+            "gamma_rf": [r[1] for r in rows],
+            "omega_n": [r[2] for r in rows],
+            "pos_rmse": [r[3] for r in rows],
+            "status": ["ok"] * len(rows),
+        }
+    )
+    fig = draw_summary(spec, table)
+    try:
+        images = [ax.images[0] for ax in fig.axes if ax.images]
+        assert len(images) == 2
+        limits = {im.get_clim() for im in images}
+        assert len(limits) == 1
+        (lo, hi) = limits.pop()
+        assert np.isclose(lo, min(r[3] for r in rows)) and np.isclose(hi, max(r[3] for r in rows))
+        bars = [ax for ax in fig.axes if not ax.images and ax.get_label() == "<colorbar>"]
+        assert len(bars) == 1
+        sp_axes = next(ax for ax in fig.axes if ax.images and ax.get_title().startswith("sp"))
+        assert {t.get_text() for t in sp_axes.texts} >= {"0.08", "0.11"}  # 0.07 + 0.001·1·10, + 0.001·4·10
+    finally:
+        plt.close(fig)
+    assert tick_labels([290.0, 301.6666667, 434.0]) == ["290", "302", "434"]
+    assert tick_labels([1.0, 1.0004, 2.0]) == ["1", "1.0004", "2"]  # as many digits as tell them apart
+    assert tick_labels(["exact", "filtered"]) == ["exact", "filtered"]

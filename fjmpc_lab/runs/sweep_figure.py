@@ -1,8 +1,12 @@
 """The summary figure of a sweep: the first metric over the grid, and its distribution over the samples.
 
 * a 2-D grid: one heat map per controller over the two axes (the mean over the samples at
-  each point; runs stopped or failed count as missing, NaN, and show white);
+  each point, written in its cell; runs stopped or failed count as missing, NaN, and show
+  white), all on one colour scale with one colour bar, so that a colour means one value in
+  every panel (each panel's own scale drew 0.07 and 0.17 both yellow);
 * a 1-D grid: the metric against the axis, one line per controller;
+* grid values as tick labels with as few significant digits as keep them apart ("302", not
+  "301.667");
 * random axes: the metric's histogram per controller over every run, and the metric against
   the first random axis (a scatter), which is what a ±20 % model-error study asks about; the
   runs that stopped or failed are counted in the legend and ticked (x) on the scatter's axis.
@@ -27,12 +31,63 @@ def _color(name: str) -> str:
     return cls.color if cls is not None else "tab:gray"
 
 
+def tick_labels(values: Any) -> list[str]:
+    """Labels of the grid ``values``: numbers with the fewest significant digits (3 at least)
+    that tell every value apart; other values as they are."""
+    vals = list(values)
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+        return [str(v) for v in vals]
+    for digits in range(3, 16):
+        labels = [f"{v:.{digits}g}" for v in vals]
+        if len(set(labels)) == len(set(vals)):
+            return labels
+    return [repr(v) for v in vals]
+
+
+def cell_text(v: float) -> str:
+    """A heat-map cell's value, 3 significant digits."""
+    return f"{v:.3g}" if math.isfinite(v) else ""
+
+
 def _values(table: Any, name: str) -> np.ndarray:
     return np.asarray(table.column(name).to_pylist(), dtype=object)
 
 
+def heat_grid(spec: Spec, table: Any, controller: str, y_ok: np.ndarray) -> np.ndarray:
+    """The mean of ``y_ok`` (the metric, NaN where not ok) of ``controller`` at each point of
+    the 2-D grid, shape (len(axis 1), len(axis 2)); NaN where no run was ok."""
+    a, b = list(spec.grid)
+    va, vb = spec.grid[a], spec.grid[b]
+    ctrl, xa, xb = _values(table, "controller"), _values(table, a), _values(table, b)
+    Z = np.full((len(va), len(vb)), math.nan)
+    for i, u in enumerate(va):
+        for j, v in enumerate(vb):
+            vals = y_ok[(ctrl == controller) & (xa == u) & (xb == v)]
+            Z[i, j] = np.nanmean(vals) if np.any(np.isfinite(vals)) else math.nan
+    return Z
+
+
+def shared_limits(grids: list[np.ndarray]) -> tuple[float, float]:
+    """One colour range (lo, hi) over every heat map's finite values ((0, 1) if none)."""
+    finite = np.concatenate([g[np.isfinite(g)] for g in grids]) if grids else np.array([])
+    if not finite.size:
+        return 0.0, 1.0
+    lo, hi = float(finite.min()), float(finite.max())
+    return (lo, hi) if hi > lo else (lo - 0.5 * abs(lo or 1.0), hi + 0.5 * abs(hi or 1.0))
+
+
 def summary_figure(spec: Spec, table: Any, path: Path) -> Path:
     """Draw the summary of ``table`` (the results) for ``spec`` into ``path`` (PNG)."""
+    import matplotlib.pyplot as plt
+
+    fig = draw_summary(spec, table)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def draw_summary(spec: Spec, table: Any) -> Any:
+    """The summary figure of ``table`` for ``spec`` (a matplotlib Figure; close it after use)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -55,26 +110,27 @@ def summary_figure(spec: Spec, table: Any, path: Path) -> Path:
         panels += ["hist", "scatter"]
     if not panels:
         panels.append("bar")
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.9), squeeze=False, layout="constrained")
+    heat = {p[5:]: heat_grid(spec, table, p[5:], y_ok) for p in panels if p.startswith("heat:")}
+    lo, hi = shared_limits(list(heat.values()))
+    heat_axes, im = [], None
     for ax, panel in zip(axes[0], panels, strict=True):
         if panel.startswith("heat:"):
             c = panel[5:]
             a, b = grid
             va, vb = spec.grid[a], spec.grid[b]
-            xa, xb = _values(table, a), _values(table, b)
-            Z = np.full((len(va), len(vb)), math.nan)
-            for i, u in enumerate(va):
-                for j, v in enumerate(vb):
-                    sel = (ctrl == c) & (xa == u) & (xb == v)
-                    vals = y_ok[sel]
-                    Z[i, j] = np.nanmean(vals) if np.any(np.isfinite(vals)) else math.nan
-            im = ax.imshow(Z, origin="lower", aspect="auto", cmap="viridis")
-            ax.set_xticks(range(len(vb)), [f"{v:g}" if isinstance(v, float) else str(v) for v in vb], fontsize=7)
-            ax.set_yticks(range(len(va)), [f"{v:g}" if isinstance(v, float) else str(v) for v in va], fontsize=7)
+            Z = heat[c]
+            im = ax.imshow(Z, origin="lower", aspect="auto", cmap="viridis", vmin=lo, vmax=hi)
+            for i in range(Z.shape[0]):
+                for j in range(Z.shape[1]):
+                    light = math.isfinite(Z[i, j]) and Z[i, j] > lo + 0.6 * (hi - lo)  # viridis' yellow end
+                    ax.text(j, i, cell_text(Z[i, j]), ha="center", va="center", fontsize=8, color="k" if light else "w")
+            ax.set_xticks(range(len(vb)), tick_labels(vb), fontsize=8)
+            ax.set_yticks(range(len(va)), tick_labels(va), fontsize=8)
             ax.set_xlabel(b)
             ax.set_ylabel(a)
             ax.set_title(f"{label[c]}: {metric}", fontsize=9)
-            fig.colorbar(im, ax=ax, shrink=0.85)
+            heat_axes.append(ax)
         elif panel == "line":
             (a,) = grid
             va, xa = spec.grid[a], _values(table, a)
@@ -86,7 +142,7 @@ def summary_figure(spec: Spec, table: Any, path: Path) -> Path:
                     for v in va
                 ]
                 ax.plot(range(len(va)), means, "o-", color=_color(c), label=label[c])
-            ax.set_xticks(range(len(va)), [f"{v:g}" if isinstance(v, float) else str(v) for v in va], fontsize=7)
+            ax.set_xticks(range(len(va)), tick_labels(va), fontsize=8)
             ax.set_xlabel(a)
             ax.set_ylabel(metric)
             ax.legend(fontsize=7)
@@ -123,11 +179,10 @@ def summary_figure(spec: Spec, table: Any, path: Path) -> Path:
             ax.bar(range(len(means)), means, color=[_color(c) for c in spec.controllers])
             ax.set_xticks(range(len(means)), list(spec.controllers), fontsize=8)
             ax.set_ylabel(metric)
+    if heat_axes and im is not None:  # one bar for every heat map: they share the scale
+        fig.colorbar(im, ax=heat_axes, shrink=0.85, label=f"{metric} (one scale for every map)")
     fig.suptitle(f"{spec.reference}, {len(table)} runs", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
-__all__ = ["summary_figure"]
+__all__ = ["cell_text", "draw_summary", "heat_grid", "shared_limits", "summary_figure", "tick_labels"]
