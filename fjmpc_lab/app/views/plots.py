@@ -272,7 +272,7 @@ class LivePlots:
         title = "Motor torque components τ_m,slow and τ_m,fast [N·m]"
         if view != "components":
             title = "Motor torque τ_m [N·m]: slow, fast, total, command" + (
-                ", ±τ_max" if limits else f" (±τ_max from |τ_m| > {LIMITS_FROM:g} τ_max)"
+                ", ±τ_max" if limits else "; ±τ_max from |τ_m| > τ_max/2"
             )
             series += (_series("τ_m", "#000", 2.0), _series("τ_m,cmd", "#9467bd", 1.0, (3, 3)))
             series += _limit_series() if limits else ()
@@ -331,9 +331,7 @@ class LivePlots:
             )
             torque = ("Motor torque split of each run: τ_m,slow (solid), τ_m,fast (dashed) [N·m]", (t, *split))
         else:
-            title = "Commanded torque τ_m,cmd of each run [N·m]" + (
-                ", ±τ_max" if limits else f" (±τ_max from |τ_m,cmd| > {LIMITS_FROM:g} τ_max)"
-            )
+            title = "Commanded torque τ_m,cmd of each run [N·m]" + (", ±τ_max" if limits else "; ±τ_max from τ_max/2")
             torque = (title, (t, *runs, *(_limit_series() if limits else ())))
         specs = (
             (
