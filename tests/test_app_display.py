@@ -21,7 +21,7 @@ def test_the_torque_split_can_be_seen_at_its_own_scale(lab) -> None:  # noqa: AN
     _wait(lambda: lab.session.t > 1.2 and lab.plots.pushes > 3)  # into the septic's move: both components non-zero
     old = lab.plots.torque
     labels = [s["label"] for s in old._impl.props.series[1:]]
-    assert labels == ["τ_m,slow", "τ_m,fast", "τ_m", "τ_m,cmd"]  # MPC-fast's few N·m: no ±τ_max lines
+    assert labels == ["τ_m,slow", "τ_m,fast", "τ_m", "τ_m,cmd", "+τ_max", "−τ_max"]
     order = old._impl.props.order
     rc.send_gui_value(lab.panel.inputs["torque_view"]._impl.uuid, "components")
     _wait(lambda: lab.plots.torque is not old)
@@ -34,7 +34,7 @@ def test_the_torque_split_can_be_seen_at_its_own_scale(lab) -> None:  # noqa: AN
     assert np.all(np.isfinite(slow)) and np.all(np.isfinite(fast))
     assert np.max(np.abs(slow)) < 0.2 * lab.session.joint.tau_max  # the split is small next to the limits
     rc.send_gui_value(lab.panel.inputs["torque_view"]._impl.uuid, "limits")
-    _wait(lambda: len(lab.plots.torque._impl.props.series) == 5)
+    _wait(lambda: len(lab.plots.torque._impl.props.series) == 7)
 
 
 def test_the_limit_lines_come_and_go_with_two_thresholds() -> None:
@@ -48,10 +48,11 @@ def test_the_limit_lines_come_and_go_with_two_thresholds() -> None:
 
 
 def test_the_torque_axis_fits_the_torque_and_the_limits_come_when_it_nears_them(lab) -> None:  # noqa: ANN001
-    """At the default ±100 N·m MPC-fast's few N·m have no ±τ_max lines beside them (the axis
-    fits the torque, uPlot autoscaling to the data sent); with τ_max set to 1.5 × the window's
-    peak the peak is past half of it, and the ±τ_max lines come, at exactly ±τ_max, black
-    dashed (not SP's red)."""
+    """At the default ±100 N·m MPC-fast's few N·m have no ±τ_max lines beside them: the two
+    series are NaN but for one point that takes τ_m,cmd's value there (uPlot draws nothing for
+    a lone point, and its axis fits the torque: an all-NaN series would empty the plot); with
+    τ_max set to 1.5 × the window's peak, the peak is past half of it and the lines come, at
+    exactly ±τ_max, black dashed (not SP's red), without the plot being rebuilt."""
     from matplotlib.colors import to_hex
 
     from fjmpc_lab.engine.controllers.registry import color
@@ -61,14 +62,17 @@ def test_the_torque_axis_fits_the_torque_and_the_limits_come_when_it_nears_them(
     plot = lab.plots.torque
     assert "y" not in (plot._impl.props.scales or {})  # autoscaled: no fixed y range
     data = [np.asarray(d) for d in plot._impl.props.data]
-    assert len(data) == 5
-    peak = max(float(np.max(np.abs(d))) for d in data[1:])
+    assert len(data) == 7
+    for hidden in data[5:]:
+        (k,) = np.flatnonzero(np.isfinite(hidden))
+        assert hidden[k] == data[4][k]  # τ_m,cmd's own value: inside the axis' range
+    peak = max(float(np.max(np.abs(d[np.isfinite(d)]))) for d in data[1:5])
     assert 0.5 < peak < 0.2 * lab.session.joint.tau_max
     tau_max = round(1.5 * peak, 3)
     lab.session.set_value("tau_max", tau_max)
-    _wait(lambda: len(lab.plots.torque._impl.props.series) == 7 and lab.session.joint.tau_max == tau_max)
-    pushes = lab.plots.pushes
-    _wait(lambda: lab.plots.pushes > pushes + 2)
+    _wait(lambda: lab.session.joint.tau_max == tau_max)
+    _wait(lambda: np.all(np.asarray(lab.plots.torque._impl.props.data[5]) == np.float32(tau_max)))
+    assert lab.plots.torque is plot  # the same plot: only its data changed
     series = lab.plots.torque._impl.props.series
     assert [s["label"] for s in series[5:]] == ["+τ_max", "−τ_max"]
     assert {s["stroke"] for s in series[5:]} == {"#000"} and to_hex(color("sp")) != "#000000"
@@ -317,13 +321,13 @@ def _after_queued_jobs(rc, lab, plot_back: float) -> None:  # noqa: ANN001
 
 def test_the_compare_tab_overlays_the_runs_and_shows_each_split_on_demand(lab) -> None:  # noqa: ANN001
     """Compare mode builds the Compare tab's plots with one curve per run (registry colours), q_d
-    beside them (±τ_max only once a command nears it: not on the septic); the components view
+    and ±τ_max beside them (drawn once a command nears them); the components view
     swaps the command plot for each run's slow and fast parts; compare off removes them."""
     rc, lab = lab
     lab.session.set_compare(("sp",))
     _wait(lambda: lab.plots.cmp_q is not None and lab.plots.pushes > 3)
     labels = [s["label"] for s in lab.plots.cmp_cmd._impl.props.series[1:]]
-    assert labels == ["mpc-fast", "sp"]
+    assert labels == ["mpc-fast", "sp", "+τ_max", "−τ_max"]
     q_d, q_fast, q_sp = (np.asarray(d) for d in lab.plots.cmp_q._impl.props.data[1:])
     assert np.all(np.isfinite(q_fast)) and np.all(np.isfinite(q_sp)) and len(q_d) == len(q_sp) > 1
     _wait(lambda: "| 0." in lab.plots.ranking.content and "sp" in lab.plots.ranking.content)
@@ -342,3 +346,16 @@ def test_the_compare_tab_overlays_the_runs_and_shows_each_split_on_demand(lab) -
             f"session compare={lab.session.compare is not None}"
         )
         raise AssertionError("compare plots kept: " + state) from None
+
+
+def test_limit_lines_far_from_the_torque_draw_nothing_and_keep_the_axis() -> None:
+    """``limit_lines``: ±τ_max at every point when wanted; else NaN but one point, the first
+    finite value of the torque beside them (never all NaN: that empties a uPlot)."""
+    from fjmpc_lab.app.views.plots import limit_lines
+
+    near = np.array([np.nan, 2.5, -1.0], dtype=np.float32)
+    up, down = limit_lines(100.0, 3, True, near)
+    assert np.all(up == 100.0) and np.all(down == -100.0)
+    up, down = limit_lines(100.0, 3, False, near)
+    for line in (up, down):
+        assert np.isnan(line[0]) and line[1] == 2.5 and np.isnan(line[2])

@@ -114,7 +114,27 @@ def _axes(y_label: str, **y: Any) -> tuple[U.Axis, U.Axis]:
 
 
 def _limit_series() -> tuple[U.Series, U.Series]:
-    return (_series("+τ_max", LIMIT_COLOR, 1.0, (8, 4)), _series("−τ_max", LIMIT_COLOR, 1.0, (8, 4)))
+    out = (_series("+τ_max", LIMIT_COLOR, 1.0, (8, 4)), _series("−τ_max", LIMIT_COLOR, 1.0, (8, 4)))
+    for s in out:
+        s["points"] = U.Series_Points(show=False)  # (a lone finite value draws nothing: ``limit_lines``)
+    return out
+
+
+def limit_lines(tau_max: float, n: int, wanted: bool, near: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The +τ_max and −τ_max series of ``n`` points [N·m]: the lines if ``wanted``, else no line.
+
+    "No line" is NaN but for one point, at the first, that takes the value of ``near`` (a torque
+    series of the plot) there: uPlot draws nothing for a lone point, and the axis keeps fitting
+    the torque (an all-NaN series empties the whole plot; rebuilding the plot without the two
+    series, the other way, left it 74 px wide for seconds after each rebuild in Chromium)."""
+    if wanted:
+        lim = np.full(n, tau_max, dtype=np.float32)
+        return lim, -lim
+    hidden = np.full(n, np.nan, dtype=np.float32)
+    finite = np.flatnonzero(np.isfinite(near))
+    if len(finite):
+        hidden[finite[0]] = near[finite[0]]
+    return hidden, hidden.copy()
 
 
 def limits_wanted(shown: bool, peak: float, tau_max: float) -> bool:
@@ -220,8 +240,8 @@ class LivePlots:
         )
         self._t_series = t
         self._torque_view = "limits"
-        self._torque_built = ("limits", False)  # (view, ±τ_max drawn) of the torque plot as built
-        self.torque = self._torque_plot("limits", False)
+        self._limits_on = False  # ±τ_max drawn on the torque plot now (``limits_wanted``)
+        self.torque = self._torque_plot("limits")
         with timing_tab if timing_tab is not None else contextlib.nullcontext():
             self._add_solve_plot(gui, t, z, height)
         with sensor_tab if sensor_tab is not None else contextlib.nullcontext():
@@ -231,10 +251,17 @@ class LivePlots:
         self.pushes = 0  # plot updates sent (for the benchmark's plot rate)
         self._lines: tuple = ((),)  # (n, τ_max, deadline) and the constant lines for them (``_const``)
 
-    def _plot(self, scales: dict[str, U.Scale] = _X, order: float | None = None, **kw: Any) -> Any:
-        """A time plot in the current container, built ``blank`` until its first data (``_send``)."""
-        n = len(kw["series"])
-        empty = blank(n, 5.0, scales.get("y"))
+    def _plot(
+        self, scales: dict[str, U.Scale] = _X, order: float | None = None, data: tuple | None = None, **kw: Any
+    ) -> Any:
+        """A time plot in the current container: with ``data`` and ``scales`` if given (a plot
+        rebuilt for new curves: a change of scales just after it is built left the chart 0 px
+        wide for seconds in Chromium), else ``blank`` until its first data (``_send``)."""
+        if data is not None:
+            return self._gui.add_uplot(
+                padding=PADDING, height=self._height, cursor=_CURSOR, order=order, data=data, scales=scales, **kw
+            )
+        empty = blank(len(kw["series"]), 5.0, scales.get("y"))
         plot = self._gui.add_uplot(padding=PADDING, height=self._height, cursor=_CURSOR, order=order, **empty, **kw)
         self._auto[id(plot)] = (plot, scales)
         return plot
@@ -265,21 +292,18 @@ class LivePlots:
             old.remove()
         return new
 
-    def _torque_plot(self, view: str, limits: bool, old: Any = None) -> Any:
-        """The torque plot: τ_m,slow, τ_m,fast, τ_m, τ_m,cmd, and ±τ_max if ``limits``; or
-        ('components') the split alone. Its axis fits the data it has."""
+    def _torque_plot(self, view: str, old: Any = None, data: tuple | None = None) -> Any:
+        """The torque plot: τ_m,slow, τ_m,fast, τ_m, τ_m,cmd and ±τ_max (drawn when near,
+        ``limit_lines``); or ('components') the split alone. Its axis fits the data it has."""
         series: tuple[U.Series, ...] = (self._t_series, _series("τ_m,slow", "#1f77b4"), _series("τ_m,fast", "#ff7f0e"))
         title = "Motor torque components τ_m,slow and τ_m,fast [N·m]"
         if view != "components":
-            title = "Motor torque τ_m [N·m]: slow, fast, total, command" + (
-                ", ±τ_max" if limits else "; ±τ_max from |τ_m| > τ_max/2"
-            )
+            title = "Motor torque τ_m [N·m]: slow, fast, total, command, ±τ_max"
             series += (_series("τ_m", "#000", 2.0), _series("τ_m,cmd", "#9467bd", 1.0, (3, 3)))
-            series += _limit_series() if limits else ()
-        self._torque_built = (view, limits)
+            series += _limit_series()
 
         def make(order: float | None) -> Any:
-            return self._plot(title=title, axes=_axes("N·m"), series=series, order=order)
+            return self._plot(title=title, axes=_axes("N·m"), series=series, order=order, data=data)
 
         return self._rebuilt("tracking", old, make) if old is not None else make(None)
 
@@ -312,11 +336,12 @@ class LivePlots:
         self.cmp_q = self.cmp_err = self.cmp_cmd = None  # built for the runs compared (``_show_runs``)
         self._compared: tuple[str, ...] = ()
         self._compared_view = "limits"
-        self._compared_limits = False  # ±τ_max drawn on the compared commands
+        self._compared_limits = False  # ±τ_max drawn on the compared commands now
 
-    def _show_runs(self, names: tuple[str, ...], limits: bool = False) -> None:
+    def _show_runs(self, names: tuple[str, ...], data: dict[str, tuple] | None = None) -> None:
         """Build the compare plots for the runs ``names``, each in its figures' colour (() removes
-        them), with ±τ_max on the command plot if ``limits``."""
+        them), with ±τ_max on the command plot (drawn when near); each with its ``data`` (by
+        attribute name) if given."""
         from matplotlib.colors import to_hex
 
         from fjmpc_lab.engine.controllers.registry import color
@@ -331,8 +356,9 @@ class LivePlots:
             )
             torque = ("Motor torque split of each run: τ_m,slow (solid), τ_m,fast (dashed) [N·m]", (t, *split))
         else:
-            title = "Commanded torque τ_m,cmd of each run [N·m]" + (", ±τ_max" if limits else "; ±τ_max from τ_max/2")
-            torque = (title, (t, *runs, *(_limit_series() if limits else ())))
+            # short titles: one that wraps makes the panel scroll, narrowing every plot (Chromium
+            # then narrowed this one to 74 px, its title a word per line, for seconds at a time)
+            torque = ("Commanded torque τ_m,cmd of each run vs ±τ_max [N·m]", (t, *runs, *_limit_series()))
         specs = (
             (
                 "cmp_q",
@@ -352,13 +378,16 @@ class LivePlots:
                 setattr(self, attr, None)
                 continue
 
-            def make(order: float | None, title: str = title, unit: str = unit, series: Any = series) -> Any:
-                return self._plot(title=title, axes=_axes(unit), series=series, order=order)
+            first = (data or {}).get(attr)
+
+            def make(
+                order: float | None, title: str = title, unit: str = unit, series: Any = series, first: Any = first
+            ) -> Any:
+                return self._plot(title=title, axes=_axes(unit), series=series, order=order, data=first)
 
             setattr(self, attr, self._rebuilt("compare", old, make))
         self._compared = names
         self._compared_view = self._torque_view
-        self._compared_limits = limits
 
     def _update_compare(self, session: LabSession, n_win: int, stride: int, skip: int) -> None:
         """The compare plots and ranking from each run's ring (the same window as the others)."""
@@ -394,17 +423,19 @@ class LivePlots:
             errs.append(1e3 * (main[:, 2].astype(np.float32) - q))
             cmds.append(_until_stop(t, r, 3, dt))
         limits = limits_wanted(self._compared_limits, _peak(*cmds), tau_max) and self._torque_view != "components"
-        if (shown, self._torque_view, limits) != (self._compared, self._compared_view, self._compared_limits):
-            self._show_runs(shown, limits)
         tt = t.astype(np.float32)
-        lim = np.full(len(t), tau_max, dtype=np.float32)
-        assert self.cmp_q is not None and self.cmp_err is not None and self.cmp_cmd is not None
-        self._send(self.cmp_q, (tt, main[:, 2].astype(np.float32), *qs))
-        self._send(self.cmp_err, (tt, *errs))
-        cmd_data = (
-            (tt, *split) if self._compared_view == "components" else (tt, *cmds) + ((lim, -lim) if limits else ())
-        )
-        self._send(self.cmp_cmd, cmd_data)
+        self._compared_limits = limits
+        lines = limit_lines(tau_max, len(t), limits, cmds[0] if cmds else np.zeros(len(t), np.float32))
+        data = {
+            "cmp_q": (tt, main[:, 2].astype(np.float32), *qs),
+            "cmp_err": (tt, *errs),
+            "cmp_cmd": (tt, *split) if self._torque_view == "components" else (tt, *cmds, *lines),
+        }
+        if (shown, self._torque_view) != (self._compared, self._compared_view):
+            self._show_runs(shown, data)  # built with their data: nothing more to send
+        else:
+            for attr, d in data.items():
+                self._send(getattr(self, attr), d)
         self.ranking.content = ranking_table(rows)
 
     def _const(self, n: int, tau_max: float, deadline_us: float) -> tuple[np.ndarray, ...]:
@@ -442,22 +473,24 @@ class LivePlots:
         t = c[COL["t"]]
         q, qd = c[COL["q"]], c[COL["q_d"]]
         lim, neg_lim, deadline = self._const(len(t), tau_max, Ts * 1e6)
+        view_changed = session.torque_view != self._torque_view
         self._torque_view = session.torque_view
         tau_m, tau_cmd = c[COL["tau_m"]], c[COL["tau_m_cmd"]]
-        limits = self._torque_view != "components" and limits_wanted(
-            self._torque_built[1], _peak(tau_m, tau_cmd), tau_max
-        )
-        if (self._torque_view, limits) != self._torque_built:  # the plot of this view, once per change
-            self.torque = self._torque_plot(self._torque_view, limits, self.torque)
+        self._limits_on = limits_wanted(self._limits_on, _peak(tau_m, tau_cmd), tau_max)
+        split: tuple = (t, c[COL["tau_m_slow"]], c[COL["tau_m_fast"]])
+        if self._torque_view == "components":
+            torque = split
+        else:
+            lines = (lim, neg_lim) if self._limits_on else limit_lines(tau_max, len(t), False, tau_cmd)
+            torque = (*split, tau_m, tau_cmd, *lines)
+        if view_changed:  # the plot of this view, once per change, built with its data
+            self.torque = self._torque_plot(self._torque_view, self.torque, torque)
+        else:
+            self._send(self.torque, torque)
         solve_us = (solve * 1e6).astype(np.float32)
         solve_us[solve_us <= 0.0] = np.nan  # controllers without a QP (fixed axis: NaN is safe there)
         self._send(self.position, (t, qd, q))
         self._send(self.error, (t, 1e3 * (qd - q)))
-        split = (t, c[COL["tau_m_slow"]], c[COL["tau_m_fast"]])
-        if self._torque_view == "components":
-            self._send(self.torque, split)
-        else:
-            self._send(self.torque, (*split, tau_m, tau_cmd) + ((lim, neg_lim) if limits else ()))
         self._send(self.solve, (t, solve_us, deadline))
         self._update_compare(session, n_win, stride, max(skip, 0))
         self._send(self.tau, (t, c[COL["tau"]], c[COL["tau_meas"]]))
