@@ -212,6 +212,20 @@ class FeasibilityMap:
         with np.errstate(invalid="ignore"):
             return np.nan_to_num(self.p99, nan=np.inf) <= m * self.Ts
 
+    def border(self, s: int, v: int, margin: float | None = None) -> np.ndarray:
+        """Per N_P (row), the largest N_C index up to which every cell of structure ``s`` and
+        solver ``v`` is feasible (−1: not even the first), with N_C in ascending order.
+
+        The map's border is drawn after it, so it never encloses an infeasible cell: on a busy
+        machine one cell in the middle of a row can miss (a scheduling outlier in its p99)
+        while larger N_C pass; those lie outside the border (the same QP grows with N_C, so a
+        cell is only as usable as every smaller one)."""
+        ok = self.feasible(margin)[s, v][:, np.argsort(self.N_C)]
+        run = np.cumprod(ok, axis=1)  # 1 while every cell so far is feasible
+        last = run.sum(axis=1) - 1
+        order = np.argsort(self.N_C)
+        return np.where(last >= 0, order[np.maximum(last, 0)], -1)
+
     def rows(self) -> list[dict[str, object]]:
         """One row per measured cell, for CSV."""
         ok = self.feasible()
@@ -242,6 +256,24 @@ class FeasibilityMap:
                             }
                         )
         return out
+
+
+def outside_veil(top: np.ndarray, shape: tuple[int, int], alpha: float = 0.6) -> np.ndarray:
+    """RGBA (rows, columns, 4) to draw over a map: white at ``alpha`` on the cells right of the
+    border ``top`` (per row, the last column inside), clear inside, so the inside reads at once."""
+    veil = np.zeros(shape + (4,))
+    cols = np.arange(shape[1])[None, :]
+    veil[cols > np.asarray(top)[:, None]] = (1.0, 1.0, 1.0, alpha)
+    return veil
+
+
+def border_line(top: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) of the line around the cells (row a, columns 0..top[a]) of a map drawn with cell
+    centres at integers (``FeasibilityMap.border``): up each row's right edge, across at the
+    rows' boundaries."""
+    x = np.repeat(np.asarray(top, float) + 0.5, 2)
+    y = np.repeat(np.arange(len(top) + 1) - 0.5, 2)[1:-1]
+    return x, y
 
 
 def feasibility_map(
@@ -320,6 +352,8 @@ __all__ = [
     "N_P_GRID",
     "STRUCTURES",
     "FeasibilityMap",
+    "border_line",
+    "outside_veil",
     "feasibility_map",
     "record_problems",
     "solver_iterations",

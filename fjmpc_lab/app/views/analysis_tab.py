@@ -39,6 +39,10 @@ if TYPE_CHECKING:
     from fjmpc_lab.session.lab_session import LabSession
 
 
+#: under each map: viser's image shows an enlarge button on hover (the maps are drawn at 2× for it)
+ENLARGE = "<small>Hover a map and click its corner button to see it enlarged.</small>"
+
+
 class AnalysisTab:
     """SP validity (Fig. 5) and feasibility (Fig. 4) maps with the session's point marked.
 
@@ -68,6 +72,7 @@ class AnalysisTab:
         with gui.add_folder("SP validity (paper Fig. 5)"):
             self._val_md = gui.add_markdown("Computing the validity map …")
             self._val_img = gui.add_image(placeholder(), format="png")
+            gui.add_markdown(ENLARGE)
             self._sep_md = gui.add_markdown("")
         with gui.add_folder("Real-time feasibility (paper Fig. 4)"):
             self._feas_md = gui.add_markdown("Measuring QP solve times (a few seconds, in the background) …")
@@ -75,7 +80,8 @@ class AnalysisTab:
             self._structure = gui.add_dropdown(
                 "MPC structure", structures, initial_value=structures[0], hint="whose QP times the map shows"
             )
-            self._feas_img = gui.add_image(placeholder((360, 460)), format="png")
+            self._feas_img = gui.add_image(placeholder((330, 380)), format="png")
+            gui.add_markdown(ENLARGE)
             self._remeasure = gui.add_button("Re-measure solve times", hint="time the QP again on this machine")
         self.sweep = None if session is None else SweepPanel(client, session, maps, request)
         self._remeasure.on_click(self._on_remeasure)
@@ -135,12 +141,15 @@ class AnalysisTab:
             if p.imag < 0:
                 continue  # listed with its conjugate
             modes.append(f"{wn:.1f} rad/s ζ {z:.2f}" + (" (pair)" if p.imag > 0 else ""))
-        status = "✅ time scales separated" if sep.separated else f"⚠️ {sep.warning}"
+        # ✔ and ⚠ as text glyphs (DejaVu has them; ✅ and the emoji ⚠️ were empty boxes in Debian's Chromium)
+        status = "✔ SP law: time scales separated" if sep.separated else f"⚠ SP law: {sep.warning}"
         ideal_ratio = sep.fast_wn[0] / max(sep.slow_wn[0], 1e-12)
         self._sep_md.content = (
-            "*Do the two time scales exist? The eigenvalues of the linearised SP loop against the "
+            "*Do the two time scales exist? The eigenvalues of the linearised SP law's loop (3) + (10), "
+            "with the session's gains, against the "
             f"ideal slow (9) and fast subsystems; separated when min|λ_fast| / max|λ_slow| ≥ {RATIO_MIN:g} "
-            f"and every mode keeps ζ ≥ {ZETA_MIN:g}.*  \n"
+            f"and every mode keeps ζ ≥ {ZETA_MIN:g}. (The Lab tab's eigen plot shows the running "
+            "controller's own loop, e.g. MPC-fast's: its verdict can differ.)*  \n"
             f"**SP closed-loop modes:** {'; '.join(modes)}; their ratio {sep.ratio:.2f}  \n"
             f"ideal: slow ω_n = {gains.omega_n:g} rad/s (ζ {gains.zeta:g}), fast ω_f = {sep.fast_wn[0]:.1f} rad/s "
             f"(ζ_f {gains.zeta_f:g}), ratio ω_f/ω_n = {ideal_ratio:.2f}; ε = 1/√K = {sep.epsilon:.3g}  \n"
