@@ -52,10 +52,10 @@ def test_a_2d_sweep_from_the_tab_equals_the_batch_runs_of_the_session_setup(lab)
     pick(rc, panel.duration, 0.5)
     wait(lambda: panel.metric.value == "vel_rmse" and panel.duration.value == 0.5)
     pick(rc, panel.run, True)
-    wait(lambda: panel.result is not None and "✅" in panel.status.content, timeout=180.0)
+    wait(lambda: panel.result is not None and "✔" in panel.status.content, timeout=180.0)
     out = panel.result
     assert out.pid != os.getpid()  # the sweep worker, not the lab's process
-    assert "✅ 6 runs" in panel.status.content and "stopped by the safety envelope" in panel.status.content
+    assert "✔ 6 runs" in panel.status.content and "stopped by the safety envelope" in panel.status.content
     assert np.array_equal(np.asarray(panel.image.image), out.rgb) and out.rgb.shape == (360, 460, 3)
     assert out.grid == {"K": (300.0, 360.0, 420.0), "gamma_rf": (1.0, 2.0)} and out.values.shape == (3, 2)
     with s.lock:
@@ -101,7 +101,7 @@ def test_bad_inputs_are_refused_in_one_line_and_the_session_runs_on(lab) -> None
     assert panel.count[0].value == 6 and panel.duration.value == 2.0  # nothing refused was taken
     _axis(rc, panel, 0, "K", 100.0, 500.0)
     _axis(rc, panel, 1, "K")
-    assert panel.start() == "⚠️ parameter 'sweep axis 2' must be none or another parameter than axis 1, got 'K'"
+    assert panel.start() == "⚠ parameter 'sweep axis 2' must be none or another parameter than axis 1, got 'K'"
     _axis(rc, panel, 1, "none")
     _axis(rc, panel, 0, "omega_n", 5.0, 25.0, 5)  # K's bounds, then ω_n's own
     panel.first[0].value = 90.0  # set by code, past the slider's 80 rad/s: refused at Run, not only at the gate
@@ -110,7 +110,7 @@ def test_bad_inputs_are_refused_in_one_line_and_the_session_runs_on(lab) -> None
     pick(rc, panel.duration, 0.3)
     wait(lambda: panel.duration.value == 0.3)
     pick(rc, panel.run, True)
-    wait(lambda: panel.result is not None and "✅ 5 runs" in panel.status.content, timeout=180.0)
+    wait(lambda: panel.result is not None and "✔ 5 runs" in panel.status.content, timeout=180.0)
     assert panel.result.values.shape == (5, 1) and panel.result.grid == {"omega_n": (5.0, 10.0, 15.0, 20.0, 25.0)}
     wait(lambda: s.t > t0 + 0.5)  # the session ran on throughout
     assert s.stop_event is None and lab.failed is None
@@ -135,7 +135,7 @@ def test_one_sweep_at_a_time_the_largest_allowed_and_a_closed_tab_frees_its_wait
         assert panel._pending.runs == 144 and "⏳ 144 runs" in panel.status.content
         fut = panel._pending.future
         text = panel.start()
-        assert text.startswith("⚠️ one sweep at a time: the one of 144 runs") and "\n" not in text
+        assert text.startswith("⚠ one sweep at a time: the one of 144 runs") and "\n" not in text
         assert maps.waiting(cid) >= 1 and not fut.done()
         rc.close()
         wait(lambda: cid not in lab_server.labs)

@@ -406,7 +406,7 @@ class SweepPanel:
         try:
             spec, now = self._settings()
         except ParameterError as exc:
-            spec, text = None, f"⚠️ {exc}"
+            spec, text = None, f"⚠ {exc}"
         with self._lock:
             if self._closed:
                 return ""
@@ -414,7 +414,7 @@ class SweepPanel:
                 spec, text = (
                     None,
                     (
-                        f"⚠️ one sweep at a time: the one of {self._pending.runs} runs started "
+                        f"⚠ one sweep at a time: the one of {self._pending.runs} runs started "
                         f"{time.monotonic() - self._pending.t0:.0f} s ago is still running"
                     ),
                 )
@@ -457,7 +457,7 @@ class SweepPanel:
         except RuntimeError as exc:  # the server is stopping
             with self._lock:
                 self._pending = None
-            self.status.content = f"⚠️ {exc}"
+            self.status.content = f"⚠ {exc}"
             return
         with self._lock:
             pending.future = fut
@@ -500,13 +500,13 @@ class SweepPanel:
         try:
             out: SweepOutcome = fut.result()
         except Exception as exc:  # the worker failed (or was stopped): one line, the lab goes on
-            self.status.content = f"⚠️ the sweep failed: {type(exc).__name__}: {exc}"[:200]
+            self.status.content = f"⚠ the sweep failed: {type(exc).__name__}: {exc}"[:200]
             return
         self.image.image = out.rgb
         runs = len(out.status)
         failed = f", {out.failed} could not be built" if out.failed else ""
         self.status.content = (
-            f"✅ {runs} runs in {out.seconds:.1f} s of computing ({time.monotonic() - t0:.1f} s "
+            f"✔ {runs} runs in {out.seconds:.1f} s of computing ({time.monotonic() - t0:.1f} s "
             f"after Run): {out.stopped} stopped by the safety envelope{failed}"
         )
         self.result = out  # last: what it shows is in place
