@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from _util import wait
 
+from fjmpc_lab.app.infra.viser_adapter import handle_id
 from fjmpc_lab.app.server import LabServer
 
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection")
@@ -20,21 +21,21 @@ def test_the_torque_split_can_be_seen_at_its_own_scale(lab) -> None:  # noqa: AN
     rc, lab = lab
     _wait(lambda: lab.session.t > 1.2 and lab.plots.pushes > 3)  # into the septic's move: both components non-zero
     old = lab.plots.torque
-    labels = [s["label"] for s in old._impl.props.series[1:]]
+    labels = [s["label"] for s in old.series[1:]]
     assert labels == ["τ_m,slow", "τ_m,fast", "τ_m", "τ_m,cmd", "+τ_max", "−τ_max"]
-    order = old._impl.props.order
-    rc.send_gui_value(lab.panel.inputs["torque_view"]._impl.uuid, "components")
+    order = old.order
+    rc.send_gui_value(handle_id(lab.panel.inputs["torque_view"]), "components")
     _wait(lambda: lab.plots.torque is not old)
     pushes = lab.plots.pushes
     _wait(lambda: lab.plots.pushes > pushes + 2)
     new = lab.plots.torque
-    assert new._impl.props.order == order and old._impl.removed  # in its place; the old one gone
-    assert [s["label"] for s in new._impl.props.series[1:]] == ["τ_m,slow", "τ_m,fast"]
-    slow, fast = (np.asarray(d) for d in new._impl.props.data[1:])
+    assert new.order == order and old._impl.removed  # in its place; the old one gone (viser has no public flag)
+    assert [s["label"] for s in new.series[1:]] == ["τ_m,slow", "τ_m,fast"]
+    slow, fast = (np.asarray(d) for d in new.data[1:])
     assert np.all(np.isfinite(slow)) and np.all(np.isfinite(fast))
     assert np.max(np.abs(slow)) < 0.2 * lab.session.joint.tau_max  # the split is small next to the limits
-    rc.send_gui_value(lab.panel.inputs["torque_view"]._impl.uuid, "limits")
-    _wait(lambda: len(lab.plots.torque._impl.props.series) == 7)
+    rc.send_gui_value(handle_id(lab.panel.inputs["torque_view"]), "limits")
+    _wait(lambda: len(lab.plots.torque.series) == 7)
 
 
 def test_the_limit_lines_come_and_go_with_two_thresholds() -> None:
@@ -60,8 +61,8 @@ def test_the_torque_axis_fits_the_torque_and_the_limits_come_when_it_nears_them(
     rc, lab = lab
     _wait(lambda: lab.session.t > 1.2 and lab.plots.pushes > 3)
     plot = lab.plots.torque
-    assert "y" not in (plot._impl.props.scales or {})  # autoscaled: no fixed y range
-    data = [np.asarray(d) for d in plot._impl.props.data]
+    assert "y" not in (plot.scales or {})  # autoscaled: no fixed y range
+    data = [np.asarray(d) for d in plot.data]
     assert len(data) == 7
     for hidden in data[5:]:
         (k,) = np.flatnonzero(np.isfinite(hidden))
@@ -71,12 +72,12 @@ def test_the_torque_axis_fits_the_torque_and_the_limits_come_when_it_nears_them(
     tau_max = round(1.5 * peak, 3)
     lab.session.set_value("tau_max", tau_max)
     _wait(lambda: lab.session.joint.tau_max == tau_max)
-    _wait(lambda: np.all(np.asarray(lab.plots.torque._impl.props.data[5]) == np.float32(tau_max)))
+    _wait(lambda: np.all(np.asarray(lab.plots.torque.data[5]) == np.float32(tau_max)))
     assert lab.plots.torque is plot  # the same plot: only its data changed
-    series = lab.plots.torque._impl.props.series
+    series = lab.plots.torque.series
     assert [s["label"] for s in series[5:]] == ["+τ_max", "−τ_max"]
     assert {s["stroke"] for s in series[5:]} == {"#000"} and to_hex(color("sp")) != "#000000"
-    data = [np.asarray(d) for d in lab.plots.torque._impl.props.data]
+    data = [np.asarray(d) for d in lab.plots.torque.data]
     assert np.all(data[5] == np.float32(tau_max)) and np.all(data[6] == -np.float32(tau_max))
 
 
@@ -91,16 +92,16 @@ def test_a_plot_without_data_has_empty_fixed_axes_not_0_to_100(lab) -> None:  # 
     lab.session.set_value("paused", True)
     lab.session.reset()
     plots = (lab.plots.position, lab.plots.error, lab.plots.torque, lab.plots.tau, lab.plots.dtau)
-    _wait(lambda: all(np.all(np.isnan(np.asarray(p._impl.props.data[1]))) for p in plots))
+    _wait(lambda: all(np.all(np.isnan(np.asarray(p.data[1]))) for p in plots))
     for p in plots:
-        scales = p._impl.props.scales
+        scales = p.scales
         assert scales["x"]["range"] == (0.0, lab.session.plot_window) and scales["y"]["range"] == (-1.0, 1.0)
-        assert all(np.all(np.isnan(np.asarray(d))) for d in p._impl.props.data[1:])
-    solve = lab.plots.solve._impl.props.scales["y"]
+        assert all(np.all(np.isnan(np.asarray(d))) for d in p.data[1:])
+    solve = lab.plots.solve.scales["y"]
     assert solve["distr"] == 3 and solve["range"] == (1.0, 1e5)  # a fixed axis keeps its own range
     lab.session.set_value("paused", False)
-    _wait(lambda: "y" not in lab.plots.position._impl.props.scales)
-    assert np.all(np.isfinite(np.asarray(lab.plots.position._impl.props.data[1])))
+    _wait(lambda: "y" not in lab.plots.position.scales)
+    assert np.all(np.isfinite(np.asarray(lab.plots.position.data[1])))
     empty = blank(3, 5.0)
     assert empty["scales"]["x"]["range"] == (0.0, 5.0) and len(empty["data"]) == 3
 
@@ -127,7 +128,7 @@ def test_the_eigen_view_says_whose_loop_it_shows(lab) -> None:  # noqa: ANN001
     sep = mpc_fast_separation(JointParams(), PRESETS["mpc-fast"])
     assert f"separation ratio {sep.ratio:.2f}" in lab.eigen.text.content
     assert f"coupling **{sep.coupling:.3f}**" in lab.eigen.text.content
-    rc.send_gui_value(lab.panel.inputs["controller"]._impl.uuid, "motor-pd")
+    rc.send_gui_value(handle_id(lab.panel.inputs["controller"]), "motor-pd")
     _wait(lambda: "motor-pd does not use the SP law" in lab.eigen.text.content)
 
 
@@ -136,13 +137,13 @@ def test_the_eigen_plot_names_the_loop_it_shows_and_rings_the_true_plant(lab) ->
     the SP law, not motor-PD's), so they cannot be read against the Analysis tab's verdict on
     the SP law; the true plant's eigenvalues are open rings larger than the model's points."""
     rc, lab = lab
-    _wait(lambda: "mpc-fast's loop" in lab.eigen.plot._impl.props.title)
+    _wait(lambda: "mpc-fast's loop" in lab.eigen.plot.title)
     assert "verdict on **mpc-fast**" in lab.eigen.text.content
-    ring = lab.eigen.plot._impl.props.series[4]["points"]
-    dot = lab.eigen.plot._impl.props.series[1]["points"]
+    ring = lab.eigen.plot.series[4]["points"]
+    dot = lab.eigen.plot.series[1]["points"]
     assert ring["fill"] == "rgba(0,0,0,0)" and ring["size"] > dot["size"] and ring["width"] >= 2
-    rc.send_gui_value(lab.panel.inputs["controller"]._impl.uuid, "motor-pd")
-    _wait(lambda: "SP law (not motor-pd's)'s loop" in lab.eigen.plot._impl.props.title)
+    rc.send_gui_value(handle_id(lab.panel.inputs["controller"]), "motor-pd")
+    _wait(lambda: "SP law (not motor-pd's)'s loop" in lab.eigen.plot.title)
     assert "verdict on **SP law (not motor-pd's)**" in lab.eigen.text.content
 
 
@@ -153,10 +154,10 @@ def test_the_page_writes_no_glyph_its_fonts_lack(lab) -> None:  # noqa: ANN001
     _wait(lambda: lab.plots.pushes > 1)
     texts = []
     for h in lab.panel.inputs.values():
-        texts += [h._impl.props.label, h._impl.props.hint or ""]
+        texts += [h.label, h.hint or ""]
     plots = (lab.plots.position, lab.plots.error, lab.plots.torque, lab.plots.solve, lab.plots.tau, lab.plots.dtau)
     for p in (*plots, lab.eigen.plot):
-        texts += [p._impl.props.title] + [s["label"] for s in p._impl.props.series]
+        texts += [p.title] + [s["label"] for s in p.series]
     bad = [t for t in texts if any(g in t for g in ("\u0307", "\u0308", "✅", "\ufe0f"))]
     assert not bad
     assert any("dτ/dt" in t for t in texts)  # the torque rate, written out
@@ -165,11 +166,11 @@ def test_the_page_writes_no_glyph_its_fonts_lack(lab) -> None:  # noqa: ANN001
 def test_a_preset_says_what_it_changed(lab) -> None:  # noqa: ANN001
     """Applying Table I after a change lists the change it undid."""
     rc, lab = lab
-    rc.send_gui_value(lab.panel.inputs["N_P"]._impl.uuid, 80)
+    rc.send_gui_value(handle_id(lab.panel.inputs["N_P"]), 80)
     _wait(lambda: lab.session.gains.N_P == 80)
     sent = []
     lab.client.add_notification = lambda title, body, **kw: sent.append((title, body))  # what the tab is told
-    rc.send_gui_value(lab.panel.apply_preset._impl.uuid, True)
+    rc.send_gui_value(handle_id(lab.panel.apply_preset), True)
     _wait(lambda: bool(sent))
     assert lab.session.gains.N_P == 50
     assert sent[-1][0].startswith("Preset applied") and "N_P 80 → 50" in sent[-1][1]
@@ -183,21 +184,21 @@ def test_every_plot_has_a_sentence_on_what_to_look_at(lab) -> None:  # noqa: ANN
     titles = [lab.plots.position, lab.plots.error, lab.plots.torque, lab.plots.solve, lab.eigen.plot]
     assert len(GUIDE) == len(titles)
     for (name, text), plot in zip(GUIDE, titles, strict=True):
-        assert name.split()[0].lower() in plot._impl.props.title.lower() and len(text) > 40
+        assert name.split()[0].lower() in plot.title.lower() and len(text) > 40
         assert f"**{name}.**" in lab.plots.guide.content
 
 
 def test_the_plots_show_the_window_asked_for(lab) -> None:  # noqa: ANN001
     """plot_window = 20 s spreads the time plots over 20 s of the kept history; solve times up to 100 ms fit."""
     rc, lab = lab
-    rc.send_gui_value(lab.panel.inputs["plot_window"]._impl.uuid, 20.0)
-    rc.send_gui_value(lab.panel.inputs["max_speed"]._impl.uuid, True)  # fill the history quickly
+    rc.send_gui_value(handle_id(lab.panel.inputs["plot_window"]), 20.0)
+    rc.send_gui_value(handle_id(lab.panel.inputs["max_speed"]), True)  # fill the history quickly
     _wait(lambda: lab.session.t > 21.0, timeout=60.0)
     pushes = lab.plots.pushes
     _wait(lambda: lab.plots.pushes > pushes + 2)
-    t = np.asarray(lab.plots.position._impl.props.data[0])
+    t = np.asarray(lab.plots.position.data[0])
     assert 19.0 < t[-1] - t[0] <= 20.0
-    assert lab.plots.solve._impl.props.scales["y"]["range"][1] >= 1e5  # a 10 ms solve stays on the chart
+    assert lab.plots.solve.scales["y"]["range"][1] >= 1e5  # a 10 ms solve stays on the chart
 
 
 def test_the_feasibility_map_shows_one_structure_readably(lab) -> None:  # noqa: ANN001
@@ -207,12 +208,12 @@ def test_the_feasibility_map_shows_one_structure_readably(lab) -> None:  # noqa:
     _wait(lambda: "p99" in tab._feas_md.content, timeout=90.0)
     first = np.array(tab._feas_img.image)
     assert first.shape[1] >= 400 and first.shape[0] >= 300  # not three maps in 341 × 121 px
-    other = [o for o in tab._structure._impl.props.options if o != tab._structure.value][0]
-    rc.send_gui_value(tab._structure._impl.uuid, other)
+    other = [o for o in tab._structure.options if o != tab._structure.value][0]
+    rc.send_gui_value(handle_id(tab._structure), other)
     _wait(lambda: tab._structure.value == other)
     _wait(lambda: tab._shown.get("feasibility", (None, None))[1] == other)
     assert not np.array_equal(first, np.array(tab._feas_img.image))
-    rc.send_gui_value(tab._remeasure._impl.uuid, True)
+    rc.send_gui_value(handle_id(tab._remeasure), True)
     _wait(lambda: "Measuring" in tab._feas_md.content)  # the click reached the tab
 
 
@@ -229,11 +230,11 @@ def test_the_coupling_shown_moves_when_K_moves(lab) -> None:  # noqa: ANN001
     import re
 
     rc, lab = lab
-    rc.send_gui_value(lab.panel.inputs["controller"]._impl.uuid, "sp")
+    rc.send_gui_value(handle_id(lab.panel.inputs["controller"]), "sp")
     _wait(lambda: "SP loop (3) + (10) of **sp**" in lab.eigen.text.content)
     shown = []
     for K in (362.0, 1000.0, 3000.0):
-        rc.send_gui_value(lab.panel.inputs["K"]._impl.uuid, K)
+        rc.send_gui_value(handle_id(lab.panel.inputs["K"]), K)
         _wait(lambda K=K: lab.session.joint.K == K and lab._analysis_version == lab.session.version)
         assert lab.mailbox.wait_idle()
         shown.append(float(re.search(r"coupling \*\*([0-9.]+)\*\*", lab.eigen.text.content).group(1)))
@@ -244,7 +245,7 @@ def test_the_time_plots_share_one_cursor_and_do_not_unlink_by_zoom(lab) -> None:
     """All four time plots sync their cursor on t, and none zooms on drag (the window is a control)."""
     _, lab = lab
     plots = (lab.plots.position, lab.plots.error, lab.plots.torque, lab.plots.solve)
-    cursors = [p._impl.props.cursor for p in plots]
+    cursors = [p.cursor for p in plots]
     assert {c["sync"]["key"] for c in cursors} == {"fjmpc-t"}
     assert all(c["drag"]["setScale"] is False for c in cursors)
 
@@ -252,16 +253,16 @@ def test_the_time_plots_share_one_cursor_and_do_not_unlink_by_zoom(lab) -> None:
 def test_paused_plots_scroll_back_through_the_history(lab) -> None:  # noqa: ANN001
     """Paused, plot_back = 10 s moves the plots' window to end 10 s before now."""
     rc, lab = lab
-    rc.send_gui_value(lab.panel.inputs["max_speed"]._impl.uuid, True)
+    rc.send_gui_value(handle_id(lab.panel.inputs["max_speed"]), True)
     _wait(lambda: lab.session.t > 15.0, timeout=60.0)
-    rc.send_gui_value(lab.panel.pause._impl.uuid, True)
+    rc.send_gui_value(handle_id(lab.panel.pause), True)
     _wait(lambda: lab.session.paused)
     now = lab.session.t
-    rc.send_gui_value(lab.panel.inputs["plot_back"]._impl.uuid, 10.0)
+    rc.send_gui_value(handle_id(lab.panel.inputs["plot_back"]), 10.0)
     _wait(lambda: lab.session.plot_back == 10.0)
     pushes = lab.plots.pushes
     _wait(lambda: lab.plots.pushes > pushes + 2)
-    t = np.asarray(lab.plots.position._impl.props.data[0])
+    t = np.asarray(lab.plots.position.data[0])
     assert abs(t[-1] - (now - 10.0)) < 0.05 and t[-1] - t[0] > 4.0
 
 
@@ -277,10 +278,10 @@ def test_the_eigen_view_adds_the_controller_on_the_true_plant(lab) -> None:  # n
     rc, lab = lab
     _wait(lambda: "closed loop of **mpc-fast**" in lab.eigen.text.content)
     assert lab.mailbox.wait_idle()
-    assert np.all(np.isnan(np.asarray(lab.eigen.plot._impl.props.data[4])))  # plant = model: nothing added
-    rc.send_gui_value(lab.panel.inputs["error.K"]._impl.uuid, -20.0)
+    assert np.all(np.isnan(np.asarray(lab.eigen.plot.data[4])))  # plant = model: nothing added
+    rc.send_gui_value(handle_id(lab.panel.inputs["error.K"]), -20.0)
     _wait(lambda: "on the true plant (K = 289.6" in lab.eigen.text.content)
-    data = [np.asarray(d) for d in lab.eigen.plot._impl.props.data]
+    data = [np.asarray(d) for d in lab.eigen.plot.data]
     shown = np.sort_complex(data[0][np.isfinite(data[4])] + 1j * data[4][np.isfinite(data[4])])
     plant = lab.session.runner.plant.params
     A, E = continuous_model(plant)
@@ -314,7 +315,7 @@ def _after_queued_jobs(rc, lab, plot_back: float) -> None:  # noqa: ANN001
     on its event loop, so a click queued by a tick from code reaches the tab's mailbox before a
     value this client sends after it; the mailbox runs jobs in order of arrival, so once that
     value applies (and the mailbox is idle) the queued click has run too."""
-    rc.send_gui_value(lab.panel.inputs["plot_back"]._impl.uuid, plot_back)
+    rc.send_gui_value(handle_id(lab.panel.inputs["plot_back"]), plot_back)
     _wait(lambda: lab.session.plot_back == plot_back, timeout=60.0)
     assert lab.mailbox.wait_idle(60.0)
 
@@ -326,14 +327,14 @@ def test_the_compare_tab_overlays_the_runs_and_shows_each_split_on_demand(lab) -
     rc, lab = lab
     lab.session.set_compare(("sp",))
     _wait(lambda: lab.plots.cmp_q is not None and lab.plots.pushes > 3)
-    labels = [s["label"] for s in lab.plots.cmp_cmd._impl.props.series[1:]]
+    labels = [s["label"] for s in lab.plots.cmp_cmd.series[1:]]
     assert labels == ["mpc-fast", "sp", "+τ_max", "−τ_max"]
-    q_d, q_fast, q_sp = (np.asarray(d) for d in lab.plots.cmp_q._impl.props.data[1:])
+    q_d, q_fast, q_sp = (np.asarray(d) for d in lab.plots.cmp_q.data[1:])
     assert np.all(np.isfinite(q_fast)) and np.all(np.isfinite(q_sp)) and len(q_d) == len(q_sp) > 1
     _wait(lambda: "| 0." in lab.plots.ranking.content and "sp" in lab.plots.ranking.content)
-    rc.send_gui_value(lab.panel.inputs["torque_view"]._impl.uuid, "components")
-    _wait(lambda: lab.plots.cmp_cmd is not None and "slow" in lab.plots.cmp_cmd._impl.props.series[1]["label"])
-    labels = [s["label"] for s in lab.plots.cmp_cmd._impl.props.series[1:]]
+    rc.send_gui_value(handle_id(lab.panel.inputs["torque_view"]), "components")
+    _wait(lambda: lab.plots.cmp_cmd is not None and "slow" in lab.plots.cmp_cmd.series[1]["label"])
+    labels = [s["label"] for s in lab.plots.cmp_cmd.series[1:]]
     assert labels == ["mpc-fast slow", "mpc-fast fast", "sp slow", "sp fast"]
     lab.session.set_compare(())
     pushes = lab.plots.pushes
