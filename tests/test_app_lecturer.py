@@ -91,7 +91,8 @@ def test_the_code_is_checked_never_shown_and_random_codes_differ() -> None:
 
 def test_pushes_reach_following_students_only_and_counts_are_counts() -> None:
     """A push reaches the two following students, not the one who is not following nor the
-    lecturer; a non-lecturer cannot push; the counts give numbers and answers, no tab ids."""
+    lecturer; a non-lecturer cannot push; the counts give numbers and the followers' answers
+    (not the third student's), no tab ids."""
     room = Classroom("lecturer-1")
     lecturer, a, b = _Tab(following=True), _Tab(True, ("b", True)), _Tab(True, ("a", False))
     c = _Tab(False, ("b", True))
@@ -104,8 +105,8 @@ def test_pushes_reach_following_students_only_and_counts_are_counts() -> None:
     assert a.setups == b.setups == ["{}"] and a.steps == b.steps == [("torque-limits", 1)]
     assert c.setups == c.steps == [] and lecturer.steps == []
     counts = room.counts()
-    assert (counts.students, counts.following, counts.answered, counts.held) == (3, 2, 3, 2)
-    assert counts.answers == {"b": 2, "a": 1} and lecturer.redraws > 0
+    assert (counts.students, counts.following, counts.answered, counts.held) == (3, 2, 2, 1)
+    assert counts.answers == {"b": 1, "a": 1} and counts.held_by_answer == {"b": 1} and lecturer.redraws > 0
     for cid in range(1, 5):
         room.leave(cid)
     assert room.tabs() == 0 and not room.lecturers
@@ -158,7 +159,7 @@ def test_a_lecturer_pushes_a_step_and_a_setup_to_the_followers_only(klass) -> No
     assert panel.code.value == "" and panel.push_step.visible and not lec.lessons.follow.visible
     for rc, s in ((r1, s1), (r2, s2)):
         pick(rc, s.lessons.follow, True)
-    wait(lambda: "2 follow" in panel.counts.content)
+    wait(lambda: "**2 following**" in panel.counts.content)
     s3_before = (s3.session.controller_name, s3.session.reference_name, s3.lessons.lesson.value)
 
     title = next(t for t in lec.lessons._titles() if "Torque limits" in t)
@@ -182,7 +183,7 @@ def test_a_lecturer_pushes_a_step_and_a_setup_to_the_followers_only(klass) -> No
     pick(r1, s1.lessons.run_button, True)
     wait(lambda: s1.session.paused and "now Check" in s1.lessons.verdict.content, timeout=60.0)
     pick(r1, s1.lessons.check_button, True)
-    wait(lambda: "1 answered" in panel.counts.content)
+    wait(lambda: "1 of 2 checked" in panel.counts.content)
     for rc in (rl, r1, r2, r3):
         sent = rc.payloads()
         assert any(b"You lead the class" in p for p in sent) == (rc is rl)  # the payloads are read
@@ -232,3 +233,146 @@ def test_closed_tabs_leave_the_class(klass) -> None:  # noqa: ANN001
         rc.close()
     wait(lambda: not server.labs)
     assert server.classroom.tabs() == 0 and server.classroom.attempts_kept() == 0 and not server.classroom.lecturers
+
+
+def _step(lesson_id: str, number: int):  # noqa: ANN202
+    from fjmpc_lab.lessons import lab_lessons
+
+    return next(les for les in lab_lessons() if les.id == lesson_id).steps[number - 1]
+
+
+def test_the_chart_has_a_bar_per_choice_and_per_number_or_range_and_plurals_agree() -> None:
+    """A choice step: one bar per choice in the lesson's order, a choice nobody picked empty;
+    a number step: a bar per distinct answer (decimals kept, with the unit), or 6 equal
+    ranges covering all answers when there are more; ``plural`` says 1 tab, 2 tabs."""
+    from fjmpc_lab.app.infra.classroom import ClassCounts
+    from fjmpc_lab.app.views.lecturer_panel import MAX_BARS, bars, plural
+
+    choice = ClassCounts(5, 4, ("sp-validity", 2), 3, 2, {"a": 2, "b": 1}, {"a": 2})
+    a, b = bars(_step("sp-validity", 2), choice)
+    assert (a[0], a[2], a[3], b[0], b[2], b[3]) == ("a", 2, 2, "b", 1, 0) and a[1] == _step(
+        "sp-validity", 2
+    ).prediction.choices[0][1]
+    nobody = ClassCounts(5, 4, ("sp-validity", 2), 1, 0, {"b": 1}, {})
+    assert [(b[0], b[2]) for b in bars(_step("sp-validity", 2), nobody)] == [("a", 0), ("b", 1)]
+    few = ClassCounts(3, 3, ("two-time-scales", 1), 3, 1, {"4.95": 1, "5": 1, "10.25": 1}, {"4.95": 1})
+    assert [b[0] for b in bars(_step("two-time-scales", 1), few)] == ["4.95 Hz", "5 Hz", "10.25 Hz"]
+    answers = {f"{v:.4g}": 1 for v in (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0)}
+    many = ClassCounts(7, 7, ("two-time-scales", 1), 7, 0, answers, {})
+    ranges = bars(_step("two-time-scales", 1), many)
+    assert len(ranges) == MAX_BARS and sum(b[2] for b in ranges) == 7 and ranges[-1][2] == 2  # 6 and 7 in the last
+    assert ranges[0][0] == "1–2 Hz" and ranges[-1][0].endswith("–7 Hz")
+    assert (plural(0, "tab"), plural(1, "following tab"), plural(2, "tab")) == ("0 tabs", "1 following tab", "2 tabs")
+
+
+def test_the_projector_escapes_lesson_text_and_says_held_in_words() -> None:
+    """A lesson's title or question with HTML in it reaches the page as text (viser renders the
+    HTML element as is); the counts are written in large type with held and not held named."""
+    import dataclasses
+
+    from fjmpc_lab.app.infra.classroom import ClassCounts
+    from fjmpc_lab.app.views.lecturer_panel import projector_html
+    from fjmpc_lab.lessons import lab_lessons
+
+    les = next(les for les in lab_lessons() if les.id == "sp-validity")
+    step = les.steps[1]
+    question = dataclasses.replace(step.prediction, question="<img src=x onerror=alert(1)>")
+    evil = dataclasses.replace(step, prediction=question)
+    les = dataclasses.replace(les, title="<script>alert(1)</script>", steps=(les.steps[0], evil, *les.steps[2:]))
+    page = projector_html(ClassCounts(3, 2, ("sp-validity", 2), 2, 1, {"a": 1, "b": 1}, {"a": 1}), [les])
+    assert "<script" not in page and "<img" not in page and "&lt;script&gt;" in page and "&lt;img" in page
+    assert "1 held" in page and "1 did not" in page and ">2</span> of 2 checked" in page
+    assert ">2</span> of 3 student tabs follow you" in page and "font-size:32px" in page
+    assert ">1</span> of 1 student tab follows you" in projector_html(ClassCounts(1, 1, None), [les])
+    assert "No lesson step pushed yet" in projector_html(ClassCounts(1, 1, ("gone", 1)), [les])
+
+
+def test_a_pushed_step_is_set_up_on_the_lecturers_tab_and_the_projector_counts_as_results_come(klass) -> None:  # noqa: ANN001
+    """The lecturer enters the code: a Class panel appears. It pushes step 2 of the SP-validity
+    lesson: its own tab shows the step, set up (SP on the step reference, K = 150), like the
+    two followers'. The followers run it and check, one right (a), one wrong (b): the panel
+    counts each result as it comes (0, 1, then 2 of 2 checked; 1 held, 1 did not) and the
+    folder's line and status say "1 following tab" in the singular when one follows."""
+    server, (rl, r1, r2, r3), (lec, s1, s2, s3) = klass
+    panel = lec.lessons.lecturer
+    pick(rl, panel.code, "front-row-42")
+    wait(lambda: panel.code.value == "front-row-42")
+    pick(rl, panel.enter, True)
+    wait(lambda: "You lead the class" in panel.status.content and panel.view is not None)
+    wait(lambda: ">0</span> of 3 student tabs follow you" in panel.view.content)
+    pick(r1, s1.lessons.follow, True)
+    wait(lambda: ">1</span> of 3 student tabs follows you" in panel.view.content)
+    assert "**1 following** you" in panel.counts.content
+    i = next(i for i, les in enumerate(lec.lessons.lessons) if les.id == "sp-validity")
+    title = lec.lessons._titles()[i]
+    pick(rl, lec.lessons.lesson, title)
+    wait(lambda: lec.lessons.current_lesson().id == "sp-validity")
+    pick(rl, lec.lessons.step, "2")
+    wait(lambda: lec.lessons.current_step().number == 2)
+    pick(rl, panel.push_step, True)
+    wait(lambda: "pushed to 1 following tab and set up here" in panel.status.content)
+    for lab in (lec, s1):  # the lecturer's tab is set up as the follower's
+        wait(lambda lab=lab: lab.session.controller_name == "sp" and lab.session.joint.K == 150.0)
+        assert lab.session.reference_name == "step" and lab.lessons.current_step().number == 2
+    assert "Set up" in lec.lessons.verdict.content and lec.session.value("gamma_rf") == 1.0
+    assert s2.session.controller_name != "sp" and s3.session.joint.K == 362.0  # not following: untouched
+
+    pick(r2, s2.lessons.follow, True)
+    pick(rl, panel.push_step, True)
+    wait(lambda: "pushed to 2 following tabs" in panel.status.content)
+    wait(lambda: "0</span> of 2 checked" in panel.view.content)
+    for k, (rc, s) in enumerate(((r1, s1), (r2, s2))):
+        wait(lambda s=s: s.session.joint.K == 150.0 and "lecturer pushed this step" in s.lessons.followed.content)
+        option = s.lessons.choice.options[k]  # a, then b
+        pick(rc, s.lessons.choice, option)
+        wait(lambda s=s, o=option: s.lessons.choice.value == o)
+        pick(rc, s.lessons.run_button, True)
+        wait(lambda s=s: s.session.paused and "now Check" in s.lessons.verdict.content, timeout=60.0)
+        pick(rc, s.lessons.check_button, True)
+        wait(lambda k=k: f"{k + 1}</span> of 2 checked" in panel.view.content)  # as it comes
+    page = panel.view.content
+    assert "1 held" in page and "1 did not" in page
+    assert [(b[0], b[2], b[3]) for b in bars_of(server, s1)] == [("a", 1, 1), ("b", 1, 0)]
+    assert "2 of 2 checked the pushed step, 1 held" in panel.counts.content
+    assert any(b"2</span> of 2 checked" in p for p in rl.payloads())  # the lecturer's browser got it
+    assert not any(b"of 2 checked" in p for p in r1.payloads())  # a student's did not
+
+
+def bars_of(server, member):  # noqa: ANN001, ANN201
+    from fjmpc_lab.app.views.lecturer_panel import bars
+
+    c = server.classroom.counts()
+    return bars(member.lessons.current_step(), c)
+
+
+def test_a_pushed_setup_runs_live_from_rest_on_a_paused_follower_with_its_traces_cleared(klass) -> None:  # noqa: ANN001
+    """A follower paused at the end of a lesson run (SP on the chirp, safety-stopped) gets the
+    lecturer's setup (K = 250): it runs live (not paused, time advancing), from t = 0, its
+    plots begin at t = 0 and never reach the old run's end, as the tab's line says."""
+    server, (rl, r1, *_), (lec, s1, *_) = klass
+    room = server.classroom
+    room.enter(lec.client.client_id, "FRONTROW42")
+    pick(r1, s1.lessons.follow, True)
+    wait(lambda: s1.lessons.following)
+    title = next(t for t in s1.lessons._titles() if "Torque limits" in t)
+    pick(r1, s1.lessons.lesson, title)
+    wait(lambda: s1.lessons.current_lesson().id == "torque-limits")
+    pick(r1, s1.lessons.setup_button, True)
+    wait(lambda: s1.session.controller_name == "sp")
+    pick(r1, s1.lessons.run_button, True)
+    wait(lambda: s1.session.paused and "now Check" in s1.lessons.verdict.content, timeout=120.0)
+    t_old = s1.session.t
+    wait(lambda: s1.plots.position.data[0][-1] > t_old - 0.1)  # the old run's traces are shown
+    assert t_old > 5.0  # (SP trips the safety stop before the chirp ends: the push clears it too)
+    pick(rl, lec.panel.inputs["K"], 250.0)
+    wait(lambda: lec.session.joint.K == 250.0)
+    assert room.push_setup(lec.client.client_id, lec.session.to_json()) == 1
+    wait(lambda: "runs it live from rest (t = 0)" in s1.lessons.followed.content)
+    assert s1.session.joint.K == 250.0 and not s1.session.paused and s1.session.stop_event is None
+    t1 = s1.session.t
+    assert t1 < t_old
+    wait(lambda: s1.session.t > t1 + 0.2)  # live
+    wait(lambda: len(s1.plots.position.data[0]) > 2 and s1.plots.position.data[0][-1] > t1)
+    t = s1.plots.position.data[0]
+    assert t[0] == 0.0 and t[-1] < t_old - 1.0  # the traces begin at the reset: the old run's are gone
+    assert s1.lessons.lecturer.projector is None and s1.panel.pause.label == "Pause"

@@ -2,8 +2,9 @@
 
 ``serve`` prints a lecturer code (random, or the lecturer's own from ``--lecturer-code``).
 A tab that enters it becomes a lecturer: it may push its setup or its lesson step to every
-student tab that has "Follow lecturer" on, and sees how many students follow and how many
-answered the pushed step's prediction, and how (counts only, no names). The code is
+student tab that has "Follow lecturer" on, and sees how many students follow, and how many
+of those followers checked the pushed step's prediction, how they answered and whether it
+held (counts only, no names). The code is
 compared in constant time (SHA-256 digests through ``hmac.compare_digest``, so neither its
 content nor its length leaks), never sent to any client, and every connection's wrong
 attempts are slowed: after the n-th wrong code the next attempt waits ``2**n`` s (at most
@@ -81,11 +82,11 @@ class Member(Protocol):
         ...
 
     def answer_to(self, lesson: str, step: int) -> tuple[str, bool] | None:
-        """The tab's checked prediction of that step: (the answer as shown, it held), or None."""
+        """The tab's checked prediction of that step: (a choice's key or the number as text, it held), or None."""
         ...
 
     def follow_setup(self, setup_json: str) -> None:
-        """Queue: take the lecturer's setup (``LabSession.to_json``) and start from rest."""
+        """Queue: take the lecturer's setup (``LabSession.to_json``) and run it live from rest."""
         ...
 
     def follow_step(self, lesson: str, step: int) -> None:
@@ -110,9 +111,10 @@ class ClassCounts:
     students: int  #: student tabs (lecturers not counted)
     following: int  #: of them, with "Follow lecturer" on
     step: tuple[str, int] | None  #: the lesson step pushed last
-    answered: int = 0  #: students who checked that step's prediction
+    answered: int = 0  #: followers who checked that step's prediction
     held: int = 0  #: of them, whose prediction held
-    answers: dict[str, int] = field(default_factory=dict)  #: answer as shown -> students
+    answers: dict[str, int] = field(default_factory=dict)  #: answer as shown -> followers
+    held_by_answer: dict[str, int] = field(default_factory=dict)  #: answer as shown -> followers whose it held
 
 
 class Classroom:
@@ -224,18 +226,23 @@ class Classroom:
     # ---- counts --------------------------------------------------------------------------
 
     def counts(self) -> ClassCounts:
-        """Students, followers, and the answers to the pushed step's prediction."""
+        """Students, followers, and the followers' answers to the pushed step's prediction.
+
+        Only followers' answers count: the pushed step is the class's experiment, and a tab
+        that does not follow may be doing another one."""
         with self._lock:
             students = [m for c, m in self._members.items() if c not in self.lecturers]
             step = self.step
-        answers = [a for m in students if step is not None and (a := m.answer_to(*step)) is not None]
+        followers = [m for m in students if m.following]
+        answers = [a for m in followers if step is not None and (a := m.answer_to(*step)) is not None]
         return ClassCounts(
             len(students),
-            sum(m.following for m in students),
+            len(followers),
             step,
             len(answers),
             sum(held for _, held in answers),
             dict(Counter(text for text, _ in answers)),
+            dict(Counter(text for text, held in answers if held)),
         )
 
     def changed(self) -> None:

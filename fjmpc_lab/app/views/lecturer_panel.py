@@ -1,28 +1,42 @@
-"""The Lessons tab's "Lecturer" folder: enter the code, then lead the class.
+"""The Lessons tab's "Lecturer" folder and the lecturer's projector view.
 
 Before the code: a text box and *Enter*. A wrong code is refused and this connection's next
 attempt waits (``classroom``); the box is emptied at once, so the code stays in the tab only
 as long as it takes to check it, and nothing the server sends ever contains it. After the
 code: *Push my setup* (this tab's parameters, ``LabSession.to_json``) and *Push this lesson
-step* to every following student, and the class's counts, redrawn whenever they change.
+step* to every following student. A pushed step is also set up on the lecturer's own tab,
+so the projector shows the class's experiment, and a "Class" panel docked above the
+controls (the top of the screen, above the fold) shows the pushed step, the followers'
+predictions as a bar chart, how many checked and whether their predictions held, in type
+large enough for the back of a room; it is redrawn whenever the class changes.
 """
 
 from __future__ import annotations
 
+import html
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import viser
 
-from fjmpc_lab.app.infra.classroom import MAX_CODE, Classroom
+from fjmpc_lab.app.infra.classroom import MAX_CODE, ClassCounts, Classroom
 from fjmpc_lab.app.infra.viser_adapter import handle_id
 from fjmpc_lab.app.infra.workers import Mailbox
 from fjmpc_lab.errors import ParameterError
-from fjmpc_lab.lessons import markdown_text  # lesson titles and answer keys: their raw HTML as text
+from fjmpc_lab.lessons import Lesson, Step, markdown_text  # titles, answer keys: raw HTML as text
 from fjmpc_lab.session.controls import check_click
 
 if TYPE_CHECKING:
     from fjmpc_lab.app.views.lessons_tab import LessonsTab
+
+MAX_BARS = 6  #: bars of a number step's chart: more distinct answers are put into this many ranges
+HELD, NOT_HELD = "#1971c2", "#e8590c"  #: bar colours, blue and orange (told apart with a red-green deficiency)
+PROJECTOR_WIDTH = 380  #: the Class panel's width [px], the controls' column it is docked above
+
+
+def plural(n: int, noun: str) -> str:
+    """``1 tab``, ``2 tabs``: ``n`` and the noun, plural unless ``n`` is 1."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
 
 
 def _code_text(raw: Any) -> str:
@@ -30,6 +44,93 @@ def _code_text(raw: Any) -> str:
     if not isinstance(raw, str) or len(raw) > 2 * MAX_CODE:
         raise ParameterError("lecturer code", f"text of at most {2 * MAX_CODE} characters")
     return raw
+
+
+def bars(step: Step, counts: ClassCounts) -> list[tuple[str, str, int, int]]:
+    """The chart's bars: (label, the choice's text or "", followers, of them whose prediction held).
+
+    A choice step has one bar per choice, in the lesson's order (a choice no one picked
+    shows as an empty bar); a number step one bar per distinct answer, sorted, or
+    ``MAX_BARS`` equal ranges between the smallest and the largest when there are more.
+    """
+    p = step.prediction
+    if p.kind == "choice":
+        keys = [k for k, _ in p.choices] + sorted(set(counts.answers) - {k for k, _ in p.choices})
+        text = dict(p.choices)
+        return [(k, text.get(k, ""), counts.answers.get(k, 0), counts.held_by_answer.get(k, 0)) for k in keys]
+    unit = f" {p.unit}" if p.unit else ""
+    values = sorted((float(a), a) for a in counts.answers)
+    if len(values) <= MAX_BARS:
+        return [(a + unit, "", counts.answers[a], counts.held_by_answer.get(a, 0)) for _, a in values]
+    lo, hi = values[0][0], values[-1][0]
+    width = (hi - lo) / MAX_BARS
+    out = []
+    for i in range(MAX_BARS):
+        a, b = lo + i * width, lo + (i + 1) * width
+        inside = [s for v, s in values if a <= v < b or (i == MAX_BARS - 1 and v == hi)]
+        out.append(
+            (
+                f"{a:.3g}–{b:.3g}{unit}",
+                "",
+                sum(counts.answers[s] for s in inside),
+                sum(counts.held_by_answer.get(s, 0) for s in inside),
+            )
+        )
+    return out
+
+
+def projector_html(counts: ClassCounts, lessons: list[Lesson]) -> str:
+    """The Class panel's HTML: the pushed step, its prediction counts as bars, checked and held.
+
+    Every text from a lesson or a student is escaped (viser's HTML element renders its
+    content as is). The numbers are at least 28 px, the labels 24 px: readable at
+    1280×720 from the back of a room. Held and not held are told by words, not only colour.
+    """
+    e = html.escape
+    line = "font-size:24px;line-height:1.25;margin:0 0 6px 0"
+    big = "font-size:32px;font-weight:700"
+    follow = (
+        f"<div style='{line}'><span style='{big}'>{counts.following}</span> of "
+        f"{plural(counts.students, 'student tab')} follow{'s' if counts.following == 1 else ''} you</div>"
+    )
+    found = None
+    if counts.step is not None:
+        lesson = next((les for les in lessons if les.id == counts.step[0]), None)
+        if lesson is not None and 1 <= counts.step[1] <= len(lesson.steps):
+            found = lesson, lesson.steps[counts.step[1] - 1]
+    if found is None:
+        return (
+            f"<div style='padding:4px 2px'>{follow}<div style='{line}'>No lesson step pushed yet: "
+            "choose one in the Lessons tab and press <b>Push this lesson step</b>.</div></div>"
+        )
+    lesson, step = found
+    rows = []
+    full = max(counts.following, counts.answered, 1)  # a full bar: every follower gave that answer
+    for label, text, n, held in bars(step, counts):
+        seg = "height:100%;display:inline-block"
+        rows.append(
+            "<div style='display:flex;align-items:center;gap:8px;margin:4px 0'>"
+            f"<div style='font-size:24px;font-weight:700;min-width:1.4em'>{e(label)}</div>"
+            "<div style='flex:1;height:30px;background:#e9ecef;border-radius:4px;overflow:hidden;"
+            "white-space:nowrap;font-size:0'>"
+            f"<span style='{seg};width:{100 * held / full:.1f}%;background:{HELD}'></span>"
+            f"<span style='{seg};width:{100 * (n - held) / full:.1f}%;background:{NOT_HELD}'></span></div>"
+            f"<div style='{big};min-width:1.2em;text-align:right'>{n}</div></div>"
+            + (f"<div style='font-size:16px;color:#495057;margin:-2px 0 4px 0'>{e(text)}</div>" if text else "")
+        )
+    not_held = counts.answered - counts.held
+    return (
+        "<div style='padding:4px 2px'>"
+        f"<div style='font-size:24px;font-weight:700;line-height:1.2;margin-bottom:4px'>{e(lesson.title)}, "
+        f"step {step.number}</div>"
+        f"<div style='font-size:18px;line-height:1.3;margin-bottom:6px'>{e(step.prediction.question)}</div>"
+        + "".join(rows)
+        + f"<div style='{line};margin-top:8px'><span style='{big}'>{counts.answered}</span> of "
+        f"{counts.following} checked: "
+        f"<span style='color:{HELD};font-weight:700'>{counts.held} held</span>, "
+        f"<span style='color:{NOT_HELD};font-weight:700'>{not_held} did not</span></div>"
+        f"{follow}</div>"
+    )
 
 
 class LecturerPanel:
@@ -43,7 +144,9 @@ class LecturerPanel:
         mailbox: Mailbox,
         refuse: Callable[[str], None],
     ) -> None:
-        self.cid, self.tab, self.classroom = client.client_id, tab, classroom
+        self.client, self.cid, self.tab, self.classroom = client, client.client_id, tab, classroom
+        self.projector: viser.PanelHandle | None = None  # the Class panel, once the code is entered
+        self.view: Any = None  # its HTML
         self.mailbox, self.refuse = mailbox, refuse
         gui = client.gui
         self.code: Any = gui.add_text("Lecturer code", initial_value="", hint="the code `fjmpc-lab serve` printed")
@@ -101,34 +204,43 @@ class LecturerPanel:
         self.tab.follow.visible = False  # a lecturer leads; it does not follow
         self.status.content = (
             "<small>**You lead the class.** Pushes reach the tabs with Follow lecturer on; "
-            "a student's own session is never touched otherwise.</small>"
+            "a student's own session is never touched otherwise. The *Class* panel above the "
+            "controls is the projector's view of the class.</small>"
         )
+        if self.projector is None:  # (a second Enter cannot come: the button is hidden; a forged one is refused)
+            gui = self.client.gui
+            self.projector = gui.add_panel()
+            with self.projector.add_tab("Class"):
+                self.view = gui.add_html("")
+            # above the controls, at the top of the screen: on the projector without scrolling,
+            # and the scene and the plots (the class's experiment) stay in view beside it
+            self.projector.dock_above(gui.main_panel)
         self.show_counts()
 
     def _on_push_setup(self) -> None:
         n = self.classroom.push_setup(self.cid, self.tab.session.to_json())
-        self.status.content = f"<small>Setup pushed to {n} following tabs.</small>"
+        self.status.content = (
+            f"<small>Setup pushed to {plural(n, 'following tab')}: "
+            f"{'it runs' if n == 1 else 'they run'} it live from rest (t = 0).</small>"
+        )
 
     def _on_push_step(self) -> None:
         lesson, step = self.tab.current_lesson(), self.tab.current_step()
         n = self.classroom.push_step(self.cid, lesson.id, step.number)
+        self.tab.set_up()  # the lecturer's tab too: the projector shows the class's experiment
         self.status.content = (
-            f"<small>{markdown_text(lesson.title)}, step {step.number}, pushed to {n} following tabs.</small>"
+            f"<small>{markdown_text(lesson.title)}, step {step.number}, pushed to {plural(n, 'following tab')} "
+            "and set up here: press *Run* to run it on the projector.</small>"
         )
 
     def show_counts(self) -> None:
-        """Redraw the class's counts (students, followers, answers to the pushed step)."""
+        """Redraw the class: the folder's one line and the Class panel (the projector's view)."""
         if not self.leads:
             return
         c = self.classroom.counts()
-        lines = [f"**Class:** {c.students} student tabs, **{c.following} follow** you."]
-        if c.step is None:
-            lines.append("No lesson step pushed yet.")
-        else:
-            titles = {les.id: markdown_text(les.title) for les in self.tab.lessons}
-            how = " · ".join(f"*{markdown_text(a)}*: {n}" for a, n in sorted(c.answers.items()))
-            lines.append(
-                f"**Pushed:** {titles.get(c.step[0], c.step[0])}, step {c.step[1]}: "
-                f"**{c.answered} answered**" + (f" ({how}); {c.held} held" if c.answered else "")
-            )
-        self.counts.content = "  \n".join(lines)
+        line = f"**Class:** {plural(c.students, 'student tab')}, **{c.following} following** you."
+        if c.step is not None:
+            line += f" {c.answered} of {c.following} checked the pushed step, {c.held} held."
+        self.counts.content = line
+        if self.view is not None:
+            self.view.content = projector_html(c, self.tab.lessons)

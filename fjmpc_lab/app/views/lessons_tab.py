@@ -319,18 +319,26 @@ class LessonsTab:
         return bool(self.follow.value)
 
     def answer_to(self, lesson: str, step: int) -> tuple[str, bool] | None:
+        """The checked prediction of that step: (a choice's key, or the number to 4 digits), held."""
         a = self.progress.get((lesson, step))
         if a is None:
             return None
-        return (a.answer if isinstance(a.answer, str) else f"{a.answer:.2g}"), a.held
+        if isinstance(a.answer, str):
+            return a.answer.split(":", 1)[0].strip(), a.held  # the key, also if the text is kept with it
+        return f"{a.answer:.4g}", a.held  # 4.95 stays 4.95 on the projector (not 5)
 
     def follow_setup(self, setup_json: str) -> None:
+        """Queue: take the lecturer's setup and run it live from rest, t = 0, traces cleared."""
+
         def job() -> None:
             if not self.following:  # unticked since the push: nothing changes
                 return
             self.session.load_json(setup_json)
-            self.session.reset()
-            self.followed.content = "<small>The lecturer pushed a setup: this tab now runs it from rest.</small>"
+            self.session.reset()  # (ends a lesson run in progress; its verdict line says so)
+            self.session.set_value("paused", False)  # a paused tab (e.g. after a lesson Run) runs too
+            self.followed.content = (
+                "<small>The lecturer pushed a setup: this tab runs it live from rest (t = 0).</small>"
+            )
             self.on_change()
 
         self.mailbox.put("lesson:follow-setup", lambda: self.guarded(job))
