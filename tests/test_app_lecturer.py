@@ -282,7 +282,7 @@ def test_the_projector_escapes_lesson_text_and_says_held_in_words() -> None:
     page = projector_html(ClassCounts(3, 2, ("sp-validity", 2), 2, 1, {"a": 1, "b": 1}, {"a": 1}), [les])
     assert "<script" not in page and "<img" not in page and "&lt;script&gt;" in page and "&lt;img" in page
     assert "1 held" in page and "1 did not" in page and ">2</span> of 2 checked" in page
-    assert ">2</span> of 3 student tabs follow you" in page and "font-size:32px" in page
+    assert ">2</span> of 3 student tabs follow you" in page and "font-size:28px" in page
     assert ">1</span> of 1 student tab follows you" in projector_html(ClassCounts(1, 1, None), [les])
     assert "No lesson step pushed yet" in projector_html(ClassCounts(1, 1, ("gone", 1)), [les])
 

@@ -30,7 +30,10 @@ if TYPE_CHECKING:
     from fjmpc_lab.app.views.lessons_tab import LessonsTab
 
 MAX_BARS = 6  #: bars of a number step's chart: more distinct answers are put into this many ranges
-HELD, NOT_HELD = "#1971c2", "#e8590c"  #: bar colours, blue and orange (told apart with a red-green deficiency)
+#: held and not held: blue and orange (told apart with a red-green deficiency), light fills under
+#: the bars' dark text, dark shades for the words
+HELD, NOT_HELD = "#74c0fc", "#ffa94d"
+HELD_TEXT, NOT_HELD_TEXT = "#1864ab", "#c2410c"
 PROJECTOR_WIDTH = 380  #: the Class panel's width [px], the controls' column it is docked above
 
 
@@ -83,14 +86,15 @@ def projector_html(counts: ClassCounts, lessons: list[Lesson]) -> str:
     """The Class panel's HTML: the pushed step, its prediction counts as bars, checked and held.
 
     Every text from a lesson or a student is escaped (viser's HTML element renders its
-    content as is). The numbers are at least 28 px, the labels 24 px: readable at
-    1280×720 from the back of a room. Held and not held are told by words, not only colour.
+    content as is). Counts are 28 px bold, their words 24 px: readable at 1280×720 from the
+    back of a room, in the ~320 px of height the panel has there (a choice's text sits in its
+    bar). Held and not held are said in words, not only by colour.
     """
     e = html.escape
-    line = "font-size:24px;line-height:1.25;margin:0 0 6px 0"
-    big = "font-size:32px;font-weight:700"
+    text = "font-size:24px;line-height:1.3;margin:4px 0"
+    num = "font-size:28px;font-weight:700"
     follow = (
-        f"<div style='{line}'><span style='{big}'>{counts.following}</span> of "
+        f"<div style='{text}'><span style='{num}'>{counts.following}</span> of "
         f"{plural(counts.students, 'student tab')} follow{'s' if counts.following == 1 else ''} you</div>"
     )
     found = None
@@ -100,35 +104,37 @@ def projector_html(counts: ClassCounts, lessons: list[Lesson]) -> str:
             found = lesson, lesson.steps[counts.step[1] - 1]
     if found is None:
         return (
-            f"<div style='padding:4px 2px'>{follow}<div style='{line}'>No lesson step pushed yet: "
-            "choose one in the Lessons tab and press <b>Push this lesson step</b>.</div></div>"
+            f"<div>{follow}<div style='{text}'>No lesson step pushed yet: choose one in the Lessons "
+            "tab and press <b>Push this lesson step</b>.</div></div>"
         )
     lesson, step = found
     rows = []
     full = max(counts.following, counts.answered, 1)  # a full bar: every follower gave that answer
-    for label, text, n, held in bars(step, counts):
-        seg = "height:100%;display:inline-block"
+    seg = "position:absolute;top:0;bottom:0"
+    choice_step = step.prediction.kind == "choice"
+    for label, choice, n, held in bars(step, counts):
+        inside = choice if choice_step else label  # a number's value (and unit) is too wide for the margin
         rows.append(
-            "<div style='display:flex;align-items:center;gap:8px;margin:4px 0'>"
-            f"<div style='font-size:24px;font-weight:700;min-width:1.4em'>{e(label)}</div>"
-            "<div style='flex:1;height:30px;background:#e9ecef;border-radius:4px;overflow:hidden;"
-            "white-space:nowrap;font-size:0'>"
-            f"<span style='{seg};width:{100 * held / full:.1f}%;background:{HELD}'></span>"
-            f"<span style='{seg};width:{100 * (n - held) / full:.1f}%;background:{NOT_HELD}'></span></div>"
-            f"<div style='{big};min-width:1.2em;text-align:right'>{n}</div></div>"
-            + (f"<div style='font-size:16px;color:#495057;margin:-2px 0 4px 0'>{e(text)}</div>" if text else "")
+            "<div style='display:flex;align-items:center;gap:8px;margin:5px 0'>"
+            + (f"<div style='font-size:24px;font-weight:700;min-width:1.2em'>{e(label)}</div>" if choice_step else "")
+            + "<div style='flex:1;position:relative;height:34px;background:#e9ecef;border-radius:4px;"
+            "overflow:hidden'>"
+            f"<div style='{seg};left:0;width:{100 * held / full:.1f}%;background:{HELD}'></div>"
+            f"<div style='{seg};left:{100 * held / full:.1f}%;width:{100 * (n - held) / full:.1f}%;"
+            f"background:{NOT_HELD}'></div>"
+            f"<div style='position:relative;padding:0 6px;font-size:{16 if choice_step else 20}px;line-height:34px;"
+            f"font-weight:{400 if choice_step else 700};color:#212529;"
+            f"white-space:nowrap;overflow:hidden;text-overflow:ellipsis'>{e(inside)}</div></div>"
+            f"<div style='{num};min-width:1.1em;text-align:right'>{n}</div></div>"
         )
-    not_held = counts.answered - counts.held
     return (
-        "<div style='padding:4px 2px'>"
-        f"<div style='font-size:24px;font-weight:700;line-height:1.2;margin-bottom:4px'>{e(lesson.title)}, "
-        f"step {step.number}</div>"
-        f"<div style='font-size:18px;line-height:1.3;margin-bottom:6px'>{e(step.prediction.question)}</div>"
+        "<div>"
+        f"<div style='font-size:22px;font-weight:700;line-height:1.2'>{e(lesson.title)} · step {step.number}</div>"
+        f"<div style='font-size:17px;line-height:1.3;margin:2px 0 4px 0'>{e(step.prediction.question)}</div>"
         + "".join(rows)
-        + f"<div style='{line};margin-top:8px'><span style='{big}'>{counts.answered}</span> of "
-        f"{counts.following} checked: "
-        f"<span style='color:{HELD};font-weight:700'>{counts.held} held</span>, "
-        f"<span style='color:{NOT_HELD};font-weight:700'>{not_held} did not</span></div>"
+        + f"<div style='{text}'><span style='{num}'>{counts.answered}</span> of {counts.following} checked: "
+        f"<b style='color:{HELD_TEXT}'>{counts.held} held</b>, "
+        f"<b style='color:{NOT_HELD_TEXT}'>{counts.answered - counts.held} did not</b></div>"
         f"{follow}</div>"
     )
 
