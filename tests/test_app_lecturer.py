@@ -2,12 +2,13 @@
 
 The class logic (``Classroom``) with a test clock; the server with raw websocket clients
 (a lecturer tab and three students, two of them following). The browser's path is in
-``test_app_browser.py``.
+``test_app_browser.py``, the projector at 1280 × 720 in ``test_browser_lecturer.py``.
 """
 
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 from _util import pick, wait
@@ -235,6 +236,11 @@ def test_closed_tabs_leave_the_class(klass) -> None:  # noqa: ANN001
     assert server.classroom.tabs() == 0 and server.classroom.attempts_kept() == 0 and not server.classroom.lecturers
 
 
+def _text(page: str) -> str:
+    """The projector's HTML as the page reads it: its tags dropped."""
+    return re.sub(r"<[^>]+>", "", page)
+
+
 def _step(lesson_id: str, number: int):  # noqa: ANN202
     from fjmpc_lab.lessons import lab_lessons
 
@@ -281,9 +287,9 @@ def test_the_projector_escapes_lesson_text_and_says_held_in_words() -> None:
     les = dataclasses.replace(les, title="<script>alert(1)</script>", steps=(les.steps[0], evil, *les.steps[2:]))
     page = projector_html(ClassCounts(3, 2, ("sp-validity", 2), 2, 1, {"a": 1, "b": 1}, {"a": 1}), [les])
     assert "<script" not in page and "<img" not in page and "&lt;script&gt;" in page and "&lt;img" in page
-    assert "1 held" in page and "1 did not" in page and ">2</span> of 2 checked" in page
-    assert ">2</span> of 3 student tabs follow you" in page and "font-size:28px" in page
-    assert ">1</span> of 1 student tab follows you" in projector_html(ClassCounts(1, 1, None), [les])
+    assert "2 of 2 following checked: 1 held, 1 did not" in _text(page) and "font-size:28px" in page
+    assert "3 student tabs in all" in _text(page)
+    assert "1 of 1 student tab follows you" in _text(projector_html(ClassCounts(1, 1, None), [les]))
     assert "No lesson step pushed yet" in projector_html(ClassCounts(1, 1, ("gone", 1)), [les])
 
 
@@ -291,7 +297,7 @@ def test_a_pushed_step_is_set_up_on_the_lecturers_tab_and_the_projector_counts_a
     """The lecturer enters the code: a Class panel appears. It pushes step 2 of the SP-validity
     lesson: its own tab shows the step, set up (SP on the step reference, K = 150), like the
     two followers'. The followers run it and check, one right (a), one wrong (b): the panel
-    counts each result as it comes (0, 1, then 2 of 2 checked; 1 held, 1 did not) and the
+    counts each result as it comes (0, 1, then 2 of 2 following checked; 1 held, 1 did not); the
     folder's line and status say "1 following tab" in the singular when one follows."""
     server, (rl, r1, r2, r3), (lec, s1, s2, s3) = klass
     panel = lec.lessons.lecturer
@@ -299,9 +305,9 @@ def test_a_pushed_step_is_set_up_on_the_lecturers_tab_and_the_projector_counts_a
     wait(lambda: panel.code.value == "front-row-42")
     pick(rl, panel.enter, True)
     wait(lambda: "You lead the class" in panel.status.content and panel.view is not None)
-    wait(lambda: ">0</span> of 3 student tabs follow you" in panel.view.content)
+    wait(lambda: "0 of 3 student tabs follow you" in _text(panel.view.content))
     pick(r1, s1.lessons.follow, True)
-    wait(lambda: ">1</span> of 3 student tabs follows you" in panel.view.content)
+    wait(lambda: "1 of 3 student tabs follows you" in _text(panel.view.content))
     assert "**1 following** you" in panel.counts.content
     i = next(i for i, les in enumerate(lec.lessons.lessons) if les.id == "sp-validity")
     title = lec.lessons._titles()[i]
@@ -320,7 +326,7 @@ def test_a_pushed_step_is_set_up_on_the_lecturers_tab_and_the_projector_counts_a
     pick(r2, s2.lessons.follow, True)
     pick(rl, panel.push_step, True)
     wait(lambda: "pushed to 2 following tabs" in panel.status.content)
-    wait(lambda: "0</span> of 2 checked" in panel.view.content)
+    wait(lambda: "0 of 2 following checked" in _text(panel.view.content))
     for k, (rc, s) in enumerate(((r1, s1), (r2, s2))):
         wait(lambda s=s: s.session.joint.K == 150.0 and "lecturer pushed this step" in s.lessons.followed.content)
         option = s.lessons.choice.options[k]  # a, then b
@@ -329,13 +335,12 @@ def test_a_pushed_step_is_set_up_on_the_lecturers_tab_and_the_projector_counts_a
         pick(rc, s.lessons.run_button, True)
         wait(lambda s=s: s.session.paused and "now Check" in s.lessons.verdict.content, timeout=60.0)
         pick(rc, s.lessons.check_button, True)
-        wait(lambda k=k: f"{k + 1}</span> of 2 checked" in panel.view.content)  # as it comes
-    page = panel.view.content
-    assert "1 held" in page and "1 did not" in page
+        wait(lambda k=k: f"{k + 1} of 2 following checked" in _text(panel.view.content))  # as it comes
+    assert "2 of 2 following checked: 1 held, 1 did not" in _text(panel.view.content)
     assert [(b[0], b[2], b[3]) for b in bars_of(server, s1)] == [("a", 1, 1), ("b", 1, 0)]
     assert "2 of 2 checked the pushed step, 1 held" in panel.counts.content
-    assert any(b"2</span> of 2 checked" in p for p in rl.payloads())  # the lecturer's browser got it
-    assert not any(b"of 2 checked" in p for p in r1.payloads())  # a student's did not
+    assert any(b"following checked" in p for p in rl.payloads())  # the lecturer's browser got it
+    assert not any(b"following checked" in p for p in r1.payloads())  # a student's did not
 
 
 def bars_of(server, member):  # noqa: ANN001, ANN201

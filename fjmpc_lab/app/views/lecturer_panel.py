@@ -93,10 +93,6 @@ def projector_html(counts: ClassCounts, lessons: list[Lesson]) -> str:
     e = html.escape
     text = "font-size:24px;line-height:1.3;margin:4px 0"
     num = "font-size:28px;font-weight:700"
-    follow = (
-        f"<div style='{text}'><span style='{num}'>{counts.following}</span> of "
-        f"{plural(counts.students, 'student tab')} follow{'s' if counts.following == 1 else ''} you</div>"
-    )
     found = None
     if counts.step is not None:
         lesson = next((les for les in lessons if les.id == counts.step[0]), None)
@@ -104,8 +100,10 @@ def projector_html(counts: ClassCounts, lessons: list[Lesson]) -> str:
             found = lesson, lesson.steps[counts.step[1] - 1]
     if found is None:
         return (
-            f"<div>{follow}<div style='{text}'>No lesson step pushed yet: choose one in the Lessons "
-            "tab and press <b>Push this lesson step</b>.</div></div>"
+            f"<div><div style='{text}'><span style='{num}'>{counts.following}</span> of "
+            f"{plural(counts.students, 'student tab')} follow{'s' if counts.following == 1 else ''} you</div>"
+            "<div style='font-size:20px;line-height:1.3'>No lesson step pushed yet: choose one in the "
+            "Lessons tab and press <b>Push this lesson step</b>.</div></div>"
         )
     lesson, step = found
     rows = []
@@ -115,27 +113,29 @@ def projector_html(counts: ClassCounts, lessons: list[Lesson]) -> str:
     for label, choice, n, held in bars(step, counts):
         inside = choice if choice_step else label  # a number's value (and unit) is too wide for the margin
         rows.append(
-            "<div style='display:flex;align-items:center;gap:8px;margin:5px 0'>"
+            "<div style='display:flex;align-items:center;gap:8px;margin:4px 0'>"
             + (f"<div style='font-size:24px;font-weight:700;min-width:1.2em'>{e(label)}</div>" if choice_step else "")
-            + "<div style='flex:1;position:relative;height:34px;background:#e9ecef;border-radius:4px;"
+            + "<div style='flex:1;position:relative;height:30px;background:#e9ecef;border-radius:4px;"
             "overflow:hidden'>"
             f"<div style='{seg};left:0;width:{100 * held / full:.1f}%;background:{HELD}'></div>"
             f"<div style='{seg};left:{100 * held / full:.1f}%;width:{100 * (n - held) / full:.1f}%;"
             f"background:{NOT_HELD}'></div>"
-            f"<div style='position:relative;padding:0 6px;font-size:{16 if choice_step else 20}px;line-height:34px;"
+            f"<div style='position:relative;padding:0 6px;font-size:{16 if choice_step else 20}px;line-height:30px;"
             f"font-weight:{400 if choice_step else 700};color:#212529;"
             f"white-space:nowrap;overflow:hidden;text-overflow:ellipsis'>{e(inside)}</div></div>"
             f"<div style='{num};min-width:1.1em;text-align:right'>{n}</div></div>"
         )
+    # the counts first, under the title: with many bars the panel scrolls, and the bars go first
     return (
         "<div>"
         f"<div style='font-size:22px;font-weight:700;line-height:1.2'>{e(lesson.title)} · step {step.number}</div>"
-        f"<div style='font-size:17px;line-height:1.3;margin:2px 0 4px 0'>{e(step.prediction.question)}</div>"
-        + "".join(rows)
-        + f"<div style='{text}'><span style='{num}'>{counts.answered}</span> of {counts.following} checked: "
+        f"<div style='{text}'><span style='{num}'>{counts.answered}</span> of "
+        f"<span style='{num}'>{counts.following}</span> following checked: "
         f"<b style='color:{HELD_TEXT}'>{counts.held} held</b>, "
         f"<b style='color:{NOT_HELD_TEXT}'>{counts.answered - counts.held} did not</b></div>"
-        f"{follow}</div>"
+        f"<div style='font-size:17px;line-height:1.3;margin:2px 0 4px 0'>{e(step.prediction.question)}</div>"
+        + "".join(rows)
+        + f"<div style='font-size:17px;color:#495057'>{plural(counts.students, 'student tab')} in all</div></div>"
     )
 
 
