@@ -25,7 +25,7 @@ import numpy as np
 
 from fjmpc_lab.engine.controllers import Controller, controller_names, make_controller
 from fjmpc_lab.engine.disturbances import PendulumImpact
-from fjmpc_lab.engine.params import PRESETS, Gains, JointParams, as_dict
+from fjmpc_lab.engine.params import PRESETS, Gains, JointParams
 from fjmpc_lab.engine.realism import NAMES as REALISM_NAMES
 from fjmpc_lab.engine.realism import REALISM, Realism
 from fjmpc_lab.engine.references import Reference
@@ -70,6 +70,11 @@ class Script:
 ERRORS = ("K", "B", "M")
 #: the realism entries the lab sets directly (registry names); plant.K/B/M come from ``ERRORS``
 HARDWARE = tuple(n for n in REALISM_NAMES if n not in {f"plant.{p}" for p in ERRORS})
+
+
+def _named(settings: dict[str, Any], names: tuple[str, ...]) -> dict[str, Any]:
+    """The entries ``names`` of a scenario's ``settings()``, tuples as lists (as JSON has them)."""
+    return {n: list(v) if isinstance(v, tuple) else v for n, v in ((n, settings[n]) for n in names)}
 
 
 class LabSession:
@@ -300,14 +305,20 @@ class LabSession:
     # ---- JSON ----------------------------------------------------------------------------
 
     def to_json(self) -> str:
-        """The session's parameters as JSON (joint, every controller's gains, the run)."""
+        """The session's parameters as JSON (joint, every controller's gains, the run).
+
+        The joint, the reference and each controller's gains are read off that controller's
+        ``Scenario`` (``settings()``, the names ``load_json`` gives back to ``from_settings``);
+        the run's pace and the Hardware folder's preset and model errors are the lab's own."""
         with self.lock:
+            sc = self.scenario
+            each = {k: dataclasses.replace(sc, controller=k, gains=g) for k, g in self.gains_by_controller.items()}
             doc = {
                 "format": JSON_FORMAT,
-                "controller": self.controller_name,
-                "reference": {"name": self.reference_name, "amplitude": self.amplitude},
-                "joint": as_dict(self.joint),
-                "gains": {k: as_dict(g) for k, g in self.gains_by_controller.items()},
+                "controller": sc.controller,
+                "reference": {"name": sc.reference, "amplitude": sc.amplitude},
+                "joint": _named(sc.settings(), MODEL_NAMES),
+                "gains": {k: _named(c.settings(), GAIN_NAMES) for k, c in each.items()},
                 "run": {"speed": self.speed, "safety": self.safety_on, "exaggeration": self.exaggeration},
                 "hardware": {
                     "realism": self.realism_preset,
@@ -612,38 +623,44 @@ class LabSession:
     def report(self) -> tuple[str, dict[str, bytes]]:
         """The lab report of the comparison: its HTML and each run's CSV (file name → bytes).
 
-        The report reruns the current setup headless from t = 0 for the time run so far (at
-        most the reference's own duration), so the ``fjmpc-lab compare`` command it prints
-        reproduces its table; settings changed on the way are not in it (it says so).
+        The report reruns the comparison headless from t = 0 to now (at most ``REPORT_MAX_S``),
+        on the lab's live reference, with the settings of now (``compare_runs.live_runs``): with
+        no setting changed on the way its table is the live ranking's figures, and the
+        ``fjmpc-lab compare --repeat`` command it prints reproduces its table; changes on the way
+        are listed in it (the rerun has the settings of the end from the start).
 
         Raises:
             ParameterError: compare mode is off (the report compares at least two runs).
         """
-        from fjmpc_lab.engine.references import make_reference
-        from fjmpc_lab.runs.lockstep import Setup, run_setup
+        from fjmpc_lab.runs.lockstep import Setup
         from fjmpc_lab.runs.report import render
+        from fjmpc_lab.session.compare_runs import REPORT_MAX_S, live_runs
 
         with self.lock:
             if self.compare is None:
                 raise ParameterError("compare", "at least one controller ticked under Compare for a report")
             names = self.compare.names
-            duration = min(self.t, make_reference(self.reference_name).duration)
+            clock = self.t
+            steps = max(1, min(self.clock(), round(REPORT_MAX_S / self.joint.Ts)))
+            duration = float(f"{steps * self.joint.Ts:.12g}")  # k·Ts without its rounding error: the same steps
             d = self.runner.disturbance
             sc = dataclasses.replace(
                 self.scenario,
-                duration=max(duration, self.joint.Ts),
+                duration=duration,
                 safety=SafetyEnvelope(enabled=self.safety_on),
                 disturbance=d if d is not None and d.t_impact < duration else None,
             )
             setup = Setup.of(names, sc, {n: self.gains_by_controller[n] for n in names})
-        runs = run_setup(setup).trajectories()  # off the loop: the tab's worker runs this
+            changes = tuple(self.compare.changes)
+        runs = live_runs(setup, steps)  # off the loop: the tab's worker runs this
         csvs = {
             f"{setup.reference}_{n}.csv": ",".join(CSV_COLUMNS).encode()
             + b"\n"
             + format_rows(np.column_stack([tr.columns[c] for c in CSV_COLUMNS]))
             for n, tr in runs.items()
         }
-        return render(setup, runs, csv_files=tuple(csvs)), csvs
+        html = render(setup, runs, csv_files=tuple(csvs), changes=changes, repeat=True, clock=clock, rerun=True)
+        return html, csvs
 
     def csv_bytes(self) -> bytes:
         """The kept history as CSV, the columns of ``fjmpc-lab run`` (``CSV_COLUMNS``)."""
