@@ -131,8 +131,8 @@ def projector_html(counts: ClassCounts, lessons: list[Lesson]) -> str:
         f"<div style='font-size:22px;font-weight:700;line-height:1.2'>{e(lesson.title)} · step {step.number}</div>"
         f"<div style='{text}'><span style='{num}'>{counts.answered}</span> of "
         f"<span style='{num}'>{counts.following}</span> following checked: "
-        f"<b style='color:{HELD_TEXT}'>{counts.held} held</b>, "
-        f"<b style='color:{NOT_HELD_TEXT}'>{counts.answered - counts.held} did not</b></div>"
+        f"<b style='color:{HELD_TEXT};white-space:nowrap'>{counts.held} held</b>, "
+        f"<b style='color:{NOT_HELD_TEXT};white-space:nowrap'>{counts.answered - counts.held} did not</b></div>"
         f"<div style='font-size:17px;line-height:1.3;margin:2px 0 4px 0'>{e(step.prediction.question)}</div>"
         + "".join(rows)
         + f"<div style='font-size:17px;color:#495057'>{plural(counts.students, 'student tab')} in all</div></div>"
