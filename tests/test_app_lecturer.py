@@ -14,6 +14,7 @@ import pytest
 from _util import pick, wait
 
 from fjmpc_lab.app.infra.classroom import FIRST_WAIT_S, Classroom, check_code, new_code, normalized
+from fjmpc_lab.app.views.lessons_tab import PROGRESS_FORMAT
 from fjmpc_lab.devtools.rawclient import RawClient
 from fjmpc_lab.errors import ParameterError
 
@@ -217,7 +218,7 @@ def test_progress_is_kept_downloaded_as_json_and_goes_with_the_report(lab) -> No
     doc = json.loads(tab.progress_json())
     step = tab.current_step()
     (row,) = doc["steps"]
-    assert doc["format"] == "fjmpc-lab-progress-1" and doc["checked"] == 1
+    assert doc["format"] == PROGRESS_FORMAT and doc["checked"] == 1
     assert row["lesson"] == tab.current_lesson().id and row["step"] == step.number
     assert row["held"] == tab.progress[(row["lesson"], row["step"])].held
     assert json.loads(tab.report_files()["lessons_progress.json"])["steps"] == doc["steps"]
