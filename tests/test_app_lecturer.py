@@ -299,7 +299,8 @@ def test_a_pushed_step_is_set_up_on_the_lecturers_tab_and_the_projector_counts_a
     lesson: its own tab shows the step, set up (SP on the step reference, K = 150), like the
     two followers'. The followers run it and check, one right (a), one wrong (b): the panel
     counts each result as it comes (0, 1, then 2 of 2 following checked; 1 held, 1 did not); the
-    folder's line and status say "1 following tab" in the singular when one follows."""
+    folder's line and status say "1 following tab" in the singular when one follows. The step
+    pushed again counts from 0: only checks made since."""
     server, (rl, r1, r2, r3), (lec, s1, s2, s3) = klass
     panel = lec.lessons.lecturer
     pick(rl, panel.code, "front-row-42")
@@ -340,6 +341,13 @@ def test_a_pushed_step_is_set_up_on_the_lecturers_tab_and_the_projector_counts_a
     assert "2 of 2 following checked: 1 held, 1 did not" in _text(panel.view.content)
     assert [(b[0], b[2], b[3]) for b in bars_of(server, s1)] == [("a", 1, 1), ("b", 1, 0)]
     assert "2 of 2 checked the pushed step, 1 held" in panel.counts.content
+    pick(rl, panel.push_step, True)  # the step again: a new experiment, counted from 0
+    wait(lambda: "0 of 2 following checked" in _text(panel.view.content))
+    pick(r2, s2.lessons.run_button, True)
+    wait(lambda: s2.session.paused and "now Check" in s2.lessons.verdict.content, timeout=60.0)
+    pick(r2, s2.lessons.check_button, True)
+    wait(lambda: "1 of 2 following checked" in _text(panel.view.content))
+    assert len(s1.lessons.progress) == 1  # the earlier check stays in the student's progress
     assert any(b"following checked" in p for p in rl.payloads())  # the lecturer's browser got it
     assert not any(b"following checked" in p for p in r1.payloads())  # a student's did not
 

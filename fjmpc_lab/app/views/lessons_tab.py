@@ -321,7 +321,7 @@ class LessonsTab:
     def answer_to(self, lesson: str, step: int) -> tuple[str, bool] | None:
         """The checked prediction of that step: (a choice's key, or the number to 4 digits), held."""
         a = self.progress.get((lesson, step))
-        if a is None:
+        if a is None or a is self._checked_before_push(lesson, step):  # a check of an earlier push
             return None
         if isinstance(a.answer, str):
             return a.answer.split(":", 1)[0].strip(), a.held  # the key, also if the text is kept with it
@@ -343,10 +343,17 @@ class LessonsTab:
 
         self.mailbox.put("lesson:follow-setup", lambda: self.guarded(job))
 
+    def _checked_before_push(self, lesson: str, step: int) -> object:
+        """The check of that step this tab had when the lecturer last pushed it (None if none)."""
+        pushed = getattr(self, "_pushed", None)
+        return pushed[1] if pushed is not None and pushed[0] == (lesson, step) else None
+
     def follow_step(self, lesson: str, step: int) -> None:
         def job() -> None:
             if not self.following:
                 return
+            # a step pushed again is a new experiment: the class's counts start from 0
+            self._pushed = ((lesson, step), self.progress.get((lesson, step)))
             self.show(lesson, step)
             self.set_up()
             self.followed.content = "<small>The lecturer pushed this step: predict, then Run.</small>"
