@@ -4,8 +4,8 @@
 opens the page, lets the septic reference run for a few seconds, releases the pendulum
 and captures the page as it strikes the link. ``... screenshot --lesson assets/lab-lesson.png``
 captures a lesson step after Set up, a prediction, Run and Check; ``... screenshot --lecturer
-assets/lab-lecturer.png`` a lecturer's Lessons tab after pushing a step to three raw-client
-students (two following, who answer). Needs playwright and Debian's chromium.
+assets/lab-lecturer.png`` a lecturer's tab with its Class panel after pushing a step to three
+raw-client students (two following, who answer). Needs playwright and Debian's chromium.
 """
 
 from __future__ import annotations
@@ -140,8 +140,8 @@ def take_lecturer_screenshot(
                 rc.send_gui_value(handle_id(s.lessons.choice), s.lessons.choice.options[k])
                 until(lambda s=s, k=k: s.lessons.choice.value == s.lessons.choice.options[k])
                 rc.send_gui_value(handle_id(s.lessons.check_button), True)
-            page.get_by_text("2 answered", exact=False).first.wait_for(timeout=60_000)
-            page.get_by_text("2 answered", exact=False).first.scroll_into_view_if_needed()
+            # the Class panel above the controls counts them (no scrolling: it is at the top)
+            page.get_by_text("2 of 2 following checked", exact=False).first.wait_for(timeout=60_000)
             time.sleep(1.0)
             page.screenshot(path=str(path))
         finally:
