@@ -14,6 +14,7 @@ large enough for the back of a room; it is redrawn whenever the class changes.
 from __future__ import annotations
 
 import html
+import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -34,7 +35,6 @@ MAX_BARS = 6  #: bars of a number step's chart: more distinct answers are put in
 #: the bars' dark text, dark shades for the words
 HELD, NOT_HELD = "#74c0fc", "#ffa94d"
 HELD_TEXT, NOT_HELD_TEXT = "#1864ab", "#c2410c"
-PROJECTOR_WIDTH = 380  #: the Class panel's width [px], the controls' column it is docked above
 
 
 def plural(n: int, noun: str) -> str:
@@ -47,6 +47,14 @@ def _code_text(raw: Any) -> str:
     if not isinstance(raw, str) or len(raw) > 2 * MAX_CODE:
         raise ParameterError("lecturer code", f"text of at most {2 * MAX_CODE} characters")
     return raw
+
+
+def _number(text: str) -> float:
+    """A number step's answer as ``answer_to`` wrote it (nan, left out of the chart, if it is not one)."""
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
 
 
 def bars(step: Step, counts: ClassCounts) -> list[tuple[str, str, int, int]]:
@@ -62,7 +70,7 @@ def bars(step: Step, counts: ClassCounts) -> list[tuple[str, str, int, int]]:
         text = dict(p.choices)
         return [(k, text.get(k, ""), counts.answers.get(k, 0), counts.held_by_answer.get(k, 0)) for k in keys]
     unit = f" {p.unit}" if p.unit else ""
-    values = sorted((float(a), a) for a in counts.answers)
+    values = sorted((v, a) for a in counts.answers if math.isfinite(v := _number(a)))
     if len(values) <= MAX_BARS:
         return [(a + unit, "", counts.answers[a], counts.held_by_answer.get(a, 0)) for _, a in values]
     lo, hi = values[0][0], values[-1][0]
