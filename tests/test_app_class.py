@@ -21,6 +21,7 @@ from functools import partial
 import pytest
 from _util import wait
 
+from fjmpc_lab.app.infra.viser_adapter import handle_id
 from fjmpc_lab.app.server import LabServer
 from fjmpc_lab.app.views.lab import ClientLab
 from fjmpc_lab.devtools.rawclient import RawClient
@@ -119,7 +120,7 @@ def test_one_tabs_flood_does_not_stop_another_tab(server: LabServer) -> None:
     try:
         _wait(lambda: len(set(server.labs) - before) == 2)
         a, b = (server.labs[cid] for cid in sorted(set(server.labs) - before))  # a: the flooding tab (first)
-        uuid_a, uuid_b = a.panel.inputs["K"]._impl.uuid, b.panel.inputs["K"]._impl.uuid
+        uuid_a, uuid_b = handle_id(a.panel.inputs["K"]), handle_id(b.panel.inputs["K"])
         sent = threading.Event()
         read0 = server.gate.passed + sum(server.gate.dropped.values())
 
@@ -153,7 +154,7 @@ def test_one_tabs_flood_does_not_stop_another_tab(server: LabServer) -> None:
 def test_nan_flood_and_reset_burst_leave_the_sender_responsive(server: LabServer) -> None:
     """10,000 NaN and 500 Reset clicks: refused/coalesced, and the sender's next change applies."""
     with _tab(server) as (rc, lab):
-        k, reset = lab.panel.inputs["K"]._impl.uuid, lab.panel.reset._impl.uuid
+        k, reset = handle_id(lab.panel.inputs["K"]), handle_id(lab.panel.reset)
         for _ in range(10_000):
             rc.send_gui_value(k, math.nan)
         for _ in range(500):
@@ -202,7 +203,7 @@ def test_relayed_and_unused_messages_are_dropped(server: LabServer) -> None:
 def test_uploads_are_bounded_as_they_arrive(server: LabServer) -> None:
     """A huge declared upload is refused at its start; parts beyond the declared size are dropped."""
     with _tab(server) as (rc, lab):
-        up = lab.panel.load._impl.uuid
+        up = handle_id(lab.panel.load)
         states = lab.client.gui._current_file_upload_states
         rc.send(
             "FileTransferStartUpload",
@@ -260,7 +261,7 @@ def test_values_are_checked_before_viser_casts_them(server: LabServer, control: 
     """Fractional and out-of-range integers and non-bool checkbox values are refused with a notice."""
     with _tab(server) as (rc, lab):
         before = lab.session.value(control)
-        rc.send_gui_value(lab.panel.inputs[control]._impl.uuid, raw)
+        rc.send_gui_value(handle_id(lab.panel.inputs[control]), raw)
         _wait(lambda: len(lab.panel.refused) >= 1)
         assert f"'{control}'" in lab.panel.refused[-1]
         assert lab.mailbox.wait_idle()
@@ -356,8 +357,8 @@ def test_attacks_log_one_bounded_line_each(server: LabServer, caplog) -> None:  
         huge = "9" * 1_000_000
         dropped = server.gate.dropped.get("GuiUpdateMessage", 0)
         for _ in range(5):
-            rc.send_gui_value(lab.panel.inputs["K"]._impl.uuid, huge)
-        rc.send_gui_value(lab.panel.inputs["K"]._impl.uuid, 900.0)  # read after them: once it applies, all were
+            rc.send_gui_value(handle_id(lab.panel.inputs["K"]), huge)
+        rc.send_gui_value(handle_id(lab.panel.inputs["K"]), 900.0)  # read after them: once it applies, all were
         _wait(lambda: server.gate.dropped.get("GuiUpdateMessage", 0) >= dropped + 5 and lab.panel.refused, 60.0)
         _wait(lambda: lab.session.joint.K == 900.0, timeout=60.0)
     records = [r for r in caplog.records if r.name.startswith(("fjmpc_lab", "websockets", "asyncio"))]
@@ -458,8 +459,8 @@ def test_a_registered_controller_appears_in_the_lab_with_its_own_controls(server
     try:
         with _tab(server) as (rc, lab):
             dropdown = lab.panel.inputs["controller"]
-            assert "test-stiff-pd" in dropdown._impl.props.options
-            rc.send_gui_value(dropdown._impl.uuid, "test-stiff-pd")
+            assert "test-stiff-pd" in dropdown.options
+            rc.send_gui_value(handle_id(dropdown), "test-stiff-pd")
             _wait(lambda: lab.session.controller_name == "test-stiff-pd")
             assert lab.mailbox.wait_idle()
             assert lab.session.gains.omega_n == 20.0 and lab.panel.inputs["omega_n"].value == 20.0
@@ -472,7 +473,7 @@ def test_a_registered_controller_appears_in_the_lab_with_its_own_controls(server
 def test_a_burst_of_pause_clicks_toggles_by_their_count(server: LabServer) -> None:
     """Coalescing must not turn two clicks into one: an even burst leaves the run as it was."""
     with _tab(server) as (rc, lab):
-        pause = lab.panel.pause._impl.uuid
+        pause = handle_id(lab.panel.pause)
         passed = server.gate.passed
         for _ in range(40):
             rc.send_gui_value(pause, True)
