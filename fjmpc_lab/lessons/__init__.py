@@ -26,7 +26,21 @@ from fjmpc_lab.lessons.format import (
     unique,
 )
 from fjmpc_lab.lessons.measures import MEASURES, MeasureError
-from fjmpc_lab.lessons.runner import Verdict, advance, check_setups, measure, run, run_lesson, run_step, setup, verdict
+from fjmpc_lab.lessons.runner import (
+    Outcome,
+    Record,
+    Verdict,
+    advance,
+    check_setups,
+    measure,
+    outcome,
+    run,
+    run_lesson,
+    run_step,
+    setup,
+    setup_print,
+    verdict,
+)
 
 _lab_dir: Path | None = None  # set by ``fjmpc-lab serve --lessons DIR``
 _lab: tuple[Lesson, ...] | None = None  # the lab's lessons as read: None until the first use
@@ -75,6 +89,8 @@ __all__ = [
     "Lesson",
     "LessonError",
     "MeasureError",
+    "Outcome",
+    "Record",
     "Step",
     "Verdict",
     "advance",
@@ -85,10 +101,12 @@ __all__ = [
     "load_lessons",
     "markdown_text",
     "measure",
+    "outcome",
     "run",
     "run_lesson",
     "run_step",
     "setup",
+    "setup_print",
     "use_lessons_dir",
     "verdict",
 ]

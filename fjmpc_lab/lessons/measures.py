@@ -1,8 +1,9 @@
 """What a lesson step measures: quantities read from a ``LabSession``'s own data after a run.
 
-Every measure reads the session as it is (a student may have changed anything after setting
-up): the history's rows with ``t_from`` ≤ t ≤ ``t_to`` (the columns of ``CSV_COLUMNS``),
-the safety stop, or the controller and plant running now (the eigen measures). Units SI.
+Every measure reads a run's record (``Source``: a ``LabSession`` as it is, or the
+``runner.Record`` a lesson takes at a run's end): the history's rows with ``t_from`` ≤ t ≤
+``t_to`` (the columns of ``CSV_COLUMNS``), the safety stop, or the controller and plant that
+ran (the eigen measures). Units SI.
 
 ======================  ======  =================================================================
 name                    unit    what
@@ -36,7 +37,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -45,6 +46,10 @@ from fjmpc_lab.errors import FjmpcLabError
 
 if TYPE_CHECKING:
     from fjmpc_lab.analysis.eigen import Separation
+    from fjmpc_lab.engine.controllers import Controller
+    from fjmpc_lab.engine.params import Gains, JointParams
+    from fjmpc_lab.engine.realism import Realism
+    from fjmpc_lab.engine.safety import SafetyStop
     from fjmpc_lab.session.lab_session import LabSession
 
 SETTLE_BAND = 0.02  #: settling band, a share of the step size
@@ -56,12 +61,30 @@ class MeasureError(FjmpcLabError, ValueError):
     """The session holds no data a measure can read (e.g. not run since setting up)."""
 
 
+class Source(Protocol):
+    """What a measure reads besides the rows: the model, gains and controller that ran, the true
+    plant, the safety stop (a ``LabSession``, or a ``runner.Record`` of one run)."""
+
+    @property
+    def joint(self) -> JointParams: ...
+    @property
+    def gains(self) -> Gains: ...
+    @property
+    def controller_name(self) -> str: ...
+    @property
+    def controller(self) -> Controller: ...
+    @property
+    def realism(self) -> Realism: ...
+    @property
+    def stop_event(self) -> SafetyStop | None: ...
+
+
 @dataclass(frozen=True)
 class Window:
-    """The history rows of a step's window: columns by name, plus the session."""
+    """The history rows of a step's window: columns by name, plus the run's ``Source``."""
 
     rows: np.ndarray
-    session: LabSession
+    session: Source
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.rows[:, CSV_INDEX[name]]
@@ -219,9 +242,20 @@ def measure_session(session: LabSession, quantity: str, t_from: float = 0.0, t_t
             quantity is not defined for this session (too few oscillations, no step, an
             eigen measure for a controller without one).
     """
-    spec = MEASURES[quantity]
     with session.lock:
         rows = session.history.last()
+    return measure_rows(session, rows, quantity, t_from, t_to)
+
+
+def measure_rows(
+    source: Source, rows: np.ndarray, quantity: str, t_from: float = 0.0, t_to: float | None = None
+) -> float | bool:
+    """``quantity`` of a run's history ``rows`` (``CSV_COLUMNS``) and ``source``, over t_from ≤ t ≤ t_to [s].
+
+    Raises:
+        MeasureError: as ``measure_session``.
+    """
+    spec = MEASURES[quantity]
     if spec.needs_rows:
         t = rows[:, CSV_INDEX["t"]]
         hi = math.inf if t_to is None else t_to + 1e-9
@@ -229,4 +263,4 @@ def measure_session(session: LabSession, quantity: str, t_from: float = 0.0, t_t
         if len(rows) == 0:
             end = f"{t_to:g}" if t_to is not None else "the end"
             raise MeasureError(f"no data from t = {t_from:g} s to {end}: set up and run the step first")
-    return spec.fn(Window(rows, session))
+    return spec.fn(Window(rows, source))

@@ -1,27 +1,37 @@
 """A lesson step on the lab's own session: set up, run, measure, judge. No GUI here.
 
-Everything goes through ``LabSession``'s public methods (``set_value`` validates like a
-slider, ``apply_preset``, ``reset``, ``release_pendulum``) and, to run at full speed, its
-``runner`` under its ``lock``, recorded into its history exactly as ``run_due`` does. The
-measure reads the session as it is afterwards, so a student who changed something after
-setting up is judged on what ran.
+A step is a deterministic experiment: ``setup`` puts the session in the step's state at
+rest, paused; ``run`` runs exactly the step's script from t = 0 (its ``run`` seconds, the
+pendulum released at its ``release`` time) and pauses; the measure reads that run's own
+``Record``. Everything goes through ``LabSession``'s public methods (``set_value`` validates
+like a slider, ``apply_preset``, ``reset``, ``release_pendulum``) and, to run at full speed,
+its ``step`` under its ``lock``, the marks the scheduler's ``run_steps`` keeps for a
+scripted run, so the lab's Run and this headless run take the same steps. A student who
+changed something after setting up is judged on what ran.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from fjmpc_lab.engine.specs import SPECS
 from fjmpc_lab.lessons.format import Lesson, LessonError, Step
-from fjmpc_lab.lessons.measures import MEASURES, MeasureError, measure_session
+from fjmpc_lab.lessons.measures import MEASURES, MeasureError, measure_rows
 
 if TYPE_CHECKING:
+    from fjmpc_lab.engine.controllers import Controller
+    from fjmpc_lab.engine.params import Gains, JointParams
+    from fjmpc_lab.engine.realism import Realism
+    from fjmpc_lab.engine.safety import SafetyStop
     from fjmpc_lab.session.lab_session import LabSession
 
 CHUNK = 500  #: steps per ``Runner.advance`` call when running at full speed [steps]
 #: what setting up restores before a step's own values: everything that changes what runs
-DEFAULTS = ("realism", "controller", "reference", "safety", "m_p", "release_angle", "paused")
+DEFAULTS = ("realism", "controller", "reference", "safety", "m_p", "release_angle")
 #: set first, in this order: a preset resets the hardware entries, gains belong to the controller
 FIRST = ("realism", "controller", "reference")
 
@@ -46,14 +56,16 @@ def _ordered(step: Step, session: LabSession) -> list[tuple[str, Any]]:
 
 
 def setup(session: LabSession, step: Step) -> None:
-    """Put ``session`` in the step's state: the lab's defaults, the step's values, reset to rest.
+    """Put ``session`` in the step's state: the lab's defaults, the step's values, at rest, paused.
 
     Compare mode ends (a step is one run); the view (speed, plot window, torque view unless
-    the step sets it) stays as the student has it.
+    the step sets it) stays as the student has it. Paused first, so no live step runs between
+    the values (a scripted run under way is cancelled by the reset).
 
     Raises:
         ParameterError: a value the session refuses in combination (e.g. N_C > N_P).
     """
+    session.set_value("paused", True)
     if session.compare_with:
         session.set_compare(())  # a step is one run: compare mode ends
     session.apply_preset("paper")  # the paper's joint, every controller's Table I gains
@@ -89,14 +101,101 @@ def advance(session: LabSession, step: Step, t_end: float) -> int:
 
 
 def run(session: LabSession, step: Step) -> int:
-    """Run the step's ``run`` seconds from where the session is (after ``setup``: from rest)."""
-    return advance(session, step, step.duration)
+    """Run the step's script: from rest (t = 0, the session's values now) for its ``run`` seconds,
+    the pendulum released at its ``release`` time, then paused. Returns the steps taken."""
+    session.reset()
+    session.set_value("paused", False)
+    try:
+        return advance(session, step, step.duration)
+    finally:
+        session.set_value("paused", True)
+
+
+@dataclass(frozen=True)
+class Record:
+    """One run's own record, taken at its end: what a step's measure reads (a ``measures.Source``).
+
+    Later changes to the session (a student unpausing, a new controller) do not reach it: the
+    rows are a copy, and the controller, model and plant are the objects that ran.
+    """
+
+    rows: np.ndarray  #: the history's rows (``CSV_COLUMNS``), oldest first
+    joint: JointParams
+    gains: Gains
+    controller_name: str
+    controller: Controller
+    realism: Realism
+    stop_event: SafetyStop | None
+    t_impact: float | None  #: when the pendulum released in this run struck the link [s], or None
+    t_end: float  #: the session's time at the end of the run [s]
+
+    @classmethod
+    def of(cls, session: LabSession) -> Record:
+        """The record of ``session`` now (its lock taken: a consistent copy)."""
+        with session.lock:
+            d = session.runner.disturbance
+            hit = getattr(d, "t_impact", None) if session.pendulum_release_t is not None else None
+            return cls(
+                session.history.last(),
+                session.joint,
+                session.gains,
+                session.controller_name,
+                session.controller,
+                session.realism,
+                session.stop_event,
+                None if hit is None else float(hit),
+                session.t,
+            )
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """A step's measure of one run, or why the run never reached the event the step measures."""
+
+    measured: float | bool | None  #: None: not reached (``missed`` says why)
+    missed: str = ""
 
 
 def measure(session: LabSession, step: Step) -> float | bool:
     """The step's measure of ``session`` as it is now (``MeasureError`` if it holds no data for it)."""
     m = step.measure
-    return measure_session(session, m.quantity, m.t_from, m.t_to)
+    return measure_rows(rec := Record.of(session), rec.rows, m.quantity, m.t_from, m.t_to)
+
+
+def outcome(step: Step, record: Record) -> Outcome:
+    """The step's measure of ``record``, or ``missed`` when the run never reached its event.
+
+    Not reached: the pendulum's strike came after the window's start (a window that starts
+    after the release reads what follows the strike) or after the window's end; the run
+    (a safety stop) ended before the window; or the measure read nothing it can use (too few
+    oscillations, no step). Each is said in one line instead of judged as a normal run.
+    """
+    m = step.measure
+    Ts = record.joint.Ts
+    end = record.t_end if m.t_to is None else min(record.t_end, m.t_to)
+    if record.stop_event is not None and record.t_end < m.t_from - Ts / 2 and MEASURES[m.quantity].needs_rows:
+        stop = f"the safety stop at t = {record.t_end:.3g} s"
+        return Outcome(None, f"{stop} came before the measure's window, from t = {m.t_from:g} s")
+    if step.release is not None:
+        due = m.t_from if m.t_from > step.release else end
+        if record.t_impact is None or record.t_impact > due + Ts / 2:
+            when = "never came" if record.t_impact is None else f"came at t = {record.t_impact:.3g} s"
+            return Outcome(None, f"the pendulum's strike {when}, not by t = {due:.3g} s as the step measures")
+    try:
+        return Outcome(measure_rows(record, record.rows, m.quantity, m.t_from, m.t_to))
+    except MeasureError as exc:
+        return Outcome(None, str(exc))
+
+
+def setup_print(session: LabSession) -> str:
+    """What decides a run of ``session``, as text: equal before and after means nothing that runs
+    was changed (the view, the speed and the 3-D exaggeration left out: they change no run)."""
+    doc = json.loads(session.to_json())
+    for view in ("speed", "exaggeration"):
+        doc["run"].pop(view, None)
+    doc["pendulum"] = [session.m_p, session.release_angle]
+    doc["compare"] = list(session.compare_with)
+    return json.dumps(doc, sort_keys=True)
 
 
 def _format(step: Step, x: float | bool) -> str:
@@ -119,7 +218,7 @@ def verdict(step: Step, answer: str | float, measured: float | bool) -> Verdict:
 
 
 def run_step(session: LabSession, step: Step) -> float | bool:
-    """Set up, run and measure one step; returns the measured value."""
+    """Set up, run and measure one step; returns the measured value (``MeasureError``: none)."""
     setup(session, step)
     run(session, step)
     return measure(session, step)

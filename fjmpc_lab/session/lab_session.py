@@ -481,18 +481,11 @@ class LabSession:
         The steps run in sub-chunks of ``SUB_CHUNK`` and stop once ``budget_s`` of wall
         time is used, so a session made slow (a slow QP solver, a long horizon) falls
         behind on its own instead of holding up every other session. Returns the number
-        of steps taken. With ``max_speed`` it takes up to ``budget_steps``.
+        of steps taken. With ``max_speed`` it takes up to ``budget_steps``; a scripted run
+        keeps its marks as under the scheduler (``run_steps``).
         """
         with self.lock:
-            n = self.due_steps(now, budget_steps)
-            if n <= 0:
-                return 0
-            start, done = time.perf_counter(), 0
-            while done < n:
-                done += self.step(min(SUB_CHUNK, n - done))
-                if not self.running or time.perf_counter() - start > budget_s:
-                    break
-            return done
+            return self._advance(self.due_steps(now, budget_steps), budget_s)
 
     def due_steps(self, now: float | None = None, budget_steps: int = MAX_CHUNK) -> int:
         """The steps real-time pacing at ``speed`` asks for now, at most ``budget_steps`` (0 when
@@ -525,19 +518,34 @@ class LabSession:
         """Stepping as fast as the scheduler allows: "as fast as possible", or a scripted run."""
         return self.max_speed or self.script is not None
 
-    def start_script(self, t_end: float, t_release: float | None, done: Callable[[bool], None]) -> None:
-        """Run flat out from where the session is to ``t_end`` [s], releasing the pendulum at
-        ``t_release`` [s] (at once if that has passed), then pause; ``done`` as ``Script`` says.
+    def start_script(
+        self, t_end: float, t_release: float | None, done: Callable[[bool], None], *, from_rest: bool = False
+    ) -> None:
+        """Run flat out to ``t_end`` [s], releasing the pendulum at ``t_release`` [s] (at once if
+        that has passed), then pause; ``done`` as ``Script`` says. With ``from_rest`` the session
+        first resets to rest at t = 0 (a lesson step's Run: the same run whenever it is clicked),
+        in one critical section with the start, so no live step comes between.
         The scheduler steps it in slices of its fair share (``run_steps``), as the headless
         ``lessons.advance`` would in one go; a reset cancels it."""
-        with self.lock:
-            self.script = None  # a run under way is replaced: this one's owner hears of the new one's end
-            self.script = Script(round(t_end / self.joint.Ts), t_release, done)
-            self.paused = False
-            self._rebase()
-            self.version += 1
-            if self.clock() >= self.script.k_end:
-                self._end_script(completed=True)
+        if not from_rest:
+            with self.lock:
+                self._start_script(Script(round(t_end / self.joint.Ts), t_release, done))
+            return
+        with self._config_lock:  # the lock order of ``reset``: config, then the loop's
+            controller = self._build(self.joint, self.gains)
+            with self.lock:
+                self.script = None  # replaced, not cancelled: its owner hears of this run's end
+                self._restart(controller)
+                self._start_script(Script(round(t_end / self.joint.Ts), t_release, done))
+
+    def _start_script(self, script: Script) -> None:
+        """Start ``script`` (``lock`` held), replacing a run under way without telling its owner."""
+        self.script = script
+        self.paused = False
+        self._rebase()
+        self.version += 1
+        if self.clock() >= script.k_end:
+            self._end_script(completed=True)
 
     def _end_script(self, *, completed: bool) -> None:
         """End the scripted run, if any (``lock`` held): paused at its end, its owner told."""
@@ -555,29 +563,36 @@ class LabSession:
         sub-chunks of ``SUB_CHUNK``; a scripted run releases its pendulum and ends at its marks.
         Returns the steps taken."""
         with self.lock:
-            n = self.due_steps(now, n)
-            done = 0
-            while done < n and self.running:
-                chunk = min(SUB_CHUNK, n - done)
-                script = self.script
-                if script is not None:  # the marks of ``lessons.advance``, so both take the same steps
-                    Ts = self.joint.Ts
-                    if script.t_release is not None and self.pendulum_release_t is None:
-                        if self.t >= script.t_release - Ts / 2:
-                            self.release_pendulum()
-                        else:
-                            chunk = min(chunk, max(1, round(script.t_release / Ts) - self.clock()))
-                    chunk = min(chunk, script.k_end - self.clock())
-                    if chunk <= 0:
-                        break
-                taken = self.step(chunk)
-                if taken == 0:
-                    break
-                done += taken
+            return self._advance(self.due_steps(now, n))
+
+    def _advance(self, n: int, budget_s: float | None = None) -> int:
+        """Take up to ``n`` steps (``lock`` held) in sub-chunks, stopping after ``budget_s`` of wall
+        time if given; a scripted run's chunks end at its release and its end, so any slicing
+        takes the same steps as ``lessons.advance``. Returns the steps taken."""
+        start, done = time.perf_counter(), 0
+        while done < n and self.running:
+            chunk = min(SUB_CHUNK, n - done)
             script = self.script
-            if script is not None and (self.clock() >= script.k_end or not (self.running or self.paused)):
-                self._end_script(completed=True)
-            return done
+            if script is not None:  # the marks of ``lessons.advance``, so both take the same steps
+                Ts = self.joint.Ts
+                if script.t_release is not None and self.pendulum_release_t is None:
+                    if self.t >= script.t_release - Ts / 2:
+                        self.release_pendulum()
+                    else:
+                        chunk = min(chunk, max(1, round(script.t_release / Ts) - self.clock()))
+                chunk = min(chunk, script.k_end - self.clock())
+                if chunk <= 0:
+                    break
+            taken = self.step(chunk)
+            if taken == 0:
+                break
+            done += taken
+            if budget_s is not None and time.perf_counter() - start > budget_s:
+                break
+        script = self.script
+        if script is not None and (self.clock() >= script.k_end or not (self.running or self.paused)):
+            self._end_script(completed=True)
+        return done
 
     def take(self, block: Block) -> None:
         """Keep the log of steps the scheduler took for this session's runner in a batch (``lock`` held)."""
