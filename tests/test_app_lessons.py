@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import re
 
 import pytest
@@ -169,3 +170,128 @@ def test_raw_html_in_a_lesson_reaches_the_page_as_text(lab_server, html_lessons)
         wait(lambda: "Your prediction held" in tab.verdict.content)
         assert not RAW_TAG.search(tab.verdict.content) and "&lt;script>alert(1)" in tab.verdict.content
         assert not RAW_TAG.search(tab.progress_md.content) and "&lt;style>" in tab.progress_md.content
+
+
+def _impact(rc, tab, number: int = 1) -> None:  # noqa: ANN001
+    """Show the impact lesson's step ``number`` (a strike at 0.46 s, measured from 1.46 s)."""
+    title = next(t for t in tab._titles() if t.split(". ", 1)[1].startswith("The impact"))
+    if tab.current_lesson().id != "impact":
+        pick(rc, tab.lesson, title)
+        wait(lambda: "The impact" in tab.text.content)  # shown at its step 1: the step can be picked now
+    pick(rc, tab.step, str(number))
+    wait(lambda: "The impact" in tab.text.content and f"step {number} of 4" in tab.text.content)
+
+
+def _refusals(lab) -> int:  # noqa: ANN001
+    return sum("before checking" in m or "set up this step first" in m for m in lab.panel.refused)
+
+
+def test_check_judges_only_a_run_of_the_shown_step_since_its_set_up(lab) -> None:  # noqa: ANN001
+    """Check before Set up, after Set up without Run, and after changing step are refused in one line
+    and store nothing; Run without Set up of the shown step is refused; the run of step 1 then
+    judged equals the headless run's measure to 1e-9; a new Set up forgets it."""
+    rc, lab = lab
+    tab = lab.lessons
+    _impact(rc, tab)
+    refused = _refusals(lab)
+    pick(rc, tab.check_button, True)  # nothing set up, nothing run
+    wait(lambda: _refusals(lab) == refused + 1)
+    assert "Set up, then Run this step before checking" in tab.verdict.content and not tab.progress
+    pick(rc, tab.setup_button, True)
+    wait(lambda: "at rest, paused" in tab.verdict.content)
+    assert lab.session.paused and lab.session.t == 0.0 and lab.session.controller_name == "sp"
+    pick(rc, tab.check_button, True)  # set up, not run
+    wait(lambda: _refusals(lab) == refused + 2)
+    assert not tab.progress
+    pick(rc, tab.run_button, True)
+    wait(lambda: "now Check" in tab.verdict.content, timeout=60.0)
+    assert lab.session.paused and lab.session.t == pytest.approx(3.0)
+    pick(rc, tab.step, "2")
+    wait(lambda: "step 2 of 4" in tab.text.content)
+    pick(rc, tab.check_button, True)  # step 2 shown: step 1's run is not its run
+    wait(lambda: _refusals(lab) == refused + 3)
+    pick(rc, tab.run_button, True)  # step 2 was not set up
+    wait(lambda: _refusals(lab) == refused + 4)
+    assert not tab.progress and lab.session.t == pytest.approx(3.0)
+    pick(rc, tab.step, "1")
+    wait(lambda: "step 1 of 4" in tab.text.content)
+    pick(rc, tab.check_button, True)
+    wait(lambda: ("impact", 1) in tab.progress)
+    a = tab.progress[("impact", 1)]
+    ref = lessons.run_step(_fresh(), tab.current_step())  # the headless run: the independent reference
+    assert a.measured == pytest.approx(ref, rel=1e-9, abs=1e-12) and a.reached_event and not a.setup_changed
+    assert a.right_answer == "b" and a.right_text == "no, it still swings" and a.t == pytest.approx(3.0)
+    pick(rc, tab.setup_button, True)
+    wait(lambda: "at rest, paused" in tab.verdict.content)
+    pick(rc, tab.check_button, True)  # set up again: the earlier run is forgotten
+    wait(lambda: _refusals(lab) == refused + 5)
+    assert len(tab.progress) == 1
+
+
+def _fresh():  # noqa: ANN202
+    from fjmpc_lab.session.lab_session import LabSession
+
+    return LabSession()
+
+
+def test_the_hand_in_has_the_name_the_choice_texts_and_marks_a_run_without_its_event(lab) -> None:  # noqa: ANN001
+    """The name field (validated, never echoed in a refusal) goes into the JSON and the file name;
+    a choice is kept with its text, a number with its decimals and unit; a run whose safety stop
+    came before the measure's window is marked not reached and not judged; a setup changed after
+    Set up is noted."""
+    rc, lab = lab
+    tab = lab.lessons
+    _impact(rc, tab, 3)  # a number: the peak |q̇| [rad/s]
+    assert tab.number.visible and "rad/s" in tab.number.label
+    pick(rc, tab.setup_button, True)
+    wait(lambda: "at rest, paused" in tab.verdict.content)
+    pick(rc, tab.run_button, True)
+    wait(lambda: "now Check" in tab.verdict.content, timeout=60.0)
+    pick(rc, tab.number, 0.78)
+    wait(lambda: tab.number.value == 0.78)
+    pick(rc, tab.check_button, True)
+    wait(lambda: ("impact", 3) in tab.progress)
+    _impact(rc, tab, 1)
+    pick(rc, tab.setup_button, True)
+    wait(lambda: "at rest, paused" in tab.verdict.content)
+    for name, value in (("controller", "mpc-fast"), ("terminal_cost", False), ("N_P", 20)):  # unstable: stops at 1.37 s
+        lab.session.set_value(name, value)
+    pick(rc, tab.run_button, True)
+    wait(lambda: "Check will not judge it" in tab.verdict.content, timeout=60.0)
+    wrong = next(o for o in tab.choice.options if o.startswith("a:"))
+    pick(rc, tab.choice, wrong)
+    wait(lambda: tab.choice.value == wrong)
+    pick(rc, tab.check_button, True)
+    wait(lambda: ("impact", 1) in tab.progress)
+    assert "Not judged" in tab.verdict.content and "You changed the setup" in tab.verdict.content
+    refused = len(lab.panel.refused)
+    secret = "x" * 61
+    pick(rc, tab.name, secret)  # too long: refused, and the refusal does not repeat it
+    wait(lambda: len(lab.panel.refused) > refused)
+    assert "'name'" in lab.panel.refused[-1] and secret not in lab.panel.refused[-1]
+    pick(rc, tab.name, "Ada\nLovelace")  # not printable
+    wait(lambda: len(lab.panel.refused) > refused + 1)
+    pick(rc, tab.name, "Ada Lovelace-Byron")
+    wait(lambda: tab.name.value == "Ada Lovelace-Byron")
+    doc = json.loads(tab.progress_json())
+    assert doc["student"] == "Ada Lovelace-Byron" and doc["checked"] == 2 and doc["not_reached"] == 1
+    by = {(s["lesson"], s["step"]): s for s in doc["steps"]}
+    one, three = by[("impact", 1)], by[("impact", 3)]
+    assert one["answer"] == "a" and one["answer_text"] == "yes" and one["reached_event"] is False
+    assert one["measured"] is None and one["held"] is False and "safety stop" in one["not_reached"]
+    assert one["setup_changed"] is True and one["controller"] == "mpc-fast"
+    assert three["answer"] == 0.78 and three["answer_text"] == "0.78 rad/s" and three["held"] is True
+    assert three["reached_event"] is True and three["setup_changed"] is False
+    assert re.fullmatch(r"fjmpc_lab_progress_Ada_Lovelace-Byron_\d{4}-\d\d-\d\d\.json", tab.progress_file_name())
+
+
+def test_a_progress_file_name_is_safe_for_any_name() -> None:
+    import datetime
+
+    from fjmpc_lab.app.views.lessons_tab import progress_file_name
+
+    day = datetime.date(2026, 12, 24)
+    assert progress_file_name("Zoë O'Brien", day) == "fjmpc_lab_progress_Zoë_O_Brien_2026-12-24.json"
+    assert progress_file_name("../../etc/passwd", day) == "fjmpc_lab_progress_etc_passwd_2026-12-24.json"
+    assert progress_file_name("  ", day) == "fjmpc_lab_progress_2026-12-24.json"
+    assert progress_file_name("a" * 60, day) == f"fjmpc_lab_progress_{'a' * 40}_2026-12-24.json"
