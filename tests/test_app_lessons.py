@@ -295,3 +295,29 @@ def test_a_progress_file_name_is_safe_for_any_name() -> None:
     assert progress_file_name("../../etc/passwd", day) == "fjmpc_lab_progress_etc_passwd_2026-12-24.json"
     assert progress_file_name("  ", day) == "fjmpc_lab_progress_2026-12-24.json"
     assert progress_file_name("a" * 60, day) == f"fjmpc_lab_progress_{'a' * 40}_2026-12-24.json"
+
+
+DEJAVU = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf"  #: Debian's fallback font (fonts-dejavu-core)
+
+
+def test_the_lessons_tab_and_the_shipped_lessons_use_only_glyphs_debian_chromium_has() -> None:
+    """Debian's Chromium has no emoji font: ✅ is an empty box there. Every non-ASCII character of the
+    Lessons tab's own strings (✔, ✘, –, …) and of the shipped lessons is in DejaVu Sans."""
+    import os
+
+    ttlib = pytest.importorskip("fontTools.ttLib")
+    if not os.path.exists(DEJAVU):
+        pytest.skip(f"{DEJAVU} not installed")
+    cmap = ttlib.TTFont(DEJAVU).getBestCmap()
+    from fjmpc_lab.app.views import lessons_tab
+
+    with open(lessons_tab.__file__, encoding="utf-8") as f:
+        texts = [f.read()]
+    for les in lessons.load_lessons():
+        texts += [les.title, les.paper, les.summary]
+        for st in les.steps:
+            p = st.prediction
+            texts += [st.text, st.explain, p.question, p.unit or "", *(t for _, t in p.choices)]
+    missing = {c for t in texts for c in t if ord(c) > 127 and ord(c) not in cmap}
+    assert not missing, sorted(missing)
+    assert ord("✅") not in cmap  # (the check can fail: the emoji is not in the font)

@@ -30,12 +30,15 @@ Fields of a step:
   ``check_value`` (its slider ranges). Setting up starts from the lab's defaults (the
   paper's joint, every controller's Table I gains, the ideal twin, the safety stop on), so
   a step lists only what differs and can be taken on its own.
-- ``run``: how long the step runs from rest after setting up [s].
+- ``run``: how long the step runs [s]: Run always starts it from rest at t = 0, so the
+  run is the same whenever the student clicks and at any simulation speed.
 - ``release``: the pendulum (``m_p``, ``release_angle``) is released at this time; it
   strikes the link its swing time later (``PendulumImpact.swing_time``, 0.36 s for the
   default 0.6 rad; Fig. 9).
-- ``measure``: a quantity of ``fjmpc_lab.lessons.measures.MEASURES`` read from the
-  session's own history after the run, over ``from`` ≤ t ≤ ``to`` (default the whole run).
+- ``measure``: a quantity of ``fjmpc_lab.lessons.measures.MEASURES`` read from the run's
+  own record when it ends, over ``from`` ≤ t ≤ ``to`` (default the whole run). A run that
+  never reached what the step measures (the strike after a window that starts after the
+  release, a safety stop before the window, too few oscillations) is not judged.
 - ``prediction``: either multiple choice (``choices`` a table of key = text, ``answer`` a
   key) with a ``check``, or a number (``unit``, ``answer``, ``tolerance``; no ``check``):
   the student is right when |prediction − measured| ≤ tolerance.
