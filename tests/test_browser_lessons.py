@@ -52,9 +52,9 @@ def _set_speed(page, lab, speed: float) -> None:  # noqa: ANN001
 
 
 def _resume(page, lab) -> None:  # noqa: ANN001
-    """The student presses Pause (to resume) in the Lab tab while thinking: the loop runs live."""
+    """The student presses Resume in the Lab tab while thinking (Set up paused it): the loop runs live."""
     page.get_by_role("tab", name="Lab").click()
-    page.get_by_role("button", name="Pause", exact=True).click()
+    page.get_by_role("button", name="Resume", exact=True).click()
     _wait(lambda: not lab.session.paused)
     _lessons(page)
 
@@ -98,14 +98,22 @@ def _verdict_text(page) -> str:
     return held.locator("xpath=../..").inner_text()
 
 
-def test_lesson_verdicts_in_chromium_equal_the_headless_runs(browser, lab_server: LabServer) -> None:  # noqa: ANN001, F811
-    steps = [(les, n) for les in PAIRS for n in range(1, len(LESSONS[les].steps) + 1)]
-    cases = [(les, n, w, v) for v in (0.1, 1.0) for les, n in steps for w in (0.0, 5.0)]
-    cases += [(les, n, 30.0, v) for v in (0.1, 1.0) for les, n in sorted(LONG)]
-    ref = {(les, n): _headless(les, n) for les, n in steps}
-    page, lab = _open(browser, lab_server, size=(1280, 720))
+TABLE: list[tuple] = []  #: every case's row, printed at the end of the module
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _table():  # noqa: ANN202
+    yield
+    print("\nlesson, step, wait [s], speed, measured (browser), measured (headless), verdict")
+    for r in TABLE:
+        print(f"{r[0]}, {r[1]}, {r[2]:g}, {r[3]:g}×, {r[4]!r}, {r[5]!r}, {r[6]}")
+
+
+def _cases(chromium, server: LabServer, cases: list[tuple[str, int, float, float]]):  # noqa: ANN001, ANN202
+    """Click every case (lesson, step, wait [s], speed) on one page; returns the tab."""
+    ref = {(les, n): _headless(les, n) for les, n, _, _ in cases}
+    page, lab = _open(chromium, server, size=(1280, 720))
     tab = lab.lessons
-    rows = []
     try:
         _lessons(page)
         for lesson, number, wait_s, speed in cases:
@@ -135,12 +143,19 @@ def test_lesson_verdicts_in_chromium_equal_the_headless_runs(browser, lab_server
             assert ("Your prediction held" in text) == expected
             shown = f"{x:.3g}" if not isinstance(x, bool) else ("yes" if x else "no")
             assert shown in text, (shown, text)
-            rows.append((lesson, number, wait_s, speed, a.measured, x, "held" if a.held else "did not hold"))
-        doc = json.loads(tab.progress_json())
-        answers = {(s["lesson"], s["step"]): s["answer"] for s in doc["steps"]}
-        assert answers[("two-time-scales", 1)] == 4.95 and answers[("impact", 3)] == 0.78  # as typed
+            TABLE.append((lesson, number, wait_s, speed, a.measured, x, "held" if a.held else "did not hold"))
+        return tab
     finally:
         page.close()
-        print("\nlesson, step, wait [s], speed, measured (browser), measured (headless), verdict")
-        for r in rows:
-            print(f"{r[0]}, {r[1]}, {r[2]:g}, {r[3]:g}×, {r[4]!r}, {r[5]!r}, {r[6]}")
+
+
+def test_lesson_verdicts_after_30_s_waits_with_the_lab_running_live(browser, lab_server: LabServer) -> None:  # noqa: ANN001, F811
+    _cases(browser, lab_server, [(les, n, 30.0, v) for v in (0.1, 1.0) for les, n in sorted(LONG)])
+
+
+def test_lesson_verdicts_at_0_and_5_s_waits_and_decimals_as_typed(browser, lab_server: LabServer) -> None:  # noqa: ANN001, F811
+    steps = [(les, n) for les in PAIRS for n in range(1, len(LESSONS[les].steps) + 1)]
+    tab = _cases(browser, lab_server, [(les, n, w, v) for v in (0.1, 1.0) for les, n in steps for w in (0.0, 5.0)])
+    doc = json.loads(tab.progress_json())
+    answers = {(s["lesson"], s["step"]): s["answer"] for s in doc["steps"]}
+    assert answers[("two-time-scales", 1)] == 4.95 and answers[("impact", 3)] == 0.78  # as typed

@@ -173,8 +173,9 @@ def outcome(step: Step, record: Record) -> Outcome:
     m = step.measure
     Ts = record.joint.Ts
     end = record.t_end if m.t_to is None else min(record.t_end, m.t_to)
-    if record.stop_event is not None and record.t_end < m.t_from - Ts / 2 and MEASURES[m.quantity].needs_rows:
-        stop = f"the safety stop at t = {record.t_end:.3g} s"
+    stop_t = record.stop_event.t if record.stop_event is not None else None  # (the selected run's, in compare mode)
+    if stop_t is not None and stop_t < m.t_from - Ts / 2 and MEASURES[m.quantity].needs_rows:
+        stop = f"the safety stop at t = {stop_t:.3g} s"
         return Outcome(None, f"{stop} came before the measure's window, from t = {m.t_from:g} s")
     if step.release is not None:
         due = m.t_from if m.t_from > step.release else end
