@@ -282,6 +282,10 @@ def test_the_hand_in_has_the_name_the_choice_texts_and_marks_a_run_without_its_e
     assert one["setup_changed"] is True and one["controller"] == "mpc-fast"
     assert three["answer"] == 0.78 and three["answer_text"] == "0.78 rad/s" and three["held"] is True
     assert three["reached_event"] is True and three["setup_changed"] is False
+    assert tab.answer_to("impact", 1) is None and tab.answer_to("impact", 3) == (
+        "0.78",
+        True,
+    )  # the class counts judged runs
     assert re.fullmatch(r"fjmpc_lab_progress_Ada_Lovelace-Byron_\d{4}-\d\d-\d\d\.json", tab.progress_file_name())
 
 
@@ -321,3 +325,20 @@ def test_the_lessons_tab_and_the_shipped_lessons_use_only_glyphs_debian_chromium
     missing = {c for t in texts for c in t if ord(c) > 127 and ord(c) not in cmap}
     assert not missing, sorted(missing)
     assert ord("✅") not in cmap  # (the check can fail: the emoji is not in the font)
+
+
+def test_every_shown_step_writes_its_derivatives_out(lab) -> None:  # noqa: ANN001
+    """Debian's Chromium draws τ̇ as "ŧ" (no font composes U+0307 with a Greek letter): every step's
+    text, as the tab shows it, writes dτ/dt instead, and the lessons do use such symbols."""
+    _, lab = lab
+    tab = lab.lessons
+    raw = "".join(st.text + st.explain + st.prediction.question for les in tab.lessons for st in les.steps)
+    assert "\u0307" in raw  # the shipped lessons write τ̇ and q̇: the check can fail
+    seen = ""
+    for les in tab.lessons:
+        for st in les.steps:
+            tab.show(les.id, st.number)
+            shown = tab.text.content + "".join(tab.choice.options)
+            assert "\u0307" not in shown and "\u0308" not in shown, (les.id, st.number)
+            seen += shown
+    assert "dτ/dt" in seen and "dq/dt" in seen

@@ -23,6 +23,7 @@ import viser
 from fjmpc_lab.app.infra.classroom import MAX_CODE, ClassCounts, Classroom
 from fjmpc_lab.app.infra.viser_adapter import handle_id
 from fjmpc_lab.app.infra.workers import Mailbox
+from fjmpc_lab.app.views.glyphs import page_text
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.lessons import Lesson, Step, markdown_text  # titles, answer keys: raw HTML as text
 from fjmpc_lab.session.controls import check_click
@@ -98,7 +99,10 @@ def projector_html(counts: ClassCounts, lessons: list[Lesson]) -> str:
     back of a room, in the ~320 px of height the panel has there (a choice's text sits in its
     bar). Held and not held are said in words, not only by colour.
     """
-    e = html.escape
+
+    def e(text: str) -> str:
+        return html.escape(page_text(text))
+
     text = "font-size:24px;line-height:1.3;margin:4px 0"
     num = "font-size:28px;font-weight:700"
     found = None

@@ -32,13 +32,30 @@ import viser
 from fjmpc_lab.app.infra.classroom import Classroom
 from fjmpc_lab.app.infra.viser_adapter import handle_id
 from fjmpc_lab.app.infra.workers import Mailbox
+from fjmpc_lab.app.views.glyphs import page_text
 from fjmpc_lab.app.views.lecturer_panel import LecturerPanel
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
-from fjmpc_lab.lessons import Lesson, Outcome, Record, Step, lab_lessons, outcome, setup, setup_print, verdict
-from fjmpc_lab.lessons import markdown_text as md  # every lesson string put into markdown: its raw HTML as text
+from fjmpc_lab.lessons import (
+    Lesson,
+    Outcome,
+    Record,
+    Step,
+    lab_lessons,
+    markdown_text,
+    outcome,
+    setup,
+    setup_print,
+    verdict,
+)
 from fjmpc_lab.session.controls import check_click, one_of
 from fjmpc_lab.session.lab_session import LabSession
 from fjmpc_lab.version import __version__
+
+
+def md(text: object) -> str:
+    """A lesson or student string as markdown: its raw HTML as text, in glyphs the page draws."""
+    return markdown_text(page_text(str(text)))
+
 
 NUMBER_LIMIT = 1e9  #: largest |prediction| accepted for a number step
 #: the number input's step: viser's number input keeps (shows and lets one type) as many
@@ -473,6 +490,8 @@ class LessonsTab:
         """The checked prediction of that step: (a choice's key, or the number to 4 digits), held."""
         a = self.progress.get((lesson, step))
         if a is None or a is self._checked_before_push(lesson, step):  # a check of an earlier push
+            return None
+        if not a.reached_event:  # not judged (the run missed its event): not a count of the class's verdicts
             return None
         if isinstance(a.answer, str):
             return a.answer.split(":", 1)[0].strip(), a.held  # the key, also if the text is kept with it

@@ -23,7 +23,7 @@ import viser
 
 from fjmpc_lab.app.infra.viser_adapter import download_busy, handle_id, send_download
 from fjmpc_lab.app.infra.workers import Mailbox
-from fjmpc_lab.app.views.plots import page_text
+from fjmpc_lab.app.views.glyphs import page_text
 from fjmpc_lab.engine.params import GAIN_FIELDS
 from fjmpc_lab.engine.specs import SPECS
 from fjmpc_lab.errors import FjmpcLabError, ParameterError

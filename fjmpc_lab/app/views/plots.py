@@ -72,18 +72,6 @@ GUIDE = (
 )
 
 
-#: symbols written with a combining dot (U+0307), as the page shows them: Debian's Chromium
-#: has no font that composes them (τ̇ came out as "ŧ"), so the page writes the derivative out
-PAGE_GLYPHS = {"τ̇": "dτ/dt", "θ̇": "dθ/dt", "q̇": "dq/dt", "q̈": "d²q/dt²", "δ̇": "dδ/dt", "φ̇": "dφ/dt"}
-
-
-def page_text(text: str) -> str:
-    """``text`` with the glyphs Debian's Chromium cannot draw replaced (``PAGE_GLYPHS``)."""
-    for symbol, words in PAGE_GLYPHS.items():
-        text = text.replace(symbol, words)
-    return text
-
-
 def _series(label: str, stroke: str, width: float = 1.5, dash: tuple[float, ...] | None = None) -> U.Series:
     s = U.Series(label=label, stroke=stroke, width=width)
     if dash:
