@@ -77,7 +77,7 @@ def test_a_registered_controller_runs_from_the_command_line(soft_sp: str, tmp_pa
     rows = [ln.split() for ln in capsys.readouterr().out.splitlines()]
     assert [r[0] for r in rows if r and r[0] in CONTROLLERS] == [*controller_names()]
     mine = next(r for r in rows if r and r[0] == NAME)
-    assert mine[6:] == ["nan", "nan", "-", "|", "-"]  # no paper figures, no stop, no remark
+    assert mine[5:] == ["nan", "nan", "-", "|", "-"]  # (units in the header now) no paper figures, no stop, no remark
     assert (tmp_path / "cmp" / f"septic_{NAME}.csv").exists()
     assert len(list((tmp_path / "cmp").glob("*.csv"))) == len(CONTROLLERS)
 

@@ -698,3 +698,41 @@ def test_the_summary_heat_maps_share_one_colour_scale_and_read_their_ticks(tmp_p
     assert tick_labels([290.0, 301.6666667, 434.0]) == ["290", "302", "434"]
     assert tick_labels([1.0, 1.0004, 2.0]) == ["1", "1.0004", "2"]  # as many digits as tell them apart
     assert tick_labels(["exact", "filtered"]) == ["exact", "filtered"]
+
+
+def test_a_finished_chunk_whose_worker_died_is_not_waited_for_forever() -> None:
+    """Dask keeps a finished chunk's data on its worker: killed after the chunk finished, the data is
+    gone and ``Future.result()`` would wait for a live worker forever (seen once under load). With no
+    worker alive for ``stall`` s: one line; with one alive it waits on, and Ctrl-C ends the wait."""
+    import threading
+
+    from fjmpc_lab.runs import sweep_dask
+
+    class Lost:  # a finished future whose data went with its worker
+        def result(self, timeout: float) -> None:
+            time.sleep(min(timeout, 0.05))
+            raise TimeoutError
+
+    class Gone:  # the scheduler answers: no worker
+        def nthreads(self) -> dict:
+            return {}
+
+    class Alive:
+        def nthreads(self) -> dict:
+            return {"tcp://w": 1}
+
+    stop = threading.Event()
+    with pytest.raises(SweepError, match="no Dask worker alive at tcp://x for 0.2 s"):
+        sweep_dask._result(Gone(), Lost(), [3, 4], stop, 0.2, "tcp://x")
+    timer = threading.Timer(0.5, stop.set)
+    timer.start()
+    assert sweep_dask._result(Alive(), Lost(), [3], stop, 0.1, "x") is None  # waited past stall, until Ctrl-C
+    timer.join()
+
+    class Broken:
+        def result(self, timeout: float) -> None:
+            raise RuntimeError("scheduler-connection-lost\nmore")
+
+    lost = r"the chunk of runs 3-4 failed on Dask \(RuntimeError: scheduler-connection-lost\)$"
+    with pytest.raises(SweepError, match=lost):
+        sweep_dask._result(Alive(), Broken(), [3, 4], threading.Event(), 1.0, "x")

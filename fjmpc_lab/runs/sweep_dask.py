@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import logging
 import signal
@@ -139,6 +140,26 @@ def _workers(client: Any) -> int | None:
         return None
 
 
+def _result(client: Any, f: Any, ids: list[int], stop: threading.Event, stall: float, where: str) -> Any:
+    """The result of the finished ``f``, or None after Ctrl-C. A finished chunk's data lives on
+    its worker: killed after it finished, the data is gone and Dask recomputes it only on a live
+    worker, so ``f.result()`` alone would wait forever. Wait while one lives; none for ``stall``
+    seconds: ``SweepError``, as for a chunk that never finished."""
+    last_alive = time.monotonic()
+    while not stop.is_set():
+        try:
+            return f.result(timeout=min(stall, 1.0))
+        except (TimeoutError, asyncio.TimeoutError):
+            now = time.monotonic()
+            if _workers(client):
+                last_alive = now
+            elif now - last_alive > stall:
+                raise SweepError(f"no chunk finished and no Dask worker alive at {where} for {stall:g} s") from None
+        except Exception as exc:  # noqa: BLE001 - e.g. the scheduler lost while fetching: one line
+            raise SweepError(f"the chunk of runs {ids[0]}-{ids[-1]} failed on Dask ({_first_line(exc)})") from None
+    return None
+
+
 def _same(x: Any) -> Any:
     return x
 
@@ -168,7 +189,8 @@ def _drive(
                     pending[client.submit(run_chunk, on_cluster, ids, pure=False, retries=2)] = ids
             if not pending:
                 return True
-            finished = [f for f in pending if f.done()]
+            # "lost": its data went with a killed worker; Dask recomputes it on a live one (else: the stall)
+            finished = [f for f in pending if f.done() and f.status != "lost"]
             now = time.monotonic()
             if finished:
                 last_alive = now
@@ -187,7 +209,10 @@ def _drive(
                         f"the chunk of runs {ids[0]}-{ids[-1]} failed on Dask "
                         f"({_first_line(exc) if exc is not None else f.status})"
                     )
-                store(ids, f.result())
+                result = _result(client, f, ids, stop, stall, where)
+                if result is None:  # Ctrl-C while fetching it
+                    return False
+                store(ids, result)
             if not finished:
                 stop.wait(POLL)
         return False
