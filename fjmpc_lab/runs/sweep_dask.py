@@ -202,6 +202,8 @@ def _drive(
                 elif now - last_alive > stall:
                     raise SweepError(f"no chunk finished and no Dask worker alive at {where} for {stall:g} s")
             for f in finished:
+                if f.status == "lost":  # its worker was killed since (by a chunk stored just now): recomputed
+                    continue
                 ids = pending.pop(f)
                 if f.status != "finished":
                     exc = f.exception() if f.status == "error" else None
