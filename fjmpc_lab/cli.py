@@ -121,10 +121,8 @@ def _scenario(
     a: argparse.Namespace, controller: str, sets: dict[str, Any], own: dict[str, Any] | None = None
 ) -> Scenario:
     """The scenario of the command's flags and ``--set`` values, then ``own`` gains (compare's NAME.GAIN)."""
-    if a.disturbance is not None and a.disturbance != "impact":
-        raise ParameterError("disturbance", "impact", a.disturbance)
     flags = {"controller": controller, "reference": a.reference, "duration": a.duration, "realism": a.realism}
-    flags["disturbance"] = "none" if a.disturbance is None else "impact"
+    flags["disturbance"] = "none" if a.disturbance is None else a.disturbance  # checked by its spec
     return Scenario.from_settings({**sets, **(own or {}), **flags})
 
 
@@ -319,7 +317,7 @@ def cmd_compare(a: argparse.Namespace) -> int:
         )
     print(f"Realism: {_describe_realism(real)}")
     if dist is not None:
-        print(f"Disturbance: pendulum impact at t = {dist.t_impact:g} s")
+        print(f"Disturbance: {dist.describe()}")
     print()
     print(format_table(table_rows(runs)))
     written: list[str] = []
@@ -417,7 +415,11 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if a.readme is not None and a.which != "claims":
         raise ParameterError("--readme", "only with 'reproduce claims'", a.readme)
-    if a.which == "claims":
+    if a.which == "interaction":
+        from fjmpc_lab.analysis.reproduce import reproduce_interaction
+
+        paths = reproduce_interaction(out, progress=not a.quiet)
+    elif a.which == "claims":
         from fjmpc_lab.analysis.reproduce import reproduce_claims
 
         readme = _check_out(a.readme, flag="--readme")
@@ -676,7 +678,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--controller", default=MPCFast.name, help="one of " + ", ".join(CONTROLLERS))
     r.add_argument("--reference", default="septic", help="one of " + ", ".join(REFERENCES))
-    r.add_argument("--disturbance", default=None, help="'impact': the pendulum strikes the link (Fig. 9)")
+    r.add_argument(
+        "--disturbance",
+        default=None,
+        help="impact: the pendulum strikes the link (Fig. 9); push: a known torque tau_push from t_push; "
+        "wall: a wall at q_wall (Sec. IV-C; their values with --set)",
+    )
     r.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: the reference's)")
     r.add_argument("--set", nargs="+", action="extend", default=[], metavar="NAME=VALUE", help=SET_HELP)
     r.add_argument("--realism", default="ideal", help=REALISM_HELP)
@@ -702,7 +709,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="compare 2 to 5 of " + ", ".join(CONTROLLERS) + " in lockstep (default: all, one by one); "
         "--set NAME.GAIN=VALUE gives one of them its own gain, e.g. sp.gamma_rf=2",
     )
-    c.add_argument("--disturbance", default=None, help="'impact': the pendulum strikes every run's link")
+    c.add_argument(
+        "--disturbance", default=None, help="impact, push or wall (as for run), the same for every run's link"
+    )
     c.add_argument(
         "--repeat",
         action="store_true",
@@ -721,9 +730,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("reproduce", help="the paper's results as PNG + CSV files")
     rp.add_argument(
         "which",
-        choices=["table2", "fig4", "fig5", "fig6", "fig7", "fig8", "fig9", "all", "arm", "claims"],
+        choices=["table2", "fig4", "fig5", "fig6", "fig7", "fig8", "fig9", "all", "arm", "claims", "interaction"],
         help="a table or figure of the paper, all of them, arm: the arm-3 table and the QP time against n and "
-        "N_C, or claims: the Sec. IV claims table (arm and claims are not part of all)",
+        "N_C, claims: the Sec. IV claims table, or interaction: the stiffness the link shows and the wall of "
+        "Sec. IV-C (arm, claims and interaction are not part of all; claims and interaction run both realisms)",
     )
     rp.add_argument(
         "--readme",

@@ -42,6 +42,7 @@ SLOW = (
     "test_sweep.py::test_ctrl_c_on_a_local_cluster",
     "test_sweep.py::test_a_frozen_cluster",
     "test_claims.py::test_the_readmes_claims_table_is_the_generated_one",
+    "test_interaction.py::test_reproduce_interaction",
 )
 
 

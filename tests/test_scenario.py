@@ -14,7 +14,7 @@ from fjmpc_lab.engine.controllers import PRESETS
 from fjmpc_lab.engine.disturbances import PendulumImpact
 from fjmpc_lab.engine.params import JointParams
 from fjmpc_lab.engine.realism import REALISM, Realism, make_realism
-from fjmpc_lab.engine.scenario import GROUPS, NAMES, PENDULUM_NAMES, Scenario
+from fjmpc_lab.engine.scenario import DISTURBANCE_NAMES, DISTURBANCES, GROUPS, NAMES, PENDULUM_NAMES, Scenario
 from fjmpc_lab.errors import ParameterError
 
 #: a scenario with a value off its default in every group
@@ -48,7 +48,8 @@ def test_from_settings_builds_each_part_and_settings_gives_them_back_exactly() -
     assert (sc.safety.enabled, sc.safety.dq_max, sc.seconds) == (False, 6.0, 2.5)
     assert sc.make_reference().amplitude == 0.1
     flat = sc.settings()
-    assert tuple(flat) == tuple(n for n in NAMES if n != "realism")  # every name, in GROUPS order
+    others = set(DISTURBANCE_NAMES) - set(PENDULUM_NAMES)  # a push's and a wall's: not this scenario's
+    assert tuple(flat) == tuple(n for n in NAMES if n != "realism" and n not in others)  # in GROUPS order
     assert Scenario.from_settings(flat) == sc
     assert Scenario.from_settings(flat).settings() == flat
     assert {k: v for k, v in SETTINGS.items() if k != "realism"}.items() <= flat.items()
@@ -71,7 +72,7 @@ def test_unset_names_keep_their_defaults_and_the_pendulum_needs_the_impact() -> 
         ({"gama_rf": 2.0}, "parameter 'gama_rf' must be a scenario setting (did you mean gamma_rf?)"),
         ({"K": -1.0}, "parameter 'K' must be a number in (0, 1e+06] N·m/rad, got -1.0"),
         ({"controller": "pid"}, "parameter 'controller' must be one of motor-pd, sp,"),
-        ({"disturbance": "wind"}, "parameter 'disturbance' must be one of none, impact, got 'wind'"),
+        ({"disturbance": "wind"}, "parameter 'disturbance' must be one of none, impact, push, wall, got 'wind'"),
         ({"amplitude": 20.0}, "parameter 'amplitude' must be a number in [-10, 10] rad, got 20.0"),
         ({"N_C": 60}, "parameter 'N_C' must be an integer in [1, N_P=50], got 60"),
         ({"realism": "lab"}, "parameter 'realism' must be one of ideal, hardware, got 'lab'"),
@@ -94,7 +95,7 @@ def test_every_entry_point_takes_the_scenarios_names() -> None:
     assert set(SWEEPABLE) == set(SETTABLE)
     assert set(AXES) <= set(SWEEPABLE) and not set(AXES) & set(PENDULUM_NAMES)
     assert set(GROUPS["model"]) == {f.name for f in dataclasses.fields(JointParams)}
-    assert set(GROUPS["disturbance"][1:]) == {f.name for f in dataclasses.fields(PendulumImpact)}
+    assert set(GROUPS["disturbance"][1:]) == {f.name for c in DISTURBANCES.values() for f in dataclasses.fields(c)}
 
 
 def test_a_sweep_run_and_a_cli_run_are_the_same_scenario() -> None:
@@ -105,7 +106,7 @@ def test_a_sweep_run_and_a_cli_run_are_the_same_scenario() -> None:
     from fjmpc_lab.runs.sweep import parse_spec, run_settings, scenario
 
     base = Scenario.from_settings(SETTINGS).settings()
-    values = {n: base[n] if base[n] is not None else 0.5 for n in SETTABLE}
+    values = {n: base[n] if base[n] is not None else 0.5 for n in SETTABLE if n in base}  # the impact's fields
     values["sensor.encoder_bits"] = 16  # an int
     text = [f"{n}={','.join(map(repr, v)) if isinstance(v, tuple) else v}" for n, v in values.items()]
     args = argparse.Namespace(disturbance="impact", reference="chirp", duration=2.5, realism="ideal")
@@ -122,7 +123,7 @@ def test_a_sweep_run_and_a_cli_run_are_the_same_scenario() -> None:
     ((name, sets),) = run_settings(spec, [0])
     from_sweep = scenario(spec, name, sets)
     assert from_cli == from_sweep
-    assert {n: from_cli.settings()[n] for n in SETTABLE} == values
+    assert {n: from_cli.settings()[n] for n in SETTABLE if n in base} == values
 
 
 #: the modules that each had their own "flat settings → joint, gains, realism, reference"

@@ -13,7 +13,9 @@ Measures (all from the runs' own records):
 - Fig. 6 (the 0.26 rad step): peak |τ_m,cmd| [N·m] and the steps at ±τ_max; the overshoot [%];
 - Fig. 9 (the pendulum strike at 0.5 s): SP's saturation episodes (runs of consecutive steps at
   ±τ_max) and its peak |τ_m,cmd|; the damping as max |q| from 1 s after the strike [rad];
-- the velocity / position RMSE ratio on the chirp [1/s], the paper's from its Table II.
+- the velocity / position RMSE ratio on the chirp [1/s], the paper's from its Table II;
+- Sec. IV-C: the stiffness τ_push/Δq the link shows under a 10 N·m push when K_d = 150 N·m/rad
+  is asked for (``fjmpc_lab.analysis.interaction``).
 """
 
 from __future__ import annotations
@@ -189,6 +191,24 @@ def _ratio(runs: _Runs) -> str:
     return f"**{v}**: {min(r):.1f}–{max(r):.1f} s⁻¹"
 
 
+def _stiffness(runs: _Runs) -> str:
+    from fjmpc_lab.analysis import interaction as ia
+
+    K_d = ia.K_D_FIG
+    k = {c.label: ia.push_stiffness(c, runs.realism, K_d) for c in ia.CASES if c.controller in ("sp", "mpc-fast")}
+    runs.progress()
+    printed, observed, sp = k[ia.CASES[2].label], k[ia.CASES[3].label], k[ia.CASES[1].label]
+
+    def err(x: float) -> str:
+        return f"{100.0 * (x - K_d) / K_d:+.0f} %"
+
+    v = "no" if abs(printed - K_d) > 0.02 * K_d else "yes"
+    return (
+        f"**{v}** as printed: K_d {K_d:g} N·m/rad asked, MPC-fast {printed:.0f} ({err(printed)}); "
+        f"with a τ_ext observer in (14) {observed:.0f} ({err(observed)}); SP {sp:.0f} ({err(sp)})"
+    )
+
+
 #: (where, claim, paper's figure, measure of one realism's runs)
 CLAIMS: tuple[tuple[str, str, str, Callable[[_Runs], str] | None], ...] = (
     ("Table II", "MPC-fast has the lowest chirp error", "MPC-fast 0.080 rad, lowest", _chirp_lowest),
@@ -204,9 +224,9 @@ CLAIMS: tuple[tuple[str, str, str, Callable[[_Runs], str] | None], ...] = (
     ("Fig. 9", "MPC-fast damps best", "superior damping", _damps_best),
     (
         "Sec. IV-C",
-        "with a link-side impedance loop the perceived stiffness can be specified accurately",
+        "MPC-fast under a link-side impedance loop: the perceived stiffness can be specified accurately",
         "stated, not measured",
-        None,
+        _stiffness,
     ),
 )
 
@@ -214,7 +234,7 @@ CLAIMS: tuple[tuple[str, str, str, Callable[[_Runs], str] | None], ...] = (
 def claims(realisms: Iterable[str] = REALISMS, progress: Callable[[float], None] | None = None) -> list[ClaimRow]:
     """Every claim of ``CLAIMS`` measured under each realism preset (the runs computed once each)."""
     realisms = tuple(realisms)
-    total = len(realisms) * 31  # about the runs the claims need, for the progress bar
+    total = len(realisms) * 32  # about the runs the claims need, for the progress bar
     done = [0]
 
     def tick() -> None:
@@ -225,7 +245,7 @@ def claims(realisms: Iterable[str] = REALISMS, progress: Callable[[float], None]
     runs = [_Runs(r, tick) for r in realisms]
     rows = []
     for where, claim, paper, measure in CLAIMS:
-        found = tuple("not testable: no impedance loop" if measure is None else measure(r) for r in runs)
+        found = tuple("not testable" if measure is None else measure(r) for r in runs)
         rows.append(ClaimRow(where, claim, paper, found))
     return rows
 

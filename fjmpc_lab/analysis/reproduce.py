@@ -199,6 +199,22 @@ def reproduce_claims(out: Path, progress: bool = True, readme: Path | None = Non
     return written
 
 
+def reproduce_interaction(out: Path, progress: bool = True) -> list[Path]:
+    """Sec. IV-C's interaction (``fjmpc_lab.analysis.interaction``) under both realism presets:
+    ``interaction.md`` (the tables), ``interaction.csv`` and ``interaction.png`` into ``out``."""
+    from fjmpc_lab.analysis import interaction as ia
+
+    out.mkdir(parents=True, exist_ok=True)
+    bar = Progress("interaction", progress)
+    rows = ia.interaction(progress=bar)
+    md = out / "interaction.md"
+    md.write_text(ia.markdown(rows) + "\n", encoding="utf-8")
+    written = [md, _write_rows(out / "interaction.csv", ia.csv_rows(rows))]
+    written.append(ia.figure(rows, out / "interaction.png"))
+    bar(1.0)
+    return written
+
+
 def _experiment(name: str, bar: Progress, realism: Realism) -> dict[str, Trajectory]:
     from fjmpc_lab.engine.disturbances import PendulumImpact
 

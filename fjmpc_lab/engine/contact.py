@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -40,6 +41,18 @@ from fjmpc_lab.engine.plant import Plant
 
 HOLD, SWING, CAUGHT = 0, 1, 2  #: the pendulum's phases
 E_MIN = 0.05  #: least restitution of the damping factor χ = 8(1 − e)/(5e) (finite)
+
+
+class Contact(Protocol):
+    """Steps the joint together with what it touches (the pendulum's body, a wall)."""
+
+    source: Any  #: the disturbance it was made for
+    plant: Plant  #: the joint's plant (replaced when the controller's joint changes)
+
+    def step(self, x: tuple[float, ...], tau_m: float, t: float) -> tuple[tuple[float, ...], float]:
+        """Joint state after one period from x at t [s] with τ_m [N·m] held, and the mean
+        external torque on the link over the period [N·m]."""
+        ...
 
 
 class Collision:
@@ -53,6 +66,7 @@ class Collision:
 
     def __init__(self, impact: PendulumImpact, plant: Plant, substeps: int = 20) -> None:
         self.impact, self.plant, self.substeps = impact, plant, substeps
+        self.source = impact
         self.phi, self.dphi = impact.release_angle, 0.0
         self.phase = HOLD
         self.t_release = impact.t_impact - impact.swing_time
@@ -139,4 +153,4 @@ class Collision:
         return x
 
 
-__all__ = ["CAUGHT", "HOLD", "SWING", "Collision"]
+__all__ = ["CAUGHT", "HOLD", "SWING", "Collision", "Contact"]

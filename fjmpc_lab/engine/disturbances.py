@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 from scipy.special import ellipk
@@ -29,6 +30,19 @@ G = 9.81  # [m/s²]
 
 # checked by their SPECS
 _FIELDS = ("m_p", "l_p", "release_angle", "restitution", "t_impact", "contact", "contact_stiffness")
+
+
+class Disturbance(Protocol):
+    """What acts on the link from outside: a pendulum, a push, a wall (``fjmpc_lab.engine.environment``)."""
+
+    def in_loop(self, realism: Any) -> bool:
+        """Whether its torque depends on the link's motion under ``realism`` (then the joint is
+        stepped with it through a contact stepper, not fed ``torque``)."""
+        ...
+
+    def torque(self, t: np.ndarray, Ts: float, M: float) -> np.ndarray:
+        """The prescribed mean external torque over each step [t_k, t_k + Ts) [N·m]."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -53,6 +67,14 @@ class PendulumImpact:
     def __post_init__(self) -> None:
         for name in _FIELDS:
             object.__setattr__(self, name, check_number(name, getattr(self, name), SPECS[name]))
+
+    def describe(self) -> str:
+        """One line for a run's header."""
+        return f"pendulum impact at t = {self.t_impact:g} s"
+
+    def in_loop(self, realism: Any) -> bool:
+        """True with ``Realism(impact="collision")``: the pendulum is a body (``fjmpc_lab.engine.contact``)."""
+        return bool(realism.impact == "collision")
 
     @property
     def swing_time(self) -> float:

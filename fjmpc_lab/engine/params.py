@@ -78,6 +78,9 @@ class Gains:
         full_ref: MPC-full's reference state: "consistent" (the joint's inverse dynamics along
             q_d: θ_ref = q_d + (M q̈_d + g)/K, θ̇_ref its derivative) or "quasistatic" (the
             form before: θ̇_ref = q̇_d, no gravity).
+        K_O: MPC-fast's external-torque observer gain [1/s]: 0 is eq. (14) as printed, with
+            τ_ext left out of the quasi-steady torque; > 0 estimates τ_ext by the link's
+            momentum, so that the link-side law (10) is the stiffness the link shows.
     """
 
     omega_n: float = 15.0
@@ -95,6 +98,7 @@ class Gains:
     fast_rate: str = "corrected"
     full_outputs: str = "tau"
     full_ref: str = "consistent"
+    K_O: float = 0.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

@@ -10,9 +10,10 @@ The names, by group (``GROUPS``): ``controller``; the model ``JointParams`` fiel
 1-2: the joint the controllers are built on); the ``Gains`` fields (Table I; unset ones
 keep the controller's preset); ``reference``, ``amplitude`` (None: the reference's own)
 and ``duration`` (None: the reference's own) [s]; the safety envelope (``safety``,
-``stop``, ``dq_max``, ``deflection_max``, ``tau_stop``); ``disturbance`` ("none" or "impact") and the pendulum's
-fields (read only with "impact"); the realism's ``plant.*``, ``sensor.*``, ``seed``,
-``impact``, and as input only ``realism``, a preset applied before those entries.
+``stop``, ``dq_max``, ``deflection_max``, ``tau_stop``); ``disturbance`` ("none", "impact",
+"push" or "wall") and the fields of that one (the others' are not read); the realism's
+``plant.*``, ``sensor.*``, ``seed``, ``impact``, and as input only ``realism``, a preset
+applied before those entries.
 
 A new parameter of one of these classes is a registry entry and a field of its class:
 the groups are read off the dataclasses, so every entry point takes it.
@@ -26,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.environment import Push, Wall
 from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.realism import NAMES as REALISM_NAMES
 from fjmpc_lab.engine.realism import Realism, make_realism
@@ -47,6 +49,11 @@ GAIN_NAMES = _fields(Gains)  #: the controller's settings (Table I)
 #: the envelope's fields by their registry names ("safety": ``enabled``)
 SAFETY_NAMES = (*(n for n in _fields(SafetyEnvelope) if n != "enabled"), "safety")
 PENDULUM_NAMES = _fields(PendulumImpact)  #: read only with ``disturbance = "impact"``
+#: what a scenario may have act on the link
+ScenarioDisturbance = PendulumImpact | Push | Wall
+#: each disturbance's class by its ``disturbance`` name; its fields are read only with that name
+DISTURBANCES: dict[str, type[ScenarioDisturbance]] = {"impact": PendulumImpact, "push": Push, "wall": Wall}
+DISTURBANCE_NAMES = tuple(n for cls in DISTURBANCES.values() for n in _fields(cls))
 #: every name ``from_settings`` takes, by group, in the order ``settings()`` gives them
 GROUPS: dict[str, tuple[str, ...]] = {
     "controller": ("controller",),
@@ -54,7 +61,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "gains": GAIN_NAMES,
     "reference": ("reference", "amplitude", "duration"),
     "safety": SAFETY_NAMES,
-    "disturbance": ("disturbance", *PENDULUM_NAMES),
+    "disturbance": ("disturbance", *DISTURBANCE_NAMES),
     "realism": ("realism", *REALISM_NAMES),
 }
 NAMES: tuple[str, ...] = tuple(n for names in GROUPS.values() for n in names)
@@ -83,7 +90,7 @@ class Scenario:
         reference: the reference's name; amplitude: its amplitude [rad] (None: its own).
         duration: simulated time [s] (None: the reference's own).
         safety: the safety envelope.
-        disturbance: the pendulum impact, or None.
+        disturbance: the pendulum impact, a push or a wall (``fjmpc_lab.engine.environment``), or None.
     """
 
     controller: str = SPECS["controller"].default
@@ -94,7 +101,7 @@ class Scenario:
     amplitude: float | None = None
     duration: float | None = None
     safety: SafetyEnvelope = field(default_factory=SafetyEnvelope)
-    disturbance: PendulumImpact | None = None
+    disturbance: ScenarioDisturbance | None = None
 
     def __post_init__(self) -> None:
         from fjmpc_lab.engine.controllers import PRESETS
@@ -133,9 +140,11 @@ class Scenario:
         safety = SafetyEnvelope(
             enabled=check("safety", s.get("safety", True)), **{n: s[n] for n in SAFETY_NAMES[:-1] if n in s}
         )
+        kind = check("disturbance", s.get("disturbance", "none"))
         disturbance = None
-        if check("disturbance", s.get("disturbance", "none")) == "impact":
-            disturbance = PendulumImpact(**{n: s[n] for n in PENDULUM_NAMES if n in s})
+        if kind != "none":
+            cls_d = DISTURBANCES[kind]
+            disturbance = cls_d(**{n: s[n] for n in _fields(cls_d) if n in s})
         return cls(
             controller,
             model,
@@ -155,9 +164,10 @@ class Scenario:
         out |= {n: getattr(self.gains, n) for n in GAIN_NAMES}
         out |= {"reference": self.reference, "amplitude": self.amplitude, "duration": self.duration}
         out |= {n: getattr(self.safety, n) for n in SAFETY_NAMES[:-1]} | {"safety": self.safety.enabled}
-        out["disturbance"] = "none" if self.disturbance is None else "impact"
-        if self.disturbance is not None:
-            out |= {n: getattr(self.disturbance, n) for n in PENDULUM_NAMES}
+        d = self.disturbance
+        out["disturbance"] = "none" if d is None else next(k for k, c in DISTURBANCES.items() if isinstance(d, c))
+        if d is not None:
+            out |= {n: getattr(d, n) for n in _fields(type(d))}
         return out | self.realism.settings()
 
     def changed(self, base: Scenario | None = None) -> dict[str, Any]:
@@ -191,4 +201,14 @@ class Scenario:
         return self.make_reference().duration if self.duration is None else self.duration
 
 
-__all__ = ["GAIN_NAMES", "GROUPS", "MODEL_NAMES", "NAMES", "PENDULUM_NAMES", "SAFETY_NAMES", "Scenario", "check_names"]
+__all__ = [
+    "DISTURBANCES",
+    "GAIN_NAMES",
+    "GROUPS",
+    "MODEL_NAMES",
+    "NAMES",
+    "PENDULUM_NAMES",
+    "SAFETY_NAMES",
+    "Scenario",
+    "check_names",
+]

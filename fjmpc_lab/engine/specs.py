@@ -228,6 +228,16 @@ SPECS: dict[str, Spec] = {
         hint="consistent: θ_ref, θ̇_ref, τ_ref from the joint's inverse dynamics along q_d; "
         "quasistatic: θ̇_ref = q̇_d, no gravity (the form before)",
     ),
+    "K_O": _f(
+        0.0,
+        1e4,
+        "1/s",
+        "K_O",
+        "MPC-fast τ_ext observer gain K_O",
+        0.0,
+        "0: eq. (14) as printed, τ_ext left out; > 0: τ_ext estimated from the link's momentum",
+        (0.0, 300.0, 10.0),
+    ),
     # what runs
     "controller": Spec(
         "choice",
@@ -269,10 +279,18 @@ SPECS: dict[str, Spec] = {
     "disturbance": Spec(
         "choice",
         label="Disturbance",
-        choices=("none", "impact"),
+        choices=("none", "impact", "push", "wall"),
         default="none",
-        hint="impact: the pendulum strikes the link at t_impact (Fig. 9)",
+        hint="impact: the pendulum strikes the link at t_impact (Fig. 9); push: a known torque "
+        "τ_push from t_push; wall: a wall at q_wall to press against (Sec. IV-C)",
     ),
+    # the interaction of Sec. IV-C (fjmpc_lab.engine.environment)
+    "tau_push": _f(-1e3, 1e3, "N·m", "τ_push", "Push torque τ_push", 10.0, "known external torque on the link"),
+    "t_push": _f(0.0, 3600.0, "s", "", "Push from", 0.5),
+    "t_release": _f(0.0, 3600.0, "s", "", "Push until", 3600.0, lo_open=True),
+    "q_wall": _f(-3.0, 3.0, "rad", "q_wall", "Wall angle q_wall", 0.2, "the link touches it there (≠ 0)"),
+    "k_wall": _f(0.0, 1e6, "N·m/rad", "k_wall", "Wall stiffness k_wall", 1e4, lo_open=True),
+    "d_wall": _f(0.0, 1e4, "N·m·s/rad", "d_wall", "Wall damping d_wall", 10.0),
     "m_p": _f(
         0.0,
         100.0,

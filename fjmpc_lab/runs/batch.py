@@ -43,7 +43,7 @@ import numpy as np
 from fjmpc_lab.engine.controllers import PRESETS, Controller, make_controller
 from fjmpc_lab.engine.controllers.arrays import ArrayLaw, Out, stepped_alone_because
 from fjmpc_lab.engine.controllers.registry import controller_class
-from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.disturbances import Disturbance
 from fjmpc_lab.engine.drive import DelayLine
 from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.plant import PlantBatch
@@ -112,7 +112,7 @@ def simulate_batch(
     realisms: Realism | Sequence[Realism] | None = None,
     runs: int | None = None,
     duration: float | None = None,
-    disturbance: PendulumImpact | None = None,
+    disturbance: Disturbance | None = None,
     safety: SafetyEnvelope | None = None,
     keep_logs: bool = False,
 ) -> BatchResult:
@@ -176,7 +176,7 @@ def simulate_controllers(
     realisms: Sequence[Realism],
     *,
     duration: float,
-    disturbance: PendulumImpact | None = None,
+    disturbance: Disturbance | None = None,
     safety: SafetyEnvelope | None = None,
     keep_logs: bool = False,
 ) -> BatchResult:
@@ -199,7 +199,7 @@ def simulate_controllers(
             "controllers", "one object per run: this controller keeps state between steps", stateful[0].name
         )
     safety = safety or SafetyEnvelope()
-    alone = [i for i in range(n) if disturbance is not None and realisms[i].impact == "collision"]
+    alone = [i for i in range(n) if disturbance is not None and disturbance.in_loop(realisms[i])]
     groups: dict[tuple[type, Hashable], list[int]] = {}
     for i in range(n):
         if i not in alone:
@@ -247,9 +247,9 @@ def _controllers(name: str, joints: list[JointParams], gains: list[Gains]) -> li
     between steps and its backend none across solves (``_SHAREABLE``)."""
     cache: dict[tuple[JointParams, Gains], Controller] = {}
     out = []
-    stateless = controller_class(name).stateless
+    cls = controller_class(name)
     for j, g in zip(joints, gains, strict=True):
-        if g.solver not in _SHAREABLE or not stateless:
+        if g.solver not in _SHAREABLE or not cls.variant(g).stateless:
             out.append(make_controller(name, j, g))
             continue
         if (j, g) not in cache:
@@ -276,7 +276,7 @@ class _Group:
         refs: list[Reference],
         realisms: list[Realism],
         duration: float,
-        disturbance: PendulumImpact | None,
+        disturbance: Disturbance | None,
         safety: SafetyEnvelope,
         keep_logs: bool,
     ) -> None:

@@ -25,11 +25,12 @@ import numpy as np
 from fjmpc_lab.engine.controllers import PRESETS, make_controller
 from fjmpc_lab.engine.controllers.registry import controller_class
 from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.environment import Push
 from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.realism import Realism
 from fjmpc_lab.engine.references import Reference, make_reference
 from fjmpc_lab.engine.safety import SafetyEnvelope, SafetyStop
-from fjmpc_lab.engine.scenario import Scenario
+from fjmpc_lab.engine.scenario import Scenario, ScenarioDisturbance
 from fjmpc_lab.engine.schema import LOG_INDEX, MEASURED, Block
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.runs.metrics import Metrics, RunningMedian
@@ -154,7 +155,7 @@ class Setup:
     joint: JointParams = dataclasses.field(default_factory=JointParams)
     reference: str = "chirp"
     amplitude: float | None = None
-    disturbance: PendulumImpact | None = None
+    disturbance: ScenarioDisturbance | None = None
     realism: Realism = dataclasses.field(default_factory=Realism)
     safety: SafetyEnvelope = dataclasses.field(default_factory=SafetyEnvelope)
     duration: float | None = None
@@ -234,7 +235,7 @@ class Lockstep:
         gains: Mapping[str, Gains] | None = None,
         joint: JointParams | None = None,
         reference: str | Reference = "chirp",
-        disturbance: PendulumImpact | None = None,
+        disturbance: ScenarioDisturbance | None = None,
         realism: Realism | None = None,
         safety: SafetyEnvelope | None = None,
         keep: bool = True,
@@ -323,7 +324,7 @@ class Lockstep:
         for run in self.runs.values():
             run.runner.reference = self.reference
 
-    def set_disturbance(self, disturbance: PendulumImpact | None) -> None:
+    def set_disturbance(self, disturbance: ScenarioDisturbance | None) -> None:
         """The same pendulum impact (or none) on every run, e.g. released now.
 
         A first pendulum that acts only from now on (its pulse, or its release as a body, not
@@ -395,9 +396,12 @@ class Lockstep:
         )
 
 
-def _acts_from(d: PendulumImpact, realism: Realism) -> float:
-    """When the pendulum ``d`` first acts on the link [s]: its pulse begins, or it is released as a body."""
-    return d.t_impact - d.swing_time if realism.impact == "collision" else d.t_impact
+def _acts_from(d: ScenarioDisturbance, realism: Realism) -> float:
+    """When ``d`` first acts on the link [s]: the pendulum's pulse begins or it is released as a
+    body; a push begins; a wall stands from the start."""
+    if isinstance(d, PendulumImpact):
+        return d.t_impact - d.swing_time if realism.impact == "collision" else d.t_impact
+    return d.t_push if isinstance(d, Push) else 0.0
 
 
 def _concat(blocks: list[Block], K: float, stop: SafetyStop | None) -> Block:

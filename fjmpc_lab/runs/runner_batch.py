@@ -35,7 +35,8 @@ CACHED = 16  #: laws and plants kept, by the identity of their runners' controll
 def batchable(runner: Runner) -> Hashable | None:
     """The key of the runners ``runner`` may be advanced with, or None if it must go alone."""
     re = runner.realism
-    if not re.sensors_ideal or (re.impact == "collision" and runner.disturbance is not None) or re.stiction:
+    d = runner.disturbance
+    if not re.sensors_ideal or (d is not None and d.in_loop(re)) or re.stiction:
         return None  # the measured chain, the collision and the sticking gear's state go alone
     return (type(runner.controller), structure(runner.controller))
 

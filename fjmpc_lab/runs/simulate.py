@@ -19,10 +19,10 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from fjmpc_lab.engine.contact import Collision
+from fjmpc_lab.engine.contact import Collision, Contact
 from fjmpc_lab.engine.controllers import Controller, MPCFast, make_controller
 from fjmpc_lab.engine.controllers.base import RefRows
-from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.disturbances import Disturbance, PendulumImpact
 from fjmpc_lab.engine.drive import drive_torque
 from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.plant import Plant
@@ -54,7 +54,7 @@ class Runner:
         controller: Controller,
         reference: Reference,
         *,
-        disturbance: PendulumImpact | None = None,
+        disturbance: Disturbance | None = None,
         safety: SafetyEnvelope | None = None,
         x0: np.ndarray | None = None,
         realism: Realism | None = None,
@@ -69,7 +69,7 @@ class Runner:
         self.k = 0
         self.stop: SafetyStop | None = None
         self.sensors: Sensors | None = None  # the measurement chain, made on first use
-        self.contact: Collision | None = None  # the pendulum as a body, made on first use
+        self.contact: Contact | None = None  # the pendulum as a body, or a wall: made on first use
         self._pending: list[float] = []  # commands computed, not yet applied (sensor.delay) [N·m]
         self._applied = 0.0  # the torque the drive held over the last step [N·m]
 
@@ -111,6 +111,14 @@ class Runner:
         if self.contact is not None:
             self.contact.plant = self.plant
 
+    def _contact(self, d: Disturbance) -> Contact:
+        """The stepper of the joint with ``d`` in the loop: the pendulum as a body, or a wall."""
+        if self.plant.friction is not None:
+            raise ParameterError("plant.stiction", "false with a pendulum body or a wall (no bristle state)", True)
+        if isinstance(d, PendulumImpact):
+            return Collision(d, self.plant)
+        return d.contact(self.plant)  # type: ignore[attr-defined, no-any-return]
+
     def advance(self, n: int) -> Block:
         """Run n steps (fewer if the safety stop trips) and return their log.
 
@@ -127,7 +135,8 @@ class Runner:
                 gc.enable()
 
     def _advance(self, n: int) -> Block:
-        if not self.realism.sensors_ideal or (self.realism.impact == "collision" and self.disturbance is not None):
+        d = self.disturbance
+        if not self.realism.sensors_ideal or (d is not None and d.in_loop(self.realism)):
             return self._advance_measured(n)
         ctrl, plant, safety = self.controller, self.plant, self.safety
         Ts, tau_max, M = plant.params.Ts, plant.params.tau_max, plant.params.M
@@ -194,9 +203,9 @@ class Runner:
         sensors = self.sensors
         d = self.disturbance
         contact = None
-        if d is not None and realism.impact == "collision":
-            if self.contact is None or self.contact.impact is not d:
-                self.contact = Collision(d, plant)
+        if d is not None and d.in_loop(realism):
+            if self.contact is None or self.contact.source is not d:
+                self.contact = self._contact(d)
             contact = self.contact
             tau_ext = np.zeros(n)
         else:
@@ -250,7 +259,7 @@ def simulate(
     joint: JointParams | None = None,
     gains: Gains | None = None,
     duration: float | None = None,
-    disturbance: PendulumImpact | None = None,
+    disturbance: Disturbance | None = None,
     safety: SafetyEnvelope | None = None,
     x0: np.ndarray | None = None,
     realism: Realism | None = None,
@@ -263,7 +272,8 @@ def simulate(
         joint: joint parameters (paper defaults if None); ignored for a Controller.
         gains: controller gains (the controller's Table I preset if None).
         duration: run length [s]; the reference's own duration if None.
-        disturbance: e.g. ``PendulumImpact()`` for the Fig. 9 experiment.
+        disturbance: e.g. ``PendulumImpact()`` for the Fig. 9 experiment, a ``Push`` or a
+            ``Wall`` (``fjmpc_lab.engine.environment``) for the interaction of Sec. IV-C.
         safety: safety envelope (default: ``SafetyEnvelope()``, on).
         x0: initial state [q, q̇, θ, θ̇] (rest at zero if None).
         realism: the true plant, the sensors and the impact model (``Realism()``, the ideal

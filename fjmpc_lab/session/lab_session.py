@@ -25,12 +25,13 @@ import numpy as np
 
 from fjmpc_lab.engine.controllers import Controller, controller_names, make_controller
 from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.environment import Push, Wall
 from fjmpc_lab.engine.params import PRESETS, Gains, JointParams
 from fjmpc_lab.engine.realism import NAMES as REALISM_NAMES
 from fjmpc_lab.engine.realism import REALISM, Realism
 from fjmpc_lab.engine.references import Reference
 from fjmpc_lab.engine.safety import SafetyEnvelope, SafetyStop
-from fjmpc_lab.engine.scenario import GAIN_NAMES, MODEL_NAMES, Scenario, check_names
+from fjmpc_lab.engine.scenario import GAIN_NAMES, MODEL_NAMES, Scenario, ScenarioDisturbance, check_names
 from fjmpc_lab.engine.schema import CSV_COLUMNS, CSV_INDEX, csv_rows
 from fjmpc_lab.engine.solvers import available_solvers
 from fjmpc_lab.engine.specs import SPECS
@@ -294,8 +295,13 @@ class LabSession:
             self.amplitude,
             None,
             self.runner.safety,
-            self.runner.disturbance,
+            self._disturbance(),
         )
+
+    def _disturbance(self) -> ScenarioDisturbance | None:
+        """What acts on the link now, as a scenario holds it."""
+        d = self.runner.disturbance
+        return d if isinstance(d, (PendulumImpact, Push, Wall)) else None
 
     def _commit(self, joint: JointParams, gains_by: dict[str, Gains], ctrl: str) -> None:
         controller = self._build(joint, gains_by[ctrl], ctrl)  # the slow part, outside self.lock
@@ -720,13 +726,10 @@ class LabSession:
             clock = self.t
             steps = max(1, min(self.clock(), round(REPORT_MAX_S / self.joint.Ts)))
             duration = float(f"{steps * self.joint.Ts:.12g}")  # k·Ts without its rounding error: the same steps
-            d = self.runner.disturbance
-            sc = dataclasses.replace(
-                self.scenario,
-                duration=duration,
-                safety=self._envelope(),
-                disturbance=d if d is not None and d.t_impact < duration else None,
-            )
+            d = self._disturbance()
+            if isinstance(d, PendulumImpact) and d.t_impact >= duration:
+                d = None  # it strikes after the report's end
+            sc = dataclasses.replace(self.scenario, duration=duration, safety=self._envelope(), disturbance=d)
             setup = Setup.of(names, sc, {n: self.gains_by_controller[n] for n in names})
             changes = tuple(self.compare.changes)
         runs = live_runs(setup, steps)  # off the loop: the tab's worker runs this

@@ -109,6 +109,18 @@ class Controller(ABC):
         self.joint = joint
         self.gains = gains
 
+    @classmethod
+    def variant(cls, gains: Gains) -> type[Controller]:
+        """The class ``make_controller`` builds for ``gains``: this one, or a subclass where a
+        setting changes what the law holds (e.g. an observer's state between steps)."""
+        return cls
+
+    @classmethod
+    def impedance_inertia(cls, joint: JointParams, gains: Gains) -> float | None:
+        """The inertia J [kg·m²] with which ω_n sets the link-side stiffness the law asks
+        for, K = J·ω_n² [N·m/rad]; None: the law has no link-side stiffness to ask for."""
+        return None
+
     def structure(self) -> Hashable:
         """What runs stepped together by one ``array_law`` must share: the period Ts [s], the
         preview [steps], the first reference row a QP reads and the QP's shape (None here: no QP)."""

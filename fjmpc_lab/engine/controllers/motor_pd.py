@@ -43,6 +43,11 @@ class MotorPD(Controller):
     paper_table2 = (0.1945, 2.1071)
     array_law = MotorPDArrays
 
+    @classmethod
+    def impedance_inertia(cls, joint: JointParams, gains: Gains) -> float:
+        """M + B [kg·m²]: K_p = (M + B)·ω_n², a motor-side stiffness in series with the joint's K."""
+        return joint.M + joint.B
+
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)
         inertia = joint.M + joint.B

@@ -9,7 +9,8 @@ one step. Eq. (16) drops τ̇_slow (it vanishes as ε → 0); at K = 362 N·m/ra
 the link-side D_q feeds the vibration back and the loop is left with damping ratio 0.03.
 ``fast_rate="literal"`` is eq. (16) as printed, τ̇_fast = τ̇: the weights (M, B_d) of τ̇_slow's
 terms are set to 0 at construction, so a step's arithmetic is the same either way.
-The MPC regulates z to zero with input τ_m,fast; the bounds keep the total
+With ``K_O > 0`` (``MPCFastObserved``) the external torque, left out of (12) and so of (14),
+is estimated and put back: see that class. The MPC regulates z to zero with input τ_m,fast; the bounds keep the total
 τ_m,slow + τ_m,fast within ±τ_max at every step of N_C (τ_m,slow held over the horizon).
 
 This is the controller of the lab's 1 kHz loop, so ``compute`` is written flat.
@@ -20,17 +21,18 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from fjmpc_lab.engine.controllers.arrays import Out, rows, stack
+from fjmpc_lab.engine.controllers.arrays import ArrayLaw, Out, rows, stack
 from fjmpc_lab.engine.controllers.base import ControlOutput, MPCStructure, RefRows
 from fjmpc_lab.engine.controllers.mpc import MPCController
 from fjmpc_lab.engine.controllers.mpc_arrays import QPArrays
 from fjmpc_lab.engine.controllers.singular_perturbation import (
     SPLaw,
     desired_torque,
+    link_inertia,
     quasi_steady_torque,
     stacked_gains,
 )
@@ -111,8 +113,18 @@ class MPCFast(MPCController):
     mpc_structure = MPCStructure("fast torque dynamics (19), z = [τ_fast, τ̇_fast]", states=2, order=0)
     color = "tab:blue"
     paper_table2 = (0.0803, 0.7692)
-    array_law = MPCFastArrays
+    array_law: ClassVar[type[ArrayLaw[Any]] | None] = MPCFastArrays
     separation = "fjmpc_lab.analysis.eigen:mpc_fast_separation"
+
+    @classmethod
+    def variant(cls, gains: Gains) -> type[MPCFast]:
+        """``MPCFastObserved`` when the τ_ext observer is on (``K_O > 0``), else this class."""
+        return MPCFastObserved if gains.K_O > 0.0 and cls is MPCFast else cls
+
+    @classmethod
+    def impedance_inertia(cls, joint: JointParams, gains: Gains) -> float:
+        """M + B_d [kg·m²] (B_d = B/γ_rf): K_q = (M + B_d)·ω_n² of (10)."""
+        return link_inertia(joint, gains)
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)
@@ -154,4 +166,54 @@ class MPCFast(MPCController):
         z = (tau - tau_slow, dtau - quasi_steady_torque(dtau_d, dg, M_r, B_r, J))
         fast, seconds, status = self.mpc.solve_state(z, -tau_max - slow, tau_max - slow)
         # tuple.__new__ skips NamedTuple's Python-level __new__ (0.4 µs a step)
+        return _new(ControlOutput, (slow + fast, slow, fast, seconds, status))
+
+
+class MPCFastObserved(MPCFast):
+    """MPC-fast with the external torque estimated and put into the quasi-steady torque (14).
+
+    Eq. (12) is (4)–(5) with τ_ext left out, so (14) is the slow manifold of a free link.
+    Pressed by a steady τ_ext, the joint then holds τ = g − τ_ext while (14) still expects
+    (M τ_d + B_d g)/(M + B_d): MPC-fast regulates the difference away and the link yields
+    with about 0.4·K_q (141 against K_q = 360 N·m/rad at Table I), not with the K_q that (10)
+    asks for. With τ̂_ext, n becomes n − τ̂_ext in (14) and q̈ = (τ − g − d_q q̇ + τ̂_ext)/M in
+    τ̇_slow, and at rest τ = τ_d: the link's stiffness is K_q.
+
+    τ̂_ext is the residual r of the link's generalised momentum p = M q̇ (De Luca and
+    Mattone's observer, as on the DLR arms): r = K_O (p − p₀ − ∫(τ − g − d_q q̇ + r) dt),
+    so ṙ = K_O (τ_ext − r), a first-order lag of 1/K_O [s]; integrated by Euler at Ts. Its
+    dτ̂_ext/dt is taken as 0 in τ̇_slow (the difference of r over a step feeds its lag back
+    into the MPC: peak τ_m 29 against 18 N·m on a 10 N·m push at K_O = 100).
+
+    The observer is state kept from step to step (``stateless = False``): the momentum at
+    the first step is p₀ and r starts at 0 (no external torque assumed then). Since r obeys
+    its own equation, the closed loop's eigenvalues are MPC-fast's and −K_O.
+    """
+
+    stateless = False
+    array_law = None
+
+    def __init__(self, joint: JointParams, gains: Gains) -> None:
+        super().__init__(joint, gains)
+        self.K_O = gains.K_O  # [1/s]
+        self.r = 0.0  # τ̂_ext [N·m]
+        self._p0: float | None = None  # M q̇ at the first step [N·m·s]
+        self._integral = 0.0  # ∫(τ − g − d_q q̇ + r) dt [N·m·s]
+
+    def compute(self, x: Sequence[float], r: RefRows) -> ControlOutput:
+        q, dq, _, _, tau, dtau = x
+        qd, dqd, ddqd, _ = r[0]
+        K, M, Ts, d_q, mgl, tau_max, J, K_q, D_q, B_d, gamma, K_T, M_r, B_r = self._c
+        g, dg = (mgl * math.sin(q), mgl * math.cos(q) * dq) if mgl else (0.0, 0.0)
+        if self._p0 is None:
+            self._p0 = M * dq
+        ext = self.r = self.K_O * (M * dq - self._p0 - self._integral)  # τ̂_ext
+        self._integral += Ts * (tau - g - d_q * dq + ext)
+        tau_d = desired_torque(g, q, dq, qd, dqd, ddqd, J, K_q, D_q)  # (10)
+        tau_slow = quasi_steady_torque(tau_d, g - ext, M, B_d, J)  # (14), n − τ̂_ext
+        slow = gamma * tau_d - K_T * tau_slow
+        ddq = (tau - g - d_q * dq + ext) / M
+        dtau_d = desired_torque(dg, dq, ddq, dqd, ddqd, (r[1][2] - ddqd) / Ts, J, K_q, D_q)
+        z = (tau - tau_slow, dtau - quasi_steady_torque(dtau_d, dg, M_r, B_r, J))
+        fast, seconds, status = self.mpc.solve_state(z, -tau_max - slow, tau_max - slow)
         return _new(ControlOutput, (slow + fast, slow, fast, seconds, status))

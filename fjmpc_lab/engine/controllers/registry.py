@@ -83,7 +83,8 @@ def controller_class(name: str) -> type[Controller]:
 def make_controller(name: str, joint: JointParams | None = None, gains: Gains | None = None) -> Controller:
     """Controller ``name`` for ``joint`` (the paper's if None) with ``gains`` (its Table I preset if None)."""
     cls = controller_class(name)
-    return cls(joint or JointParams(), gains or PRESETS[name])
+    gains = gains or PRESETS[name]
+    return cls.variant(gains)(joint or JointParams(), gains)
 
 
 def controller_names() -> tuple[str, ...]:

@@ -64,6 +64,11 @@ def sp_gains(M: float, B: float, K: F, gamma_rf: F, omega_n: F, zeta: float, zet
     )
 
 
+def link_inertia(joint: JointParams, gains: Gains) -> float:
+    """The slow model's inertia M + B_d of (9) [kg·m²], B_d = B/γ_rf: K_q = (M + B_d)·ω_n²."""
+    return joint.M + joint.B / gains.gamma_rf
+
+
 def desired_torque(g: F, q: F, dq: F, q_d: F, dq_d: F, ddq_d: F, inertia: F, K_q: F, D_q: F) -> F:
     """Desired joint torque τ_d of the link-side PD (10) [N·m].
 
@@ -158,6 +163,11 @@ class SingularPerturbation(Controller):
     paper_table2 = (0.0893, 1.4248)
     paper_note = "safety stop"
     array_law = SPArrays
+
+    @classmethod
+    def impedance_inertia(cls, joint: JointParams, gains: Gains) -> float:
+        """M + B_d [kg·m²] (B_d = B/γ_rf): K_q = (M + B_d)·ω_n² of (10)."""
+        return link_inertia(joint, gains)
 
     def __init__(self, joint: JointParams, gains: Gains) -> None:
         super().__init__(joint, gains)
