@@ -8,6 +8,7 @@ observer's estimate against the push it estimates.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import math
 
@@ -142,8 +143,21 @@ def test_an_undamped_wall_keeps_the_energy() -> None:
 
 def test_the_wall_holds_a_link_of_stiffness_K_d_in_series() -> None:
     """SP pressed into the wall: the contact torque settles at K_d·k/(K_d + k)·(q_d − q_wall)."""
-    w = ia.wall_run(CASE["SP"], "ideal", K_D)
-    assert not w.stopped and w.steady == pytest.approx(w.expected, rel=0.01)
+    for k_wall in ia.K_WALLS:
+        w = ia.wall_run(CASE["SP"], "ideal", k_wall, K_D)
+        assert not w.stopped and not w.bouncing and w.steady == pytest.approx(w.expected, rel=1e-3)
+
+
+def test_mpc_fast_bounces_on_a_stiff_wall_and_rests_on_a_soft_one() -> None:
+    """The README's finding: at Table I's gains (K_q = 360 N·m/rad) MPC-fast, as printed and
+    with the observer, comes to rest against the 1e3 N·m/rad wall and keeps bouncing against
+    the 1e4 one (a limit cycle, not a slow decay); asked for K_d = 150 it rests on both, and
+    SP rests on both at its Table I gains."""
+    for label in ("MPC-fast, (14) as printed", "MPC-fast, τ_ext observer"):
+        soft, stiff = (ia.wall_run(CASE[label], "ideal", k, None) for k in ia.K_WALLS)
+        assert not soft.bouncing and stiff.bouncing and not stiff.stopped
+        assert not ia.wall_run(CASE[label], "ideal", ia.K_WALLS[-1], K_D).bouncing
+    assert not ia.wall_run(CASE["SP"], "ideal", ia.K_WALLS[-1], None).bouncing
 
 
 def test_a_scenario_carries_a_wall_and_a_push() -> None:
@@ -185,6 +199,8 @@ def test_reproduce_interaction_writes_its_files(tmp_path) -> None:  # noqa: ANN0
     md = (tmp_path / "interaction.md").read_text(encoding="utf-8")
     assert "MPC-fast, τ_ext observer" in md and "K_d = 150" in md
     assert (tmp_path / "interaction.png").stat().st_size > 10_000
-    rows = (tmp_path / "interaction.csv").read_text(encoding="utf-8").splitlines()
-    assert len(rows) == 1 + 2 * (4 * len(ia.K_DS) + 2)
-    assert not any(math.isnan(float(r.split(",")[3])) for r in rows[1:])
+    with (tmp_path / "interaction.csv").open(encoding="utf-8", newline="") as f:
+        rows = list(csv.DictReader(f))
+    walls = (4 * 2 + 2) * len(ia.K_WALLS)  # K_d and Table I for the four with a K_d, Table I for two
+    assert len(rows) == 2 * (4 * len(ia.K_DS) + 2 + walls)
+    assert not any(math.isnan(float(r["K_perceived"])) for r in rows if r["experiment"] == "push")

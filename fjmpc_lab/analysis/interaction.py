@@ -12,11 +12,11 @@ Two experiments on the paper's joint, both from rest at q_d = 0:
 - **push**: a known τ_ext = ``TAU_PUSH`` on the link from 0.5 s (``Push``). The perceived
   stiffness is τ_push/Δq, Δq the mean of q over the last 0.5 s of 3 s less its mean before
   the push.
-- **wall**: the septic reference to 0.26 rad through a wall at ``Q_WALL`` (``Wall``, k_wall
-  = 1e4 N·m/rad, d_wall = 10 N·m·s/rad). The steady contact torque against the K_d·k_wall /
-  (K_d + k_wall)·(q_d − q_wall) of a link of stiffness K_d, and the overshoot of the contact
-  torque's peak over its steady value, and how long the contact rings (until the torque stays
-  within 10 % of its steady value).
+- **wall**: the septic reference to 0.26 rad through a wall at ``Q_WALL`` (``Wall``, a soft
+  and a stiff one, ``K_WALLS``, d_wall = 10 N·m·s/rad), for 5 s. The steady contact torque
+  against the K_d·k_wall/(K_d + k_wall)·(q_d − q_wall) of a link of stiffness K_d, its peak,
+  how long the contact rings (until the torque stays within 10 % of its steady value), and
+  whether the link has come to rest at all (else it bounces in a limit cycle).
 
 MPC-fast runs twice: with eq. (14) as printed (``K_O = 0``: τ_ext left out of the quasi-steady
 torque) and with the external-torque observer (``K_O = 50`` 1/s, ``MPCFastObserved``).
@@ -38,7 +38,10 @@ ZETA_D = 1.0  #: damping ratio of the asked impedance
 TAU_PUSH = 10.0  #: the push [N·m]
 PUSH_LEVELS = (2.5, 5.0, 7.5, 10.0)  #: the figure's pushes [N·m]
 T_PUSH, T_END = 0.5, 3.0  #: push from, run length [s]
-Q_WALL, K_WALL, D_WALL = 0.2, 1e4, 10.0  #: the wall [rad, N·m/rad, N·m·s/rad]
+Q_WALL, D_WALL = 0.2, 10.0  #: the wall [rad, N·m·s/rad]
+K_WALLS = (1e3, 1e4)  #: a soft and a stiff wall [N·m/rad]
+T_WALL = 5.0  #: the wall runs' length [s]
+BOUNCING = 0.01  #: |q̇| over the last 0.5 s above this [rad/s]: the contact has not come to rest
 K_O = 50.0  #: MPC-fast's observer gain in its observed case [1/s]
 REALISMS = ("ideal", "hardware")
 
@@ -75,11 +78,12 @@ def asked_settings(case: Case, K_d: float) -> dict[str, Any] | None:
     return {"omega_n": float(np.sqrt(K_d / J)), "zeta": ZETA_D}
 
 
-def _run(case: Case, realism: str, K_d: float, **settings: Any) -> Any:
+def _run(case: Case, realism: str, K_d: float | None, **settings: Any) -> Any:
+    """``case`` asked for K_d [N·m/rad] (None: at its Table I gains) under ``realism``."""
     from fjmpc_lab.engine.scenario import Scenario
     from fjmpc_lab.runs.simulate import simulate
 
-    asked = asked_settings(case, K_d) or {}
+    asked = (asked_settings(case, K_d) if K_d is not None else None) or {}
     sc = Scenario.from_settings(
         {"controller": case.controller, "realism": realism, **dict(case.settings), **asked, **settings}
     )
@@ -114,6 +118,7 @@ class WallResult:
     expected: float  #: K_d·k_wall/(K_d + k_wall)·(q_d − q_wall) [N·m] (NaN: no K_d asked)
     stopped: bool
     settle_s: float  #: from the first touch until |τ_ext| stays within 10 % of ``steady`` [s]
+    bouncing: bool  #: still moving at the end (|q̇| > ``BOUNCING``): a limit cycle against the wall
 
     @property
     def overshoot_pct(self) -> float:
@@ -121,8 +126,20 @@ class WallResult:
         return 100.0 * (self.peak - self.steady) / self.steady if self.steady > 0 else float("nan")
 
 
-def wall_run(case: Case, realism: str, K_d: float = K_D_FIG) -> WallResult:
-    """``case`` on the septic to 0.26 rad through the wall at ``Q_WALL``."""
+def table_i_stiffness(case: Case) -> float | None:
+    """The link stiffness ``case`` asks for at its Table I gains, J·ω_n² [N·m/rad] (None: none)."""
+    from fjmpc_lab.engine.controllers import PRESETS
+    from fjmpc_lab.engine.controllers.registry import controller_class
+    from fjmpc_lab.engine.params import JointParams
+
+    gains = dataclasses.replace(PRESETS[case.controller], **dict(case.settings))
+    J = controller_class(case.controller).impedance_inertia(JointParams(), gains)
+    return None if J is None else J * gains.omega_n**2
+
+
+def wall_run(case: Case, realism: str, k_wall: float, K_d: float | None = K_D_FIG) -> WallResult:
+    """``case`` on the septic to 0.26 rad through a wall of stiffness k_wall [N·m/rad] at
+    ``Q_WALL``, asked for K_d [N·m/rad] (None: at its Table I gains)."""
     tr = _run(
         case,
         realism,
@@ -130,19 +147,21 @@ def wall_run(case: Case, realism: str, K_d: float = K_D_FIG) -> WallResult:
         reference="septic",
         disturbance="wall",
         q_wall=Q_WALL,
-        k_wall=K_WALL,
+        k_wall=k_wall,
         d_wall=D_WALL,
-        duration=T_END,
+        duration=T_WALL,
     )
     ext = np.abs(tr.tau_ext)
     q_d = float(tr.q_d[-1])
-    asked = asked_settings(case, K_d) is not None
-    expected = K_d * K_WALL / (K_d + K_WALL) * (q_d - Q_WALL) if asked else float("nan")
-    steady = float(np.mean(ext[tr.t >= T_END - 0.5]))
+    K = table_i_stiffness(case) if K_d is None else K_d if asked_settings(case, K_d) is not None else None
+    expected = K * k_wall / (K + k_wall) * (q_d - Q_WALL) if K is not None else float("nan")
+    last = tr.t >= T_WALL - 0.5
+    steady = float(np.mean(ext[last]))
+    bouncing = bool(np.max(np.abs(tr.dq[last])) > BOUNCING)
     touch = np.flatnonzero(ext > 0.0)
     off = np.flatnonzero(np.abs(ext - steady) > 0.1 * steady)
     settle = float(tr.t[off[-1]] - tr.t[touch[0]]) if touch.size and off.size else float("nan")
-    return WallResult(tr.t, tr.tau_ext, float(ext.max()), steady, expected, tr.stop is not None, settle)
+    return WallResult(tr.t, tr.tau_ext, float(ext.max()), steady, expected, tr.stop is not None, settle, bouncing)
 
 
 @dataclass(frozen=True)
@@ -152,17 +171,18 @@ class Row:
     case: Case
     asked: bool
     push: dict[str, tuple[float, ...]]  #: realism → perceived stiffness per ``K_DS`` [N·m/rad]
-    wall: dict[str, WallResult]  #: realism → the wall run at ``K_D_FIG``
+    #: (realism, k_wall, K_d) → the wall run asked for K_d (None: at Table I gains)
+    wall: dict[tuple[str, float, float | None], WallResult]
 
 
 def interaction(realisms: tuple[str, ...] = REALISMS, progress: Callable[[float], None] | None = None) -> list[Row]:
     """Every case's push stiffnesses and wall run under each realism preset."""
-    total, done = len(CASES) * len(realisms) * (len(K_DS) + 1), 0
+    total, done = len(CASES) * len(realisms) * (len(K_DS) + 2 * len(K_WALLS)), 0
     rows = []
     for case in CASES:
         asked = asked_settings(case, K_DS[0]) is not None
         push: dict[str, tuple[float, ...]] = {}
-        wall: dict[str, WallResult] = {}
+        wall: dict[tuple[str, float, float | None], WallResult] = {}
         for r in realisms:
             ks = []
             for K_d in K_DS if asked else K_DS[:1]:  # without a K_d to ask, one run
@@ -171,8 +191,10 @@ def interaction(realisms: tuple[str, ...] = REALISMS, progress: Callable[[float]
                 if progress:
                     progress(min(done / total, 0.99))
             push[r] = tuple(ks)
-            wall[r] = wall_run(case, r)
-            done += 1
+            for k_wall in K_WALLS:
+                for K_w in (K_D_FIG, None) if asked else (None,):
+                    wall[r, k_wall, K_w] = wall_run(case, r, k_wall, K_w)
+                done += 2
             if progress:
                 progress(min(done / total, 0.99))
         rows.append(Row(case, asked, push, wall))
@@ -203,44 +225,71 @@ def markdown(rows: list[Row], realisms: tuple[str, ...] = REALISMS) -> str:
             out.append(f"| {row.case.label} | {r} | " + " | ".join(cells) + " |")
     out += [
         "",
-        f"Against a wall at {Q_WALL:g} rad (k_wall = {K_WALL:g} N·m/rad, d_wall = {D_WALL:g} N·m·s/rad) on the septic "
-        f"to 0.26 rad, K_d = {K_D_FIG:g} N·m/rad:",
+        f"Against a wall at {Q_WALL:g} rad (d_wall = {D_WALL:g} N·m·s/rad) on the septic to 0.26 rad, asked for "
+        f"K_d = {K_D_FIG:g} N·m/rad or at Table I's gains; the contact torque over the last 0.5 s of {T_WALL:g} s:",
         "",
-        "| controller | realism | steady contact torque [N·m] | a link of stiffness K_d [N·m] | peak [N·m] "
-        "| overshoot | within 10 % after [s] |",
-        "|---|---|---|---|---|---|---|",
+        "| controller | gains | realism | k_wall [N·m/rad] | steady [N·m] | a link of that stiffness [N·m] "
+        "| peak [N·m] | within 10 % after [s] |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
-        for r in realisms:
-            w = row.wall[r]
-            exp = f"{w.expected:.2f}" if row.asked else "–"
-            stop = " (stopped)" if w.stopped else ""
-            out.append(
-                f"| {row.case.label} | {r} | {w.steady:.2f}{stop} | {exp} | {w.peak:.1f} | {w.overshoot_pct:.0f} % "
-                f"| {w.settle_s:.2f} |"
-            )
+        for K_d in (K_D_FIG, None) if row.asked else (None,):
+            K1 = table_i_stiffness(row.case)
+            gains = f"K_d {K_d:g}" if K_d is not None else "Table I" + (f" (K {K1:.0f})" if K1 else "")
+            for r in realisms:
+                for k_wall in K_WALLS:
+                    w = row.wall[r, k_wall, K_d]
+                    exp = "–" if np.isnan(w.expected) else f"{w.expected:.2f}"
+                    if w.stopped:
+                        steady, settle = "safety stop", "–"
+                    elif w.bouncing:
+                        steady, settle = f"**bounces** (mean {w.steady:.1f})", "never"
+                    else:
+                        steady, settle = f"{w.steady:.2f}", f"{w.settle_s:.2f}"
+                    out.append(
+                        f"| {row.case.label} | {gains} | {r} | {k_wall:g} | {steady} | {exp} | {w.peak:.1f} "
+                        f"| {settle} |"
+                    )
     return "\n".join(out)
 
 
 def csv_rows(rows: list[Row], realisms: tuple[str, ...] = REALISMS) -> list[dict[str, Any]]:
-    """One CSV row per case, realism and K_d (the wall's columns on the K_D_FIG rows)."""
-    out = []
+    """One CSV row per case, realism and experiment (a push at one K_d, or a wall)."""
+    out: list[dict[str, Any]] = []
     for row in rows:
         for r in realisms:
             for i, K_d in enumerate(K_DS if row.asked else (float("nan"),)):
-                w = row.wall[r]
-                on_fig = not row.asked or K_d == K_D_FIG
                 out.append(
                     {
                         "controller": row.case.label,
                         "realism": r,
+                        "experiment": "push",
                         "K_d_asked": K_d,
+                        "k_wall": "",
                         "K_perceived": row.push[r][i],
-                        "wall_steady_Nm": w.steady if on_fig else "",
-                        "wall_expected_Nm": w.expected if on_fig else "",
-                        "wall_peak_Nm": w.peak if on_fig else "",
-                        "wall_overshoot_pct": w.overshoot_pct if on_fig else "",
-                        "wall_settle_s": w.settle_s if on_fig else "",
+                        "steady_Nm": "",
+                        "expected_Nm": "",
+                        "peak_Nm": "",
+                        "settle_s": "",
+                        "bouncing": "",
+                    }
+                )
+            for (rw, k_wall, K_w), w in row.wall.items():
+                if rw != r:
+                    continue
+                out.append(
+                    {
+                        "controller": row.case.label,
+                        "realism": r,
+                        "experiment": "wall",
+                        "K_d_asked": float("nan") if K_w is None else K_w,
+                        "k_wall": k_wall,
+                        "K_perceived": "",
+                        "steady_Nm": w.steady,
+                        "expected_Nm": w.expected,
+                        "peak_Nm": w.peak,
+                        "settle_s": w.settle_s,
+                        "bouncing": w.bouncing,
                     }
                 )
     return out
@@ -268,10 +317,14 @@ def figure(rows: list[Row], path: Path) -> Path:
     a.set(xlabel="link deflection Δq [rad]", ylabel="τ_ext [N·m]", title="(a) the stiffness the link shows")
     a.legend(fontsize=8)
     for row in rows:
-        w = row.wall["ideal"]
+        w = row.wall["ideal", K_WALLS[-1], None]
         style = "--" if dict(row.case.settings).get("K_O") == 0.0 else "-"
         b.plot(w.t, -w.tau_ext, style, color=color(row.case.controller), label=row.case.label, lw=1)
-    b.set(xlabel="t [s]", ylabel="wall torque on the link −τ_ext [N·m]", title="(b) against the wall (ideal)")
+    b.set(
+        xlabel="t [s]",
+        ylabel="wall torque on the link −τ_ext [N·m]",
+        title=f"(b) against a wall of {K_WALLS[-1]:g} N·m/rad, Table I gains (ideal)",
+    )
     b.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -285,11 +285,22 @@ SPECS: dict[str, Spec] = {
         "τ_push from t_push; wall: a wall at q_wall to press against (Sec. IV-C)",
     ),
     # the interaction of Sec. IV-C (fjmpc_lab.engine.environment)
-    "tau_push": _f(-1e3, 1e3, "N·m", "τ_push", "Push torque τ_push", 10.0, "known external torque on the link"),
+    "tau_push": _f(
+        -1e3, 1e3, "N·m", "τ_push", "Push torque τ_push", 10.0, "known external torque on the link", (-50.0, 50.0, 0.5)
+    ),
     "t_push": _f(0.0, 3600.0, "s", "", "Push from", 0.5),
     "t_release": _f(0.0, 3600.0, "s", "", "Push until", 3600.0, lo_open=True),
-    "q_wall": _f(-3.0, 3.0, "rad", "q_wall", "Wall angle q_wall", 0.2, "the link touches it there (≠ 0)"),
-    "k_wall": _f(0.0, 1e6, "N·m/rad", "k_wall", "Wall stiffness k_wall", 1e4, lo_open=True),
+    "q_wall": _f(
+        -3.0, 3.0, "rad", "q_wall", "Wall angle q_wall", 0.2, "the link touches it there (≠ 0)", (0.02, 1.5, 0.01)
+    ),
+    "k_wall": _f(0.0, 1e6, "N·m/rad", "k_wall", "Wall stiffness k_wall", 1e4, "", (100.0, 1e5, 100.0), lo_open=True),
+    "push": Spec(
+        "bool",
+        label="Push the link",
+        default=False,
+        hint="on: τ_push acts on the link from now; off: it is let go (the lab's Interaction folder)",
+    ),
+    "wall": Spec("bool", label="Wall", default=False, hint="on: a wall at q_wall to press against (Sec. IV-C)"),
     "d_wall": _f(0.0, 1e4, "N·m·s/rad", "d_wall", "Wall damping d_wall", 10.0),
     "m_p": _f(
         0.0,

@@ -21,6 +21,8 @@ import numpy as np
 
 from fjmpc_lab.engine.controllers import make_controller
 from fjmpc_lab.engine.controllers.registry import controller_class
+from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.environment import Wall
 from fjmpc_lab.engine.params import Gains, JointParams
 from fjmpc_lab.engine.references import Reference, make_reference
 from fjmpc_lab.engine.schema import LOG_INDEX, Block
@@ -125,10 +127,11 @@ class CompareRuns:
         first = next(iter(self.runners.values()))  # every compared run has the same shared settings
         for key, value in settings.items():
             old = getattr(first, key)
-            if key == "disturbance" and old is None:
-                continue  # the first release: the rerun has the pendulum from the start, striking at its time
+            if key == "disturbance" and old is None and not isinstance(value, Wall):
+                continue  # the first release or push: the rerun has it from the start, acting at its time
             if value is not old and value != old:
-                self._changed("pendulum released again" if key == "disturbance" else key)
+                what = "pendulum released again" if isinstance(value, PendulumImpact) else "push or wall changed"
+                self._changed(what if key == "disturbance" else key)
         for runner in self.runners.values():
             for key, value in settings.items():
                 if key == "realism":

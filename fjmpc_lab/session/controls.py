@@ -63,6 +63,12 @@ LAB_PARAMETERS = (
     "plot_back",
     "m_p",
     "release_angle",
+    "K_O",
+    "tau_push",
+    "push",
+    "wall",
+    "q_wall",
+    "k_wall",
     *(
         HARDWARE_PARAMETERS := (
             "realism",

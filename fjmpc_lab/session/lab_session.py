@@ -24,7 +24,7 @@ from typing import Any, cast
 import numpy as np
 
 from fjmpc_lab.engine.controllers import Controller, controller_names, make_controller
-from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.disturbances import Disturbance, PendulumImpact
 from fjmpc_lab.engine.environment import Push, Wall
 from fjmpc_lab.engine.params import PRESETS, Gains, JointParams
 from fjmpc_lab.engine.realism import NAMES as REALISM_NAMES
@@ -114,6 +114,9 @@ class LabSession:
         self.m_p = 1.0
         self.release_angle = 0.6
         self.pendulum_release_t: float | None = None  # simulated time of the last release [s]
+        # the Interaction folder (Sec. IV-C): a push of τ_push held while ``push``, a wall while ``wall``
+        self.tau_push, self.pushing = SPECS["tau_push"].default, False
+        self.q_wall, self.k_wall, self.wall_on = SPECS["q_wall"].default, SPECS["k_wall"].default, False
         self.solvers = available_solvers()
         self.realism_preset = "ideal"
         self.hardware: dict[str, Any] = {}  # realism entries set (registry names of HARDWARE)
@@ -169,6 +172,11 @@ class LabSession:
             "exaggeration": self.exaggeration,
             "m_p": self.m_p,
             "release_angle": self.release_angle,
+            "tau_push": self.tau_push,
+            "push": self.pushing,
+            "wall": self.wall_on,
+            "q_wall": self.q_wall,
+            "k_wall": self.k_wall,
             "torque_view": self.torque_view,
             "plot_window": self.plot_window,
             "plot_back": self.plot_back,
@@ -237,6 +245,8 @@ class LabSession:
             elif name in ("speed", "max_speed", "paused"):
                 setattr(self, name, v)
                 self._rebase()
+            elif name in ("push", "wall", "tau_push", "q_wall", "k_wall"):
+                self._set_interaction(name, v)
             elif name in ("safety", "stop"):
                 if name == "safety":
                     self.safety_on = v
@@ -450,11 +460,38 @@ class LabSession:
             self._rebase()
             self.version += 1
 
+    def _set_interaction(self, name: str, v: Any) -> None:
+        """A push or the wall on or off, or their values (the caller holds ``lock``). One thing
+        acts on the link at a time: the pendulum, a push or the wall; a new one replaces it."""
+        if name == "push":
+            self.pushing, self.wall_on = v, self.wall_on and not v
+        elif name == "wall":
+            self.wall_on, self.pushing = v, self.pushing and not v
+        else:  # tau_push, q_wall, k_wall
+            setattr(self, name, v)
+        d, t = self.runner.disturbance, self.t
+        new: Disturbance | None = d
+        if self.wall_on:
+            if not (isinstance(d, Wall) and (d.q_wall, d.k_wall) == (self.q_wall, self.k_wall)):
+                new = Wall(q_wall=self.q_wall, k_wall=self.k_wall)
+        elif self.pushing:
+            if not (isinstance(d, Push) and d.tau_push == self.tau_push and d.t_release > t):
+                new = Push(tau_push=self.tau_push, t_push=t)  # from now, with the torque of now
+        elif isinstance(d, Wall):
+            new = None
+        elif isinstance(d, Push) and d.t_release > t:  # let go now; one not yet begun is no push
+            new = dataclasses.replace(d, t_release=t) if t > d.t_push else None
+        if new is not d:
+            self.runner.disturbance = new
+            if self.compare is not None:
+                self.compare.share(disturbance=self._disturbance())
+
     def release_pendulum(self) -> float:
         """Release the pendulum now; it strikes the link its ``swing_time`` later. Returns t_impact [s]."""
         with self.lock:
             t = self.t
             self.pendulum_release_t = t
+            self.pushing = self.wall_on = False  # the pendulum takes their place
             self.runner.disturbance = d = PendulumImpact(m_p=self.m_p, release_angle=self.release_angle).released_at(t)
             if self.compare is not None:
                 self.compare.share(disturbance=self.runner.disturbance)

@@ -216,6 +216,7 @@ class ClientLab:
             row = row.copy()
             t_rel, phi0, X = s.pendulum_release_t, s.release_angle, s.exaggeration
             tau_max = s.joint.tau_max
+            wall = s.q_wall if s.wall_on else None
             cmp = s.compare
             ghosts = (
                 {}
@@ -225,6 +226,7 @@ class ClientLab:
         phi = pendulum_angle(row[COL["t"]], t_rel, phi0)
         self.scene.update(row[COL["q"]], row[COL["theta"]], row[COL["q_d"]], phi, X, row[COL["tau_m"]], tau_max)
         self.scene.update_compare(ghosts, row[COL["q"]])
+        self.scene.set_wall(wall)
         self.scene_pushes += 1
 
     def _update_status(self, now: float) -> None:

@@ -44,6 +44,9 @@ _CURSOR = U.Cursor(
     sync=U.Cursor_Sync(key="fjmpc-t", scales=("x", None)), drag=U.Cursor_Drag(x=False, y=False, setScale=False)
 )
 
+#: the cursor of a plot whose x is not time: not synced with the time plots
+_FREE_CURSOR = U.Cursor(drag=U.Cursor_Drag(x=False, y=False, setScale=False))
+
 #: what to look at in each plot, in the order they appear (shown in a collapsible folder)
 GUIDE = (
     (
@@ -156,6 +159,13 @@ def _until_stop(t: np.ndarray, r: np.ndarray, col: int, dt: float) -> np.ndarray
     return y.astype(np.float32)
 
 
+def asked_stiffness(session: LabSession) -> float | None:
+    """The link stiffness the running controller's law asks for, J·ω_n² [N·m/rad] (None: none)."""
+    ctrl = session.controller
+    J = type(ctrl).impedance_inertia(ctrl.joint, ctrl.gains)
+    return None if J is None else round(J * ctrl.gains.omega_n**2, 6)
+
+
 def ranking_table(rows: list[dict[str, Any]]) -> str:
     """The compared runs ranked by position RMSE so far, as a markdown table (paper's metrics)."""
     from matplotlib.colors import to_hex
@@ -212,7 +222,7 @@ class LivePlots:
         axis with no range at all, and changing a built plot's series freezes its data."""
         gui = client.gui
         self._gui, self._height = gui, height
-        self._tabs = {"tracking": tracking_tab, "compare": compare_tab}
+        self._tabs = {"tracking": tracking_tab, "compare": compare_tab, "sensor": sensor_tab}
         self._auto: dict[int, tuple[Any, dict[str, U.Scale]]] = {}  # id -> (blank plot, its scales for data)
         with gui.add_folder("What the plots show", expand_by_default=False):
             self.guide = gui.add_markdown("\n\n".join(f"**{title}.** {text}" for title, text in GUIDE))
@@ -240,17 +250,22 @@ class LivePlots:
         self._lines: tuple = ((),)  # (n, τ_max, deadline) and the constant lines for them (``_const``)
 
     def _plot(
-        self, scales: dict[str, U.Scale] = _X, order: float | None = None, data: tuple | None = None, **kw: Any
+        self,
+        scales: dict[str, U.Scale] = _X,
+        order: float | None = None,
+        data: tuple | None = None,
+        cursor: U.Cursor = _CURSOR,
+        **kw: Any,
     ) -> Any:
         """A time plot in the current container: with ``data`` and ``scales`` if given (a plot
         rebuilt for new curves: a change of scales just after it is built left the chart 0 px
         wide for seconds in Chromium), else ``blank`` until its first data (``_send``)."""
         if data is not None:
             return self._gui.add_uplot(
-                padding=PADDING, height=self._height, cursor=_CURSOR, order=order, data=data, scales=scales, **kw
+                padding=PADDING, height=self._height, cursor=cursor, order=order, data=data, scales=scales, **kw
             )
         empty = blank(len(kw["series"]), 5.0, scales.get("y"))
-        plot = self._gui.add_uplot(padding=PADDING, height=self._height, cursor=_CURSOR, order=order, **empty, **kw)
+        plot = self._gui.add_uplot(padding=PADDING, height=self._height, cursor=cursor, order=order, **empty, **kw)
         self._auto[id(plot)] = (plot, scales)
         return plot
 
@@ -318,6 +333,41 @@ class LivePlots:
             axes=_axes("N·m/s"),
             series=(t, _series("dτ/dt true", "#000", 2.0), _series("dτ/dt measured", "#ff7f0e", 1.0)),
         )
+        self._stiffness_line: float | None = None  # the K the stiffness plot draws now
+        self.stiffness = self._stiffness_plot(None)
+
+    def _stiffness_plot(self, K: float | None, old: Any = None, data: tuple | None = None) -> Any:
+        """τ_ext against q − q_d as points, with the line of the stiffness K the law asks for
+        (None: a controller without one, no line). Built again when K changes."""
+        points = _series("τ_ext", "#1f77b4", 0.0)
+        points["points"] = {"show": True, "size": 4.0, "space": 0.0}
+        series: tuple[U.Series, ...] = (_series("q − q_d [rad]", "#000"), points)
+        title = "External torque τ_ext against q − q_d [N·m]: the stiffness the link shows"
+        if K is not None:
+            series += (_series(f"K asked = {K:.0f} N·m/rad", "#000", 1.0, (6, 4)),)
+        else:
+            title += " (this controller asks for none)"
+
+        def make(order: float | None) -> Any:
+            return self._plot(
+                title=title, axes=compact_axes("q − q_d [rad]", "N·m"), series=series, order=order, data=data
+            )
+
+        return self._rebuilt("sensor", old, make) if old is not None else make(None)
+
+    def _update_stiffness(self, K: float | None, dq: np.ndarray, ext: np.ndarray) -> None:
+        """The window's (q − q_d, τ_ext) sorted by q − q_d (uPlot's x must ascend) with the origin
+        among them (the K line runs through it: a link at rest under a push shows its slope)."""
+        order = np.argsort(dq, kind="stable")
+        at = int(np.searchsorted(dq[order], 0.0))
+        x = np.insert(dq[order], at, 0.0).astype(np.float32)
+        y = np.insert(ext[order], at, np.nan).astype(np.float32)
+        data: tuple = (x, y) if K is None else (x, y, (K * x).astype(np.float32))
+        if K != self._stiffness_line:
+            self._stiffness_line = K
+            self.stiffness = self._stiffness_plot(K, self.stiffness, data)
+        else:
+            self._send(self.stiffness, data)
 
     def _add_compare_plots(self, gui: Any, t: U.Series, z: np.ndarray, height: int) -> None:
         self.ranking = gui.add_markdown(NO_COMPARE)
@@ -447,13 +497,14 @@ class LivePlots:
             skip = min(len(hist) - 2, int(round(session.plot_back / Ts)))  # scrolled back this far
             n_win = min(len(hist) - max(skip, 0), int(round(session.plot_window / Ts)))
             if n_win < 2:  # nothing to draw (a reset): empty axes, not the last run's traces
-                for plot in (self.position, self.error, self.torque, self.solve, self.tau, self.dtau):
+                for plot in (self.position, self.error, self.torque, self.solve, self.tau, self.dtau, self.stiffness):
                     self._blank(plot, session.plot_window)
                 return False
             stride = max(1, n_win // POINTS)
             n_win -= n_win % stride
             rows, solve = hist.window(n_win, stride, COL["qp_solve_s"], skip=max(skip, 0))
             K_true = session.runner.plant.params.K
+            K_asked = asked_stiffness(session)
         solve = solve.reshape(-1, stride).max(axis=1)
         # each series one contiguous float32 row (half the bytes of float64 on the wire, plenty
         # for a plot; a column of the rows would be copied once more to be sent)
@@ -484,5 +535,6 @@ class LivePlots:
         self._send(self.tau, (t, c[COL["tau"]], c[COL["tau_meas"]]))
         dtau = K_true * (c[COL["dtheta"]] - c[COL["dq"]])
         self._send(self.dtau, (t, dtau, c[COL["dtau_meas"]]))
+        self._update_stiffness(K_asked, q - qd, c[COL["tau_ext"]])
         self.pushes += 1
         return True

@@ -21,6 +21,7 @@ from fjmpc_lab.engine.disturbances import PendulumImpact
 
 Z_ROTOR, Z_LINK = 0.20, 0.56  # heights of the rotor bar and the link [m]
 L_LINK = 0.8  # drawn link length [m]
+W_LINK, W_WALL = 0.06, 0.03  # drawn widths of the link and of the wall [m]
 L_PEND = 0.42  # drawn pendulum arm [m]
 N_SPOKES = 4
 CAMERA = ((1.05, 1.3, 0.9), (0.38, -0.05, 0.42))  # the view of the joint: position and look-at [m]
@@ -202,6 +203,11 @@ class JointScene:
         self._compared = False
         self._saturated = False
         self._arrow_length = 0.0  # drawn length of the torque arrow [m] (the arrow starts empty)
+        # the Interaction folder's wall, a slab across the link's path (``set_wall``), hidden until used
+        self.wall = sc.add_box(
+            "/wall", dimensions=(0.5 * L_LINK, W_WALL, 0.3), color=(160, 110, 80), opacity=0.85, visible=False
+        )
+        self._wall_at: float | None = None
         self._client = client
         client.camera.position, client.camera.look_at = CAMERA
 
@@ -258,10 +264,26 @@ class JointScene:
             pos[i] = (0.5 * L_LINK * math.cos(a), 0.5 * L_LINK * math.sin(a), Z_LINK + lift)
         push(self.ghosts, batched_wxyzs=wxyz, batched_positions=pos)
 
+    def set_wall(self, q_wall: float | None) -> None:
+        """Stand the wall of the Interaction folder where the link's side touches it at q = q_wall
+        [rad] (None: no wall); sent only when it changes."""
+        if q_wall == self._wall_at:
+            return
+        self._wall_at = q_wall
+        if q_wall is None:
+            self.wall.visible = False
+            return
+        s = math.copysign(1.0, q_wall)
+        a = q_wall + s * math.atan2(0.5 * W_LINK + 0.5 * W_WALL, 0.75 * L_LINK)  # the link's side meets its face
+        self.wall.wxyz = (math.cos(0.5 * a), 0.0, 0.0, math.sin(0.5 * a))
+        self.wall.position = (0.75 * L_LINK * math.cos(a), 0.75 * L_LINK * math.sin(a), Z_LINK)
+        self.wall.visible = True
+
     def set_visible(self, visible: bool) -> None:
         """Show or hide the whole joint (the Robot's choice: hidden while an arm is drawn)."""
         for node in self._nodes:
             node.visible = visible
         self.ghosts.visible = visible and self._compared
+        self.wall.visible = visible and self._wall_at is not None
         if visible:  # (the arm's view looked elsewhere)
             self._client.camera.position, self._client.camera.look_at = CAMERA

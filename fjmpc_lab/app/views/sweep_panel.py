@@ -33,7 +33,7 @@ import numpy as np
 
 from fjmpc_lab.app.infra.maps import placeholder
 from fjmpc_lab.app.infra.viser_adapter import handle_id
-from fjmpc_lab.engine.scenario import PENDULUM_NAMES, Scenario
+from fjmpc_lab.engine.scenario import DISTURBANCE_NAMES, Scenario
 from fjmpc_lab.engine.specs import SPECS, Spec, check, check_number, describe
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.runs.batch import METRICS
@@ -51,8 +51,8 @@ MAX_COUNT = 12  #: values of one axis
 MAX_RUNS = 144  #: runs of one sweep
 MAX_DURATION = 20.0  #: simulated time of one run [s]
 SLICE = 12  #: runs per job on the sweep worker (the tabs' sweeps take turns by slices)
-#: the numeric parameters a sweep may vary (Ts and the pendulum's: no live counterpart)
-AXES = tuple(n for n in SWEEPABLE if SPECS[n].kind in ("float", "int") and n != "Ts" and n not in PENDULUM_NAMES)
+#: the numeric parameters a sweep may vary (Ts and the disturbances': the sweep's runs have none)
+AXES = tuple(n for n in SWEEPABLE if SPECS[n].kind in ("float", "int") and n != "Ts" and n not in DISTURBANCE_NAMES)
 NONE = "none"
 UNITS = {
     "steps": "steps",
@@ -99,8 +99,8 @@ def axis_values(axis: str, first: float, last: float, count: int) -> tuple[float
 
 def _setup(scenario: Scenario) -> tuple[dict[str, Any], dict[str, Any]]:
     """(the values of every sweepable name a run needs, as ``[set]``; every axis's value)."""
-    fixed = {  # unset plant.*: the model's, per run; no pendulum (the sweep's runs have none)
-        n: v for n, v in scenario.settings().items() if n in SWEEPABLE and n not in PENDULUM_NAMES and v is not None
+    fixed = {  # unset plant.*: the model's, per run; no pendulum, push or wall (the sweep's runs have none)
+        n: v for n, v in scenario.settings().items() if n in SWEEPABLE and n not in DISTURBANCE_NAMES and v is not None
     }
     now = {n: fixed[n] if n in fixed else _unset(scenario, n) for n in AXES}
     return fixed, now

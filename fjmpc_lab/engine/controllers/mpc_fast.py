@@ -107,7 +107,10 @@ class MPCFast(MPCController):
     name = "mpc-fast"
     preset = {"omega_n": 15.0, "zeta": 1.0, "Q_y": (1.0, 5e-3), "Q_u": (1.3,)}
     uses = frozenset(
-        {"omega_n", "zeta", "gamma_rf", "zeta_f", "N_P", "N_C", "Q_y", "Q_u", "solver", "terminal_cost", "fast_rate"}
+        {
+            *("omega_n", "zeta", "gamma_rf", "zeta_f", "N_P", "N_C", "Q_y", "Q_u", "solver", "terminal_cost"),
+            *("fast_rate", "K_O"),
+        }
     )
     uses_sp_law = True
     mpc_structure = MPCStructure("fast torque dynamics (19), z = [τ_fast, τ̇_fast]", states=2, order=0)
