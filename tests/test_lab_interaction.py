@@ -96,3 +96,20 @@ def test_bad_interaction_values_are_refused_and_the_run_goes_on(name: str, value
     assert e.value.name == name and "\n" not in str(e.value)
     assert (s.runner.disturbance, s.value(name)) == before
     assert s.step(10) == 10
+
+
+def test_a_ticked_push_or_wall_stays_through_a_reset() -> None:
+    """Reset starts over at rest with the Interaction folder as it shows: the wall still stands,
+    a push pushes again from t = 0 (what a lesson step's Run relies on); a pendulum does not stay."""
+    s = _holding("sp")
+    s.set_value("wall", True)
+    s.reset()
+    assert s.runner.disturbance == Wall(q_wall=0.2, k_wall=1e4)
+    s.set_value("push", True)
+    s.step(100)
+    s.reset()
+    assert s.runner.disturbance == Push(tau_push=10.0, t_push=0.0) and s.t == 0.0
+    s.set_value("push", False)
+    s.release_pendulum()
+    s.reset()
+    assert s.runner.disturbance is None

@@ -24,6 +24,7 @@ settling_time           s       when q entered the final q_d's 2 % band for good
 deflection_hz           Hz      oscillation frequency of θ − q, from the zero crossings of its rate
 q_hz                    Hz      the same of q
 stiffness_from_hz       N·m/rad K read from θ − q's frequency f: (2πf)² / (1/M + 1/B), M, B the model's
+link_stiffness          N·m/rad the stiffness the link shows: mean τ_ext / mean (q − q_d)
 safety_stop             yes/no  the safety envelope stopped the run
 safety_stop_t           s       time of the safety stop (inf when none)
 eigen_coupling          1       coupling of the closed loop vs the ideal time scales (``eigen``)
@@ -142,6 +143,15 @@ def _stiffness(w: Window) -> float:
     return (2.0 * math.pi * _deflection_hz(w)) ** 2 / (1.0 / j.M + 1.0 / j.B)
 
 
+def _link_stiffness(w: Window) -> float:
+    """mean τ_ext / mean (q − q_d) [N·m/rad]: under a steady push or against a wall, at rest,
+    the stiffness the environment feels."""
+    ext, dq = float(np.mean(w["tau_ext"])), float(np.mean(w["q"] - w["q_d"]))
+    if ext == 0.0 or dq == 0.0:
+        raise MeasureError("nothing pushed on the link in the window: no stiffness to read")
+    return ext / dq
+
+
 def _step(w: Window) -> tuple[float, float]:
     """The step q moves through in the window: (final q_d, q_d,final − q at the window's start)."""
     final = float(w["q_d"][-1])
@@ -205,6 +215,9 @@ MEASURES: dict[str, MeasureSpec] = {
     "deflection_hz": MeasureSpec("Hz", "number", "oscillation frequency of θ − q", _deflection_hz),
     "q_hz": MeasureSpec("Hz", "number", "oscillation frequency of q", lambda w: zero_crossing_hz(w["q"], w["t"])),
     "stiffness_from_hz": MeasureSpec("N·m/rad", "number", "K = (2πf)²/(1/M + 1/B) from θ − q's frequency", _stiffness),
+    "link_stiffness": MeasureSpec(
+        "N·m/rad", "number", "the stiffness the link shows, mean τ_ext / mean (q − q_d)", _link_stiffness
+    ),
     "safety_stop": MeasureSpec(
         "", "bool", "the safety envelope stopped the run", lambda w: w.session.stop_event is not None
     ),

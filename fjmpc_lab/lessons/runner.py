@@ -31,7 +31,10 @@ if TYPE_CHECKING:
 
 CHUNK = 500  #: steps per ``Runner.advance`` call when running at full speed [steps]
 #: what setting up restores before a step's own values: everything that changes what runs
-DEFAULTS = ("realism", "controller", "reference", "safety", "stop", "m_p", "release_angle")
+DEFAULTS = (
+    *("realism", "controller", "reference", "safety", "stop", "m_p", "release_angle"),
+    *("push", "wall", "tau_push", "q_wall", "k_wall"),
+)
 #: set first, in this order: a preset resets the hardware entries, gains belong to the controller
 FIRST = ("realism", "controller", "reference")
 

@@ -451,6 +451,11 @@ class LabSession:
         with self.lock:
             self._end_script(completed=False)
             self.runner = self._new_runner(controller)
+            # a ticked push or wall stays: pushing from t = 0, or standing (the pendulum does not)
+            if self.wall_on:
+                self.runner.disturbance = Wall(q_wall=self.q_wall, k_wall=self.k_wall)
+            elif self.pushing:
+                self.runner.disturbance = Push(tau_push=self.tau_push, t_push=0.0)
             self.compare = self._new_compare()
             self.history.clear()
             self.deadline_misses = 0
