@@ -113,3 +113,30 @@ def test_a_ticked_push_or_wall_stays_through_a_reset() -> None:
     s.release_pendulum()
     s.reset()
     assert s.runner.disturbance is None
+
+
+def test_the_torque_stop_and_the_sticking_gear_are_lab_controls() -> None:
+    """The Run folder's τ_stop (shown as the drive's τ_max until set) and the Hardware folder's
+    plant.stiction: applied to the running loop, saved with the parameters, refused in one line
+    where they cannot be (stiction without Coulomb friction, or beside the wall)."""
+    s = _holding("sp")
+    assert s.value("tau_stop") == 100.0 and s.runner.safety.tau_stop is None
+    s.set_value("tau_stop", 50.0)
+    assert s.runner.safety.tau_stop == 50.0 and s.scenario.safety.tau_stop == 50.0
+    t = LabSession()
+    t.load_json(s.to_json())
+    assert t.runner.safety.tau_stop == 50.0
+    with pytest.raises(ParameterError, match="plant.stiction"):
+        s.set_value("plant.stiction", True)  # no Coulomb level yet
+    s.set_value("plant.coulomb", 2.0)
+    s.set_value("plant.stiction", True)
+    assert s.runner.plant.friction is not None and s.batch_key() is None
+    with pytest.raises(ParameterError) as e:
+        s.set_value("wall", True)
+    assert e.value.name == "wall" and s.runner.disturbance is None
+    s.set_value("plant.stiction", False)
+    s.set_value("wall", True)
+    with pytest.raises(ParameterError) as e:
+        s.set_value("plant.stiction", True)
+    assert e.value.name == "plant.stiction" and s.runner.plant.friction is None
+    assert s.step(100) == 100

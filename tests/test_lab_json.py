@@ -49,7 +49,13 @@ def test_the_file_keeps_its_format() -> None:
     assert doc["gains"] == {k: _plain(g) for k, g in s.gains_by_controller.items()}
     assert doc["gains"]["sp"]["omega_n"] == 12.5 and doc["gains"]["mpc-slow"]["Q_y"] == [2.0, 0.01]
     assert doc["gains"]["mpc-fast"] == _plain(PRESETS["mpc-fast"])  # untouched: its preset
-    assert doc["run"] == {"speed": 0.5, "safety": False, "stop": "velocity", "exaggeration": s.exaggeration}
+    assert doc["run"] == {
+        "speed": 0.5,
+        "safety": False,
+        "stop": "velocity",
+        "tau_stop": None,
+        "exaggeration": s.exaggeration,
+    }
     assert doc["hardware"]["realism"] == "hardware" and doc["hardware"]["errors"]["K"] == -7.0
     assert doc["hardware"]["settings"]["sensor.delay"] == 2
 

@@ -273,7 +273,15 @@ SPECS: dict[str, Spec] = {
     "dq_max": _f(0.0, 1e3, "rad/s", "", "Safety: link speed |q̇| limit", 8.0, lo_open=True),
     "deflection_max": _f(0.0, 10.0, "rad", "", "Safety: deflection |θ − q| limit", 0.5, lo_open=True),
     "tau_stop": _f(
-        0.0, 1e4, "N·m", "τ_stop", "Safety: joint torque |τ| limit", None, "unset: the drive's τ_max", lo_open=True
+        0.0,
+        1e4,
+        "N·m",
+        "τ_stop",
+        "Safety: joint torque |τ| limit",
+        None,
+        "the torque rule's limit; unset: the drive's τ_max",
+        (1.0, 400.0, 1.0),
+        lo_open=True,
     ),
     # the pendulum impact (Fig. 9)
     "disturbance": Spec(

@@ -107,6 +107,7 @@ class LabSession:
         self.paused = False
         self.safety_on = True
         self.stop_rule = SPECS["stop"].default  #: the safety stop's rule (engine.safety)
+        self.tau_stop: float | None = None  #: the torque rule's limit [N·m] (None: the drive's τ_max)
         self.exaggeration = 10.0
         self.torque_view = SPECS["torque_view"].default  # the torque plot: limits or components
         self.plot_window = SPECS["plot_window"].default  # seconds of history the time plots show [s]
@@ -169,6 +170,7 @@ class LabSession:
             "paused": self.paused,
             "safety": self.safety_on,
             "stop": self.stop_rule,
+            "tau_stop": self.joint.tau_max if self.tau_stop is None else self.tau_stop,
             "exaggeration": self.exaggeration,
             "m_p": self.m_p,
             "release_angle": self.release_angle,
@@ -226,6 +228,8 @@ class LabSession:
                 else:
                     errors[name[6:]] = v
                 realism = self._realism(self.joint, hardware, errors)  # checks every entry first
+                if realism.stiction and self.wall_on:
+                    raise ParameterError("plant.stiction", "false while the wall stands (no bristle state there)", True)
                 with self.lock:
                     self.runner.set_realism(realism)
                     if self.compare is not None:
@@ -247,11 +251,13 @@ class LabSession:
                 self._rebase()
             elif name in ("push", "wall", "tau_push", "q_wall", "k_wall"):
                 self._set_interaction(name, v)
-            elif name in ("safety", "stop"):
+            elif name in ("safety", "stop", "tau_stop"):
                 if name == "safety":
                     self.safety_on = v
-                else:
+                elif name == "stop":
                     self.stop_rule = v
+                else:
+                    self.tau_stop = v
                 self.runner.safety = self._envelope()
                 if self.compare is not None:
                     self.compare.share(safety=self.runner.safety)
@@ -349,6 +355,7 @@ class LabSession:
                     "speed": self.speed,
                     "safety": self.safety_on,
                     "stop": self.stop_rule,
+                    "tau_stop": self.tau_stop,
                     "exaggeration": self.exaggeration,
                 },
                 "hardware": {
@@ -380,6 +387,7 @@ class LabSession:
             speed = check_value("speed", run.get("speed", 1.0))
             safety = check_value("safety", run.get("safety", True))
             stop = check_value("stop", run.get("stop", SPECS["stop"].default))  # absent before the rule was a setting
+            tau_stop = None if run.get("tau_stop") is None else check_value("tau_stop", run["tau_stop"])
             exaggeration = check_value("exaggeration", run.get("exaggeration", 10.0))
             hw = doc.get("hardware", {})  # absent in files saved before the Hardware folder: the ideal twin
             preset = check_value("realism", hw.get("realism", "ideal"))
@@ -391,7 +399,15 @@ class LabSession:
                 hardware[k] = check_value(k, v)
             realism = self._realism(JointParams(**model), hardware, errors)  # every entry valid together
             # each controller the file names: one scenario (the shared settings, its gains), buildable
-            shared = {**model, "reference": ref, "amplitude": amp, "safety": safety, "stop": stop, **realism.settings()}
+            shared = {
+                **model,
+                "reference": ref,
+                "amplitude": amp,
+                "safety": safety,
+                "stop": stop,
+                "tau_stop": tau_stop,
+                **realism.settings(),
+            }
             joint, gains_by = JointParams(**model), dict(PRESETS)
             for name, g in doc["gains"].items():
                 check_value("controller", name)
@@ -415,7 +431,7 @@ class LabSession:
             self.reference_name, self.amplitude = ref, amp
             self._set_reference(self.runner.t)
             self.speed, self.safety_on, self.exaggeration = speed, safety, exaggeration
-            self.stop_rule = stop
+            self.stop_rule, self.tau_stop = stop, tau_stop
             self.runner.safety = self._envelope()
             if self.compare is not None:
                 self.compare.share(safety=self.runner.safety)
@@ -432,7 +448,7 @@ class LabSession:
 
     def _envelope(self) -> SafetyEnvelope:
         """The safety envelope of the Run folder: on/off and the stop rule."""
-        return SafetyEnvelope(enabled=self.safety_on, stop=self.stop_rule)
+        return SafetyEnvelope(enabled=self.safety_on, stop=self.stop_rule, tau_stop=self.tau_stop)
 
     def _set_reference(self, t_start: float) -> None:
         """Use the current reference and amplitude, started at ``t_start`` [s]."""
@@ -468,6 +484,8 @@ class LabSession:
     def _set_interaction(self, name: str, v: Any) -> None:
         """A push or the wall on or off, or their values (the caller holds ``lock``). One thing
         acts on the link at a time: the pendulum, a push or the wall; a new one replaces it."""
+        if name == "wall" and v and self.runner.realism.stiction:
+            raise ParameterError("wall", "off while plant.stiction is on (the wall's stepper has no bristle state)", v)
         if name == "push":
             self.pushing, self.wall_on = v, self.wall_on and not v
         elif name == "wall":

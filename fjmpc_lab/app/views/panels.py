@@ -86,6 +86,7 @@ class ControlPanel:
             self._add("max_speed")
             self._add("safety")
             self._add("stop")
+            self._add("tau_stop")
         with self._folder("Compare (lockstep)", expand_by_default=False):
             gui.add_markdown(
                 "<small>Tick up to four controllers to run beside the selected one, each with "
