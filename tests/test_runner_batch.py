@@ -13,6 +13,7 @@ import pytest
 
 from fjmpc_lab.engine.controllers import CONTROLLERS, PRESETS, make_controller
 from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.environment import Push
 from fjmpc_lab.engine.params import JointParams
 from fjmpc_lab.engine.realism import Realism
 from fjmpc_lab.engine.references import Chirp, Septic, Step
@@ -27,13 +28,13 @@ COMPARED = [i for i, c in enumerate(LOG_COLUMNS) if c != "qp_solve_s"]
 
 def _runners(name: str) -> list[Runner]:
     """Four runners of one structure: other gains, a tight torque limit, gravity, a model error,
-    another reference, the pendulum's pulse, the envelope off for one."""
+    another reference, the pendulum's pulse, a known push, the envelope off for one."""
     g = PRESETS[name]
     setups = [
         (JointParams(), g, Septic(0.4, T=0.3, t0=0.1), None, Realism(), True),
         (JointParams(tau_max=25.0), dataclasses.replace(g, omega_n=22.0), Chirp(0.15, T=1.0), None, Realism(), True),
         (JointParams(mgl=5.0), g, Step(0.3), PendulumImpact(t_impact=0.3), Realism(K=320.0, coulomb=1.0), False),
-        (JointParams(K=200.0), g, Step(0.26), None, Realism(), True),
+        (JointParams(K=200.0), g, Step(0.26), Push(5.0, t_push=0.2004, t_release=0.6105), Realism(), True),
     ]
     return [
         Runner(make_controller(name, j, gains), ref, disturbance=d, realism=re, safety=SafetyEnvelope(enabled=on))
@@ -63,6 +64,30 @@ def test_runners_advanced_together_equal_each_advanced_alone(name: str) -> None:
             limited += int(np.sum(np.abs(b.log[:, LOG_COLUMNS.index("tau_m_cmd")]) > r.plant.params.tau_max))
     assert limited > 0  # some command left the torque limit
     assert together[1].k > 600 and all(r.k == a.k for r, a in zip(together, alone, strict=True))
+
+
+def test_runners_with_state_advanced_together_equal_each_alone() -> None:
+    """MPC-fast with its τ_ext observer (state between steps) under a push: batched, each runner
+    steps through its own compute and ends as it does alone."""
+    gains = dataclasses.replace(PRESETS["mpc-fast"], K_O=50.0)
+
+    def runners() -> list[Runner]:
+        return [
+            Runner(
+                make_controller("mpc-fast", None, gains), Septic(0.1 * (i + 1)), disturbance=Push(3.0 * i, t_push=0.1)
+            )
+            for i in range(3)
+        ]
+
+    together, alone = runners(), runners()
+    batch = RunnerBatch()
+    for n in (7, 100, 0, 393):
+        blocks = batch.advance(together, [n] * 3)
+        for i, r in enumerate(alone):
+            b = r.advance(n)
+            assert np.allclose(blocks[i].log[:, COMPARED], b.log[:, COMPARED], rtol=1e-9, atol=1e-9)
+    assert [c.controller.r for c in together] == pytest.approx([c.controller.r for c in alone], abs=1e-9)
+    assert together[2].controller.r == pytest.approx(6.0, abs=0.05)  # it has estimated the push
 
 
 def test_a_safety_stop_ends_one_runner_only() -> None:
