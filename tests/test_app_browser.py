@@ -398,7 +398,7 @@ def test_every_plot_has_labelled_axes_with_no_tick_label_cut(browser, lab_server
                 assert labels[0][0] > 0 and labels[-1][1] < height - 1, (title, labels)  # inside the canvas
                 assert max(tall) - min(tall) <= 3 * k, (title, labels)  # none cut short
                 seen[title] = len(labels)
-        assert len(seen) == 7, seen  # position, error, torque; τ, τ̇; solve time, eigenvalues
+        assert len(seen) == 8, seen  # position, error, torque; τ, τ̇, τ_ext against q; solve time, eigenvalues
     finally:
         page.close()
 

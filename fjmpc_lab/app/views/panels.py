@@ -115,8 +115,9 @@ class ControlPanel:
             gui.add_markdown(
                 "<small>The link-side law (10) is an impedance: the link should yield as a spring of "
                 "K_q = (M + B_d)·ω_n² (motor-PD: K_p in series with the joint's K). Push it with a known "
-                "τ_push, or press it into a wall, and read the stiffness it shows in the <i>Sensor τ</i> plot "
-                "tab. MPC-fast's (14) leaves τ_ext out; K_O > 0 estimates it.</small>"
+                "τ_push, or press it into a wall, and read the stiffness it shows in the plot of τ_ext "
+                "against q − q_d, beside the torque sensor's. MPC-fast's (14) leaves τ_ext out; K_O > 0 "
+                "estimates it.</small>"
             )
             for name in ("tau_push", "push", "wall", "q_wall", "k_wall", "K_O"):
                 self._add(name)
