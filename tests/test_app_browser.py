@@ -271,7 +271,7 @@ def test_a_1280x720_projector_shows_every_plot_title(browser, lab_server: LabSer
             for i, a in enumerate(boxes):
                 for b in boxes[i + 1 :]:
                     assert a[4] <= b[2] or b[4] <= a[2], (a[0], b[0])  # one above the other
-        assert len(seen) == 7  # position, error, torque; τ, τ̇; solve time, eigenvalues
+        assert len(seen) == 8  # position, error, torque; τ, τ̇, τ_ext against q; solve time, eigenvalues
     finally:
         page.close()
 
