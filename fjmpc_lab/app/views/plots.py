@@ -31,6 +31,7 @@ from fjmpc_lab.app.infra.viser_adapter import push
 from fjmpc_lab.session.lab_session import COL, LabSession
 
 POINTS = 200  # points per series after decimation
+IDLE_EVERY = 4  #: the stiffness plot without τ_ext in its window: sent at one update in this many
 #: the ±τ_max lines are drawn once the window's peak |τ_m| or |τ_m,cmd| reaches this share of
 #: τ_max, and taken away below ``LIMITS_HIDE`` (apart, so a peak near the threshold does not
 #: rebuild the plot back and forth); below it the axis fits the torque alone
@@ -334,6 +335,7 @@ class LivePlots:
             series=(t, _series("dτ/dt true", "#000", 2.0), _series("dτ/dt measured", "#ff7f0e", 1.0)),
         )
         self._stiffness_line: float | None = None  # the K the stiffness plot draws now
+        self._stiffness_skips = 0  # updates not sent since the last (no τ_ext: ``IDLE_EVERY``)
         self.stiffness = self._stiffness_plot(None)
 
     def _stiffness_plot(self, K: float | None, old: Any = None, data: tuple | None = None) -> Any:
@@ -357,7 +359,13 @@ class LivePlots:
 
     def _update_stiffness(self, K: float | None, dq: np.ndarray, ext: np.ndarray) -> None:
         """The window's (q − q_d, τ_ext) sorted by q − q_d (uPlot's x must ascend) with the origin
-        among them (the K line runs through it: a link at rest under a push shows its slope)."""
+        among them (the K line runs through it: a link at rest under a push shows its slope).
+        With no external torque in the window there is no stiffness to read: it is sent at one
+        update in ``IDLE_EVERY`` (100 tabs' frames lost 11 % of their rate to it otherwise)."""
+        if K == self._stiffness_line and not ext.any() and self._stiffness_skips < IDLE_EVERY - 1:
+            self._stiffness_skips += 1
+            return
+        self._stiffness_skips = 0
         order = np.argsort(dq, kind="stable")
         at = int(np.searchsorted(dq[order], 0.0))
         x = np.insert(dq[order], at, 0.0).astype(np.float32)
