@@ -52,7 +52,8 @@ class ClaimRow:
     found: tuple[str, ...]  #: one text per ``REALISMS`` entry
 
 
-def _run(controller: str, reference: str, realism: str, **settings: Any) -> Any:
+def run_scenario(controller: str, reference: str, realism: str, **settings: Any) -> Any:
+    """One run of the scenario of these registry settings (``Scenario.from_settings``)."""
     from fjmpc_lab.engine.scenario import Scenario
     from fjmpc_lab.runs.simulate import simulate
 
@@ -87,7 +88,7 @@ class _Runs:
     def get(self, controller: str, reference: str, **settings: Any) -> Any:
         key = (controller, reference, tuple(sorted(settings.items())))
         if key not in self._cache:
-            self._cache[key] = _run(controller, reference, self.realism, **settings)
+            self._cache[key] = run_scenario(controller, reference, self.realism, **settings)
             self.progress()
         return self._cache[key]
 
@@ -256,7 +257,7 @@ def stop_rows(realisms: Iterable[str] = REALISMS) -> list[tuple[str, tuple[str, 
     for rule in STOP_RULES:
         cells = []
         for r in realisms:
-            tr = _run("sp", "chirp", r, stop=rule)
+            tr = run_scenario("sp", "chirp", r, stop=rule)
             stop = f"stop at {tr.stop.t:.2f} s" if tr.stop else "no stop"
             cells.append(f"{tr.metrics['pos_rmse']:.4f} ({stop})")
         out.append((rule, tuple(cells)))
@@ -283,4 +284,4 @@ def splice(text: str, block: str) -> str:
     return text[:i] + block + text[j + len(END) :]
 
 
-__all__ = ["CLAIMS", "ClaimRow", "claims", "markdown", "splice", "stop_rows"]
+__all__ = ["CLAIMS", "ClaimRow", "claims", "markdown", "run_scenario", "splice", "stop_rows"]

@@ -78,23 +78,12 @@ def asked_settings(case: Case, K_d: float) -> dict[str, Any] | None:
     return {"omega_n": float(np.sqrt(K_d / J)), "zeta": ZETA_D}
 
 
-def _run(case: Case, realism: str, K_d: float | None, **settings: Any) -> Any:
+def _run(case: Case, realism: str, K_d: float | None, reference: str, **settings: Any) -> Any:
     """``case`` asked for K_d [N·m/rad] (None: at its Table I gains) under ``realism``."""
-    from fjmpc_lab.engine.scenario import Scenario
-    from fjmpc_lab.runs.simulate import simulate
+    from fjmpc_lab.analysis.claims import run_scenario
 
     asked = (asked_settings(case, K_d) if K_d is not None else None) or {}
-    sc = Scenario.from_settings(
-        {"controller": case.controller, "realism": realism, **dict(case.settings), **asked, **settings}
-    )
-    return simulate(
-        sc.make_controller(),
-        sc.make_reference(),
-        safety=sc.safety,
-        realism=sc.realism,
-        disturbance=sc.disturbance,
-        duration=sc.duration,
-    )
+    return run_scenario(case.controller, reference, realism, **dict(case.settings), **asked, **settings)
 
 
 def push_stiffness(case: Case, realism: str, K_d: float, tau: float = TAU_PUSH) -> float:
