@@ -415,7 +415,13 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if a.readme is not None and a.which != "claims":
         raise ParameterError("--readme", "only with 'reproduce claims'", a.readme)
-    if a.which == "interaction":
+    if a.fit and a.which != "gap":
+        raise ParameterError("--fit", "only with 'reproduce gap'", True)
+    if a.which == "gap":
+        from fjmpc_lab.analysis.reproduce import reproduce_gap
+
+        paths = reproduce_gap(out, progress=not a.quiet, fit=a.fit)
+    elif a.which == "interaction":
         from fjmpc_lab.analysis.reproduce import reproduce_interaction
 
         paths = reproduce_interaction(out, progress=not a.quiet)
@@ -730,10 +736,29 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("reproduce", help="the paper's results as PNG + CSV files")
     rp.add_argument(
         "which",
-        choices=["table2", "fig4", "fig5", "fig6", "fig7", "fig8", "fig9", "all", "arm", "claims", "interaction"],
+        choices=[
+            "table2",
+            "fig4",
+            "fig5",
+            "fig6",
+            "fig7",
+            "fig8",
+            "fig9",
+            "all",
+            "arm",
+            "claims",
+            "interaction",
+            "gap",
+        ],
         help="a table or figure of the paper, all of them, arm: the arm-3 table and the QP time against n and "
-        "N_C, claims: the Sec. IV claims table, or interaction: the stiffness the link shows and the wall of "
-        "Sec. IV-C (arm, claims and interaction are not part of all; claims and interaction run both realisms)",
+        "N_C, claims: the Sec. IV claims table, interaction: the stiffness the link shows and the wall of "
+        "Sec. IV-C, or gap: the chirp errors of each candidate cause of the hardware gap (arm, claims, "
+        "interaction and gap are not part of all; claims runs every realism preset)",
+    )
+    rp.add_argument(
+        "--fit",
+        action="store_true",
+        help="gap: also fit the fitted preset to Table II again (~10 min) and write fitted.json into --out",
     )
     rp.add_argument(
         "--readme",

@@ -75,7 +75,7 @@ def test_unset_names_keep_their_defaults_and_the_pendulum_needs_the_impact() -> 
         ({"disturbance": "wind"}, "parameter 'disturbance' must be one of none, impact, push, wall, got 'wind'"),
         ({"amplitude": 20.0}, "parameter 'amplitude' must be a number in [-10, 10] rad, got 20.0"),
         ({"N_C": 60}, "parameter 'N_C' must be an integer in [1, N_P=50], got 60"),
-        ({"realism": "lab"}, "parameter 'realism' must be one of ideal, hardware, got 'lab'"),
+        ({"realism": "lab"}, "parameter 'realism' must be one of ideal, hardware, fitted, got 'lab'"),
     ],
 )
 def test_bad_settings_are_refused_in_one_line_naming_the_parameter(settings: dict, message: str) -> None:

@@ -1,4 +1,4 @@
-"""The paper's Sec. IV claims against the ideal twin and the hardware preset, as one table.
+"""The paper's Sec. IV claims against the ideal twin, the hardware preset and the fitted one, as one table.
 
 ``claims()`` runs the five controllers (Table I presets) on the paper's experiments under each
 realism preset and returns one ``ClaimRow`` per claim: the claim, what the paper reports, and
@@ -29,7 +29,7 @@ import numpy as np
 from fjmpc_lab.engine.safety import STOP_RULES
 
 FIVE = ("motor-pd", "sp", "mpc-full", "mpc-slow", "mpc-fast")
-REALISMS = ("ideal", "hardware")
+REALISMS = ("ideal", "hardware", "fitted")
 #: the paper's Table II: position [rad] and velocity [rad/s] RMSE on the chirp
 PAPER = {
     "motor-pd": (0.1945, 2.1071),

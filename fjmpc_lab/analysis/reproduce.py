@@ -199,6 +199,44 @@ def reproduce_claims(out: Path, progress: bool = True, readme: Path | None = Non
     return written
 
 
+def reproduce_gap(out: Path, progress: bool = True, fit: bool = False) -> list[Path]:
+    """The hardware gap (``fjmpc_lab.analysis.gap``): ``gap.md`` and ``gap.csv`` into ``out``, the
+    stored fit's row and residuals with them; with ``fit``, the fit is run again first and
+    written as ``fitted.json`` (copy it over ``fjmpc_lab/engine/fitted.json`` to make it the preset)."""
+    import json
+
+    from fjmpc_lab.analysis import gap
+
+    out.mkdir(parents=True, exist_ok=True)
+    bar = Progress("gap", progress)
+    steps = len(gap.EFFECTS) + 6
+    done = [0]
+
+    def tick() -> None:
+        done[0] += 1
+        bar(min(done[0] / steps, 0.99))
+
+    written = []
+    if fit:
+        f = out / "fitted.json"
+        f.write_text(json.dumps(gap.fit().as_json(), indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
+        written.append(f)
+        stored = json.loads(f.read_text(encoding="utf-8"))
+    else:
+        stored = gap.load_fitted()
+    rows = gap.table(progress=tick)
+    md = out / "gap.md"
+    md.write_text(gap.markdown(rows, stored), encoding="utf-8")
+    csv_rows = [
+        {"case": r.label, **{f"{c}_{w}": r.errors[c][i] for c in r.errors for i, w in enumerate(("pos", "vel"))}}
+        | {"log_error_rms": r.cost}
+        for r in rows
+    ]
+    written += [md, _write_rows(out / "gap.csv", csv_rows)]
+    bar(1.0)
+    return written
+
+
 def reproduce_interaction(out: Path, progress: bool = True) -> list[Path]:
     """Sec. IV-C's interaction (``fjmpc_lab.analysis.interaction``) under both realism presets:
     ``interaction.md`` (the tables), ``interaction.csv`` and ``interaction.png`` into ``out``."""

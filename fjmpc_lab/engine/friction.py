@@ -97,6 +97,18 @@ class GearFriction:
         zdot = v - self.sigma0 * abs(v) * z / self.level(v, tau)
         return zdot, self.sigma0 * z + self.sigma1 * zdot
 
+    def bristles(self, z: float, v: float, tau: float, h: float) -> tuple[float, float]:
+        """The bristle deflection z [rad] after h [s] at the speed v [rad/s] held, under the joint
+        torque τ [N·m], by its exact solution of ż = v − a z (a = σ0|v|/g), and the friction
+        [N·m] of that z: σ0 z⁺ + σ1 (z⁺ − z)/h."""
+        a = self.sigma0 * abs(v) / self.level(v, tau)
+        if a * h > 1e-12:
+            z_ss = v / a
+            z_new = z_ss + (z - z_ss) * math.exp(-a * h)
+        else:  # at rest the bristles take the motion, undamped by slip
+            z_new = z + v * h
+        return z_new, self.sigma0 * z_new + self.sigma1 * (z_new - z) / h
+
     def step(
         self, th: float, dth: float, z: float, drive: float, tau: float, B: float, h: float, substeps: int
     ) -> tuple[float, float, float]:
@@ -105,15 +117,8 @@ class GearFriction:
 
         Each sub-step: z by its exact solution of ż = v − a z with v held (a = σ0|v|/g), then θ̇
         by the friction σ0 z⁺ + σ1 (z⁺ − z)/h, then θ by the mean speed."""
-        s0, s1 = self.sigma0, self.sigma1
         for _ in range(substeps):
-            a = s0 * abs(dth) / self.level(dth, tau)
-            if a * h > 1e-12:
-                z_ss = dth / a
-                z_new = z_ss + (z - z_ss) * math.exp(-a * h)
-            else:  # at rest the bristles take the motion, undamped by slip
-                z_new = z + dth * h
-            friction = s0 * z_new + s1 * (z_new - z) / h
+            z_new, friction = self.bristles(z, dth, tau, h)
             dth_new = dth + h * (drive - friction) / B
             th += 0.5 * h * (dth + dth_new)
             dth, z = dth_new, z_new

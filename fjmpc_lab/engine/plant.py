@@ -17,6 +17,10 @@ friction is instead the LuGre-type model of ``fjmpc_lab.engine.friction``: Strib
 load-dependent level, a bristle deflection z that the plant keeps between steps (``z``, the
 fifth state, not part of x), integrated by ``_lugre`` in ``LUGRE_SUBSTEPS`` sub-steps. Off by
 default; when off nothing here changes (the three writings below are untouched).
+
+With ``link`` (a ``FlexLink``, ``plant.link_mode``) the link bends: a load beyond a spring
+(``fjmpc_lab.engine.flexlink``), its state (q_t, q̇_t) kept by the plant between steps
+(``tip``), stepped by RK4 (or with the sticking gear, by ``_lugre``'s scheme).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
+from fjmpc_lab.engine.flexlink import FlexLink, lugre_period, rk4_period
 from fjmpc_lab.engine.friction import GearFriction
 from fjmpc_lab.engine.params import JointParams
 
@@ -127,16 +132,25 @@ class Plant:
         coulomb: motor-side Coulomb friction τ_c [N·m], smoothed as τ_c·tanh(θ̇/V_S).
         friction: the sticking gear friction in place of that (None: off); the plant then keeps
             its bristle deflection ``z`` [rad] between steps.
+        link: the link's structural mode (f_s [Hz], share ρ, damping ratio ζ_s), None: rigid;
+            the plant then keeps the load's state ``tip`` (q_t [rad], q̇_t [rad/s]) between steps.
     """
 
     def __init__(
-        self, params: JointParams, substeps: int = SUBSTEPS, coulomb: float = 0.0, friction: GearFriction | None = None
+        self,
+        params: JointParams,
+        substeps: int = SUBSTEPS,
+        coulomb: float = 0.0,
+        friction: GearFriction | None = None,
+        link: tuple[float, float, float] | None = None,
     ) -> None:
         self.params = params
         self.coulomb = coulomb
         self.friction = friction
         self.z = 0.0  #: the bristle deflection of ``friction`` [rad]
-        self.linear = not params.mgl and not coulomb and friction is None
+        self.link = FlexLink(params.M, *link) if link else None
+        self.tip: tuple[float, float] | None = None  #: the load's (q_t, q̇_t) with ``link``; None: at the hub's
+        self.linear = not params.mgl and not coulomb and friction is None and self.link is None
         self.A, self.E = continuous_model(params)
         self.Ad, self.Bd = zoh(self.A, self.E, params.Ts)
         self.substeps = substeps
@@ -145,7 +159,9 @@ class Plant:
         self._flat = tuple(np.hstack([self.Ad, self.Bd]).ravel().tolist())
         #: ``step`` for this plant, chosen once (the hot loop calls it without a branch)
         self.stepper: Callable[[Sequence[float], float, float], tuple[float, ...]] = (
-            self._zoh
+            self._flex
+            if self.link is not None
+            else self._zoh
             if self.linear
             else self._lugre
             if friction is not None
@@ -209,20 +225,14 @@ class Plant:
         p, f = self.params, self.friction
         assert f is not None
         K, M, B, d_q, d_th, mgl = p.K, p.M, p.B, p.d_q, p.d_theta, p.mgl
-        s0, s1, level = f.sigma0, f.sigma1, f.level
+        bristles = f.bristles
         n = LUGRE_SUBSTEPS
         h = p.Ts / n
         q, dq, th, dth = x
         z = self.z
         for _ in range(n):
             tau = K * (th - q)
-            a = s0 * abs(dth) / level(dth, tau)
-            if a * h > 1e-12:
-                z_ss = dth / a
-                z_new = z_ss + (z - z_ss) * math.exp(-a * h)
-            else:
-                z_new = z + dth * h
-            gear = s0 * z_new + s1 * (z_new - z) / h
+            z_new, gear = bristles(z, dth, tau, h)
             dq_new = dq + h * (tau - d_q * dq - (mgl * math.sin(q) if mgl else 0.0) + tau_ext) / M
             dth_new = dth + h * (tau_m - tau - d_th * dth - gear) / B
             q += 0.5 * h * (dq + dq_new)
@@ -230,6 +240,23 @@ class Plant:
             dq, dth, z = dq_new, dth_new, z_new
         self.z = z
         return q, dq, th, dth
+
+    def _flex(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, ...]:
+        """One period of the bending link (``flexlink``): RK4, or the sticking gear's scheme."""
+        p, link = self.params, self.link
+        assert link is not None
+        joint = (p.K, p.B, p.d_q, p.d_theta, p.mgl)
+        tip = self.tip if self.tip is not None else (x[0], x[1])
+        if self.friction is not None:
+            n = LUGRE_SUBSTEPS
+            xs, self.tip, self.z = lugre_period(
+                link, joint, tuple(x), tip, self.z, tau_m, tau_ext, self.friction, p.Ts / n, n
+            )
+        else:
+            xs, self.tip = rk4_period(
+                link, joint, tuple(x), tip, tau_m, tau_ext, (self.coulomb, V_S), p.Ts / self.substeps, self.substeps
+            )
+        return xs
 
     def derivative(self, x: Sequence[float], tau_m: float, tau_ext: float) -> tuple[float, float, float, float]:
         """ẋ of eqs. (1)-(2) with friction and gravity, in floats (for integrators that couple

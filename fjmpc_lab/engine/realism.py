@@ -43,13 +43,21 @@ before any run with it was looked at:
 * ``seed = 1``: the same noise in every run, so the preset's runs are reproducible.
 * ``impact = collision``: a real pendulum is a body; the contact force depends on how the
   controlled link gives way.
+
+The "fitted" preset is not argued: it is the hardware preset with the candidate effects of
+``fjmpc_lab.analysis.gap`` (gear stiction and load friction, the torque sensor's bandwidth, a
+link mode, the stiffness, q from the motor side) at the values a least-squares fit to the
+paper's Table II found within their argued ranges (``fjmpc-lab reproduce gap --fit``; the
+values and residuals in ``fitted.json``). It says how near bounded physics comes to the paper.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from fjmpc_lab.engine.friction import GearFriction
@@ -64,11 +72,17 @@ NAMES: tuple[str, ...] = (
     *(f"plant.{f}" for f in PLANT_FIELDS),
     "plant.coulomb",
     "plant.stiction",
+    "plant.mu_load",
+    "plant.link_mode",
+    "plant.link_share",
+    "plant.link_zeta",
     "sensor.encoder_bits",
     "sensor.tau_noise",
     "sensor.tau_offset",
     "sensor.dtau",
     "sensor.dtau_cutoff",
+    "sensor.tau_cutoff",
+    "sensor.q_from",
     "sensor.delay",
     "seed",
     "impact",
@@ -93,6 +107,16 @@ REALISM: dict[str, dict[str, Any]] = {
 }
 
 
+def _fitted() -> dict[str, Any]:
+    """The ``fitted`` preset: the hardware preset with the values ``fjmpc_lab.analysis.gap.fit``
+    found (stored with its residuals in fitted.json beside this module)."""
+    stored = json.loads((Path(__file__).with_name("fitted.json")).read_text(encoding="utf-8"))
+    return {**REALISM["hardware"], **stored["settings"]}
+
+
+REALISM["fitted"] = _fitted()
+
+
 def _attr(name: str) -> str:
     return name.split(".", 1)[-1]
 
@@ -108,11 +132,17 @@ class Realism:
         stiction: the gear sticks (``plant.stiction``): the LuGre-type friction of
             ``fjmpc_lab.engine.friction`` with τ_c = ``coulomb``, breakaway 1.5·τ_c, in place of
             τ_c·tanh(θ̇/v_s); single runs only (not batches, sweeps or the collision impact).
+        mu_load: with ``stiction``, the growth μ_L of the friction level with |τ|.
+        link_mode: a structural mode of the link f_s [Hz] (``plant.link_mode``; 0: rigid), a
+            share ``link_share`` of M beyond a spring of damping ratio ``link_zeta``
+            (``fjmpc_lab.engine.plant``); single runs only.
         encoder_bits: encoder counts 2^bits per link revolution, both encoders; 0: exact.
         tau_noise: std of the torque sensor's white noise [N·m].
         tau_offset: the torque sensor's zero error [N·m].
         dtau: how τ̇ is measured: "exact", "difference" or "filtered".
         dtau_cutoff: cutoff of the τ̇ low-pass [Hz] (for "filtered").
+        tau_cutoff: the torque sensor's bandwidth [Hz], a first-order low-pass; 0: unlimited.
+        q_from: "encoder" (a link encoder) or "torque" (q = θ − τ/K from the motor side).
         delay: whole periods between measurement and applied torque.
         seed: seed of the noise generator.
         impact: "pulse" (prescribed torque) or "collision" (the pendulum as a body).
@@ -126,11 +156,17 @@ class Realism:
     mgl: float | None = None
     coulomb: float = 0.0
     stiction: bool = False
+    mu_load: float = 0.05
+    link_mode: float = 0.0
+    link_share: float = 0.5
+    link_zeta: float = 0.02
     encoder_bits: int = 0
     tau_noise: float = 0.0
     tau_offset: float = 0.0
     dtau: str = "exact"
     dtau_cutoff: float = 50.0
+    tau_cutoff: float = 0.0
+    q_from: str = "encoder"
     delay: int = 0
     seed: int = 0
     impact: str = "pulse"
@@ -147,12 +183,33 @@ class Realism:
             raise ParameterError(
                 "plant.stiction", "false with impact=collision (its integrator has no bristle state)", True
             )
+        if self.link_mode and self.impact == "collision":
+            raise ParameterError(
+                "plant.link_mode", "0 with impact=collision (its stepper has no load state)", self.link_mode
+            )
 
     def gear_friction(self) -> GearFriction | None:
         """The sticking gear friction of ``stiction`` (τ_c = ``coulomb``, τ_s = 1.5 τ_c), or None."""
         if not self.stiction:
             return None
-        return GearFriction(tau_c=self.coulomb, tau_s=1.5 * self.coulomb)
+        return GearFriction(tau_c=self.coulomb, tau_s=1.5 * self.coulomb, mu_load=self.mu_load)
+
+    def link(self) -> tuple[float, float, float] | None:
+        """The link's structural mode (f_s [Hz], share ρ, damping ratio ζ_s), or None for a rigid link."""
+        return (self.link_mode, self.link_share, self.link_zeta) if self.link_mode else None
+
+    @property
+    def single_only(self) -> str | None:
+        """The registry name of a setting batches cannot step (they have no state for it), or None."""
+        if self.stiction:
+            return "plant.stiction"
+        if self.link_mode:
+            return "plant.link_mode"
+        if self.tau_cutoff:
+            return "sensor.tau_cutoff"
+        if self.q_from != "encoder":
+            return "sensor.q_from"
+        return None
 
     @classmethod
     def from_settings(cls, settings: Mapping[str, Any]) -> Realism:
@@ -184,6 +241,8 @@ class Realism:
             and not self.tau_offset
             and self.dtau == "exact"
             and not self.delay
+            and not self.tau_cutoff
+            and self.q_from == "encoder"
         )
 
     @property

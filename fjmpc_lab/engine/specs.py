@@ -394,9 +394,10 @@ SPECS: dict[str, Spec] = {
     "realism": Spec(
         "choice",
         label="Realism preset",
-        choices=("ideal", "hardware"),
+        choices=("ideal", "hardware", "fitted"),
         default="ideal",
-        hint="ideal: the plant is the model, sensors exact; hardware: the physically argued preset",
+        hint="ideal: the plant is the model, sensors exact; hardware: the physically argued preset; "
+        "fitted: hardware with the gap's effects fitted to the paper's Table II (not argued)",
     ),
     "plant.M": _f(
         0.0, 1e3, "kg·m²", "M", "True link inertia M", None, "the plant's own; unset: the model's M", lo_open=True
@@ -443,6 +444,41 @@ SPECS: dict[str, Spec] = {
         hint="the gear sticks: a LuGre-type friction with breakaway 1.5·τ_c, a Stribeck curve and a "
         "load-dependent level (engine/friction.py) in place of τ_c·tanh(θ̇/v_s)",
     ),
+    "plant.mu_load": _f(
+        0.0,
+        1.0,
+        "",
+        "μ_L",
+        "Load friction μ_L",
+        0.05,
+        "with stiction: the gear's friction level grows by μ_L·|τ| (harmonic drives: a few per cent)",
+        (0.0, 0.3, 0.01),
+    ),
+    "plant.link_mode": _f(
+        0.0,
+        1e3,
+        "Hz",
+        "f_s",
+        "Link structural mode f_s",
+        0.0,
+        "a bending mode of the link (hub held), the load a share of M on a spring beyond the "
+        "link encoder; 0: a rigid link; single runs only",
+        (0.0, 60.0, 0.5),
+    ),
+    "plant.link_share": _f(
+        0.0,
+        1.0,
+        "",
+        "ρ",
+        "Link share beyond the mode ρ",
+        0.5,
+        "the part of M that moves with the structural mode (the rest is the hub)",
+        (0.05, 0.95, 0.05),
+        lo_open=True,
+    ),
+    "plant.link_zeta": _f(
+        0.0, 1.0, "", "ζ_s", "Link mode damping ζ_s", 0.02, "of the structural mode (metal structures: 0.01-0.05)"
+    ),
     "sensor.encoder_bits": _f(
         0,
         32,
@@ -487,6 +523,24 @@ SPECS: dict[str, Spec] = {
         "cutoff of the first-order low-pass on the differenced τ",
         (1.0, 500.0, 1.0),
         lo_open=True,
+    ),
+    "sensor.tau_cutoff": _f(
+        0.0,
+        1e5,
+        "Hz",
+        "f_τ",
+        "Torque sensor bandwidth f_τ",
+        0.0,
+        "first-order low-pass of the torque sensor and its amplifier; 0: unlimited",
+        (0.0, 1000.0, 10.0),
+    ),
+    "sensor.q_from": Spec(
+        "choice",
+        label="Link position from",
+        choices=("encoder", "torque"),
+        default="encoder",
+        hint="encoder: a link-side encoder; torque: q = θ − τ/K, q̇ = θ̇ − τ̇/K from the motor encoder, "
+        "the torque sensor and the model's K",
     ),
     "sensor.delay": _f(
         0,

@@ -280,8 +280,9 @@ class _Group:
         safety: SafetyEnvelope,
         keep_logs: bool,
     ) -> None:
-        if any(r.stiction for r in realisms):  # PlantBatch has no bristle state
-            raise ParameterError("plant.stiction", "false in batches and sweeps (single runs only: simulate)", True)
+        single = next((r.single_only for r in realisms if r.single_only), None)
+        if single:  # PlantBatch has no bristle or load state, the batched sensors no low-pass or q from τ
+            raise ParameterError(single, "its default in batches and sweeps (single runs only: simulate)", True)
         self.ctrls, self.refs, self.realisms, self.safety = ctrls, refs, realisms, safety
         self.n = n = len(ctrls)
         c0 = ctrls[0]

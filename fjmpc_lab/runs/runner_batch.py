@@ -36,8 +36,8 @@ def batchable(runner: Runner) -> Hashable | None:
     """The key of the runners ``runner`` may be advanced with, or None if it must go alone."""
     re = runner.realism
     d = runner.disturbance
-    if not re.sensors_ideal or (d is not None and d.in_loop(re)) or re.stiction:
-        return None  # the measured chain, the collision and the sticking gear's state go alone
+    if not re.sensors_ideal or (d is not None and d.in_loop(re)) or re.single_only:
+        return None  # the measured chain, the collision, the sticking gear's and the load's state go alone
     return (type(runner.controller), structure(runner.controller))
 
 

@@ -75,9 +75,8 @@ class Runner:
 
     def _plant(self, model: JointParams) -> Plant:
         self._model = model
-        return Plant(
-            self.realism.true_joint(model), coulomb=self.realism.coulomb, friction=self.realism.gear_friction()
-        )
+        re = self.realism
+        return Plant(re.true_joint(model), coulomb=re.coulomb, friction=re.gear_friction(), link=re.link())
 
     @property
     def t(self) -> float:
@@ -115,6 +114,8 @@ class Runner:
         """The stepper of the joint with ``d`` in the loop: the pendulum as a body, or a wall."""
         if self.plant.friction is not None:
             raise ParameterError("plant.stiction", "false with a pendulum body or a wall (no bristle state)", True)
+        if self.plant.link is not None:
+            raise ParameterError("plant.link_mode", "0 with a pendulum body or a wall (no load state there)", True)
         if isinstance(d, PendulumImpact):
             return Collision(d, self.plant)
         return d.contact(self.plant)  # type: ignore[attr-defined, no-any-return]
@@ -199,7 +200,7 @@ class Runner:
             else (tuple(R[j + i].tolist() for i in range(P + 1)) for j in range(n))
         )
         if self.sensors is None:
-            self.sensors = Sensors(realism, plant.params.K, Ts, self.x)
+            self.sensors = Sensors(realism, plant.params.K, Ts, self.x, K_model=ctrl.joint.K)
         sensors = self.sensors
         d = self.disturbance
         contact = None

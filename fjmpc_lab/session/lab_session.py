@@ -230,6 +230,8 @@ class LabSession:
                 realism = self._realism(self.joint, hardware, errors)  # checks every entry first
                 if realism.stiction and self.wall_on:
                     raise ParameterError("plant.stiction", "false while the wall stands (no bristle state there)", True)
+                if realism.link_mode and self.wall_on:
+                    raise ParameterError("plant.link_mode", "0 while the wall stands (no load state there)", True)
                 with self.lock:
                     self.runner.set_realism(realism)
                     if self.compare is not None:
@@ -486,6 +488,8 @@ class LabSession:
         acts on the link at a time: the pendulum, a push or the wall; a new one replaces it."""
         if name == "wall" and v and self.runner.realism.stiction:
             raise ParameterError("wall", "off while plant.stiction is on (the wall's stepper has no bristle state)", v)
+        if name == "wall" and v and self.runner.realism.link_mode:
+            raise ParameterError("wall", "off while plant.link_mode is on (the wall's stepper has no load state)", v)
         if name == "push":
             self.pushing, self.wall_on = v, self.wall_on and not v
         elif name == "wall":
