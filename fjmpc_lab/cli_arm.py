@@ -1,8 +1,9 @@
 """``fjmpc-lab run/compare --robot arm-N``: the arm's side of the command line (``cli.py`` routes here).
 
 The single joint's path is not touched: ``--robot joint`` (the default) never comes here.
-What the arm does not have yet is refused in one line naming the flag (the pendulum strike,
-a realism other than ideal, compare's --repeat and --report).
+``--disturbance impact`` is the pendulum strike on the last link (``engine.arm_strike``, its
+fields by ``--set m_p=…``, ``strike_point=…``). What the arm does not have yet is refused in one
+line naming the flag (a push or the wall, a realism other than ideal, compare's --repeat and --report).
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ def _settings(items: list[str]) -> dict[str, str]:
 
 def _refuse_unsupported(a: argparse.Namespace, flags: tuple[str, ...]) -> None:
     words = {
-        "disturbance": ("--disturbance", "none on the arm (the pendulum strike is not in the arm's CLI yet)"),
         "realism": ("--realism", "ideal on the arm (its sensors are exact, its plant the model)"),
         "repeat": ("--repeat", "off on the arm (the lab's live reference is the joint's only, for now)"),
         "report": ("--report", "not given on the arm (the HTML report is the joint's only, for now)"),
@@ -69,10 +69,11 @@ def run_arm(a: argparse.Namespace, check_out: Any) -> int:
     """``fjmpc-lab run --robot arm-N``: one controller on the arm, per-joint metrics, the CSV."""
     from fjmpc_lab.runs.arm_run import ArmRunner
 
-    _refuse_unsupported(a, ("disturbance", "realism"))
+    _refuse_unsupported(a, ("realism",))
     setup = _setup(a, a.controller)
+    strike = setup.make_disturbance(a.disturbance)
     out = check_out(a.out)
-    runner = ArmRunner(setup.params, setup.controller, setup.make_gains())  # the URDF is read here
+    runner = ArmRunner(setup.params, setup.controller, setup.make_gains(), disturbance=strike)  # the URDF is read here
     runner.reference = setup.make_reference(runner.arm)
     runner.reset()
     steps = _steps(setup, runner)
@@ -93,6 +94,8 @@ def run_arm(a: argparse.Namespace, check_out: Any) -> int:
         )
     for k in ("qp_solve_median_s", "qp_solve_p99_s"):
         print(f"  {k:<20} {'– (no QP)' if math.isnan(m[k]) else _metric(m[k], 's')}")
+    if strike is not None:
+        print("  " + _strike_line(runner.strike))
     if out:
         tr.to_csv(out)
         print(f"wrote {out}")
@@ -104,7 +107,7 @@ def compare_arm(a: argparse.Namespace, check_out: Any) -> int:
     from fjmpc_lab.engine.arm_control.registry import ARM_CONTROLLERS
     from fjmpc_lab.runs.arm_run import ArmRunner
 
-    _refuse_unsupported(a, ("disturbance", "realism", "repeat", "report"))
+    _refuse_unsupported(a, ("realism", "repeat", "report"))
     if a.controllers is None:
         names = tuple(ARM_CONTROLLERS)
     else:
@@ -113,16 +116,19 @@ def compare_arm(a: argparse.Namespace, check_out: Any) -> int:
             if n not in ARM_CONTROLLERS:
                 raise ParameterError("--controllers", "names among " + ", ".join(ARM_CONTROLLERS) + " (the arm's)", n)
     setups = {n: _setup(a, n) for n in names}  # every one checked before anything runs
+    strike = next(iter(setups.values())).make_disturbance(a.disturbance)
     out = check_out(a.out, is_dir=True)
     runs = {}
     first = next(iter(setups.values()))
     for name, setup in setups.items():
-        runner = ArmRunner(setup.params, name, setup.make_gains())
+        runner = ArmRunner(setup.params, name, setup.make_gains(), disturbance=strike)
         runner.reference = setup.make_reference(runner.arm)
         runner.reset()
         runner.step(_steps(setup, runner))
         runs[name] = runner.trajectory()
     print(f"The arm's controllers on the {first.reference} reference ({first.robot}, {first.n} joints; simulation)")
+    if strike is not None:
+        print(f"  with a {strike.describe()} (the same pendulum for every controller)")
     print()
     print(_table(runs, first.n))
     if out:
@@ -131,6 +137,18 @@ def compare_arm(a: argparse.Namespace, check_out: Any) -> int:
             tr.to_csv(out / f"{first.robot}_{first.reference}_{name}.csv")
         print(f"\nwrote {len(runs)} CSV files to {out}")
     return 0
+
+
+def _strike_line(s: Any) -> str:
+    """What the strike did: its impulse along n, the arm's effective mass there, the joints' share."""
+    if s is None or s.P is None:
+        return "strike: the pendulum did not reach the link within the run"
+    q = ", ".join(f"{v:.3g}" for v in s.q_strike)
+    h = ", ".join(f"{v:.3g}" for v in s.received)
+    return (
+        f"strike at {s.r:g} m on the last link: P = {s.P:.4g} N·s along n, m_eff = {s.m_eff:.4g} kg "
+        f"at q* = ({q}) rad; ∫τ_ext dt = ({h}) N·m·s"
+    )
 
 
 def _steps(setup: Any, runner: Any) -> int:

@@ -8,9 +8,10 @@ slice. SI units throughout.
   (q, q̇, θ, θ̇), the controller's ``ArmOutput`` for it, the torque τ_m the drive holds over
   [t_k, t_k + Ts) (τ_m,cmd clipped to each joint's ±τ_max), the QP time and status (one per step).
 * ``ARM_CSV``: an ``ArmTrajectory``'s columns and its CSV file, in file order: t, the
-  reference q_d, q̇_d, the state, τ = K(θ − q), τ_m,cmd, τ_m, τ_m,slow, τ_m,fast, the QP time
-  and status (the single joint's CSV order without τ_ext and the measured columns: the arm's
-  sensors are exact, what the controller measured is the state).
+  reference q_d, q̇_d, the state, τ = K(θ − q), τ_m,cmd, τ_m, τ_m,slow, τ_m,fast, τ_ext (a
+  pendulum strike's, zero without one), the QP time and status (the single joint's CSV order
+  without the measured columns: the arm's sensors are exact, what the controller measured is
+  the state).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ ARM_CSV: tuple[Quantity, ...] = (
     *STATE,
     Quantity("tau", "N·m", "joint torque τ_i = K_i(θ_i − q_i)"),
     *COMMAND,
+    Quantity("tau_ext", "N·m", "external torque τ_ext,i on joint i (a strike's J(q)ᵀn·F̄, mean over the step)"),
     *QP,
 )
 

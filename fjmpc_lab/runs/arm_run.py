@@ -4,7 +4,12 @@ Each period k: the exact sensors read y = (q, q̇, θ, θ̇, τ = K(θ − q), �
 state x_k (per joint, as ``kernel.ideal_measurement`` for the single joint), the controller
 computes τ_m,cmd from y and the reference window from t_k, the drive clips it to each joint's
 ±τ_max, the log gets the row of ``arm_schema.ARM_LOG``, and the plant (``FastArm`` when it
-can be built, else ``Arm``) advances one period with τ_m held.
+can be built, else ``Arm``) advances one period with τ_m held, and τ_ext of a pendulum strike
+(``engine.arm_strike``) when one acts.
+
+MPC-fast on a compiled ``FastArm`` runs its periods in C (``FastArm.mpc_fast_periods``, without
+τ_ext); the periods a strike may act in (``ArmStrike.periods``: its pulse, a period either
+side) run in Python with τ_ext, the rest in C: the same numbers as the loop all in Python.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from fjmpc_lab.engine.arm import Arm, ArmParams, robot
 from fjmpc_lab.engine.arm_control.base import STATUS_OK, ArmOutput
 from fjmpc_lab.engine.arm_reference import ArmReference, make_arm_reference
 from fjmpc_lab.engine.arm_schema import ARM_CSV, ARM_LOG, blocks, columns
+from fjmpc_lab.engine.arm_strike import ArmStrike, StrikeOnArm
 from fjmpc_lab.engine.params import Gains
 from fjmpc_lab.engine.specs import check_number
 from fjmpc_lab.errors import ParameterError
@@ -78,10 +84,12 @@ class ArmRunner:
         fast: step the compiled twin ``FastArm`` (False: Pinocchio's ``Arm``).
         flat: let MPC-fast on a compiled ``FastArm`` run its periods in C (``FastArm.mpc_fast_periods``:
             the same numbers to rounding; False: every period through ``compute`` in Python).
+        disturbance: a pendulum strike on the last link (``ArmStrike``), or None.
 
     Attributes:
         t: the time of the next period [s]; x: its state (4n,); last: the last ``ArmOutput``.
         flat_periods: the periods since ``reset`` that ran in C (the others' QPs had a bound active).
+        disturbance: the strike (``ArmStrike``) or None; strike: this run's ``StrikeOnArm`` (its impulse).
     """
 
     def __init__(
@@ -94,8 +102,15 @@ class ArmRunner:
         *,
         fast: bool = True,
         flat: bool = True,
+        disturbance: ArmStrike | None = None,
     ) -> None:
         params = _params(robot)
+        if disturbance is not None and not isinstance(disturbance, ArmStrike):
+            raise ParameterError(
+                "disturbance", "an ArmStrike (the pendulum strike on the last link) or None", disturbance
+            )
+        self.disturbance = disturbance
+        self.strike: StrikeOnArm | None = None
         self.flat = bool(flat)
         self._flat_cache: tuple[Any, Any] | None = None
         self.params = params
@@ -134,6 +149,8 @@ class ArmRunner:
         self.x = x0.copy()
         self.last: Any = None
         self._log = np.empty((1024, self._cols))
+        self._ext = np.zeros((1024, self.n))  # τ_ext per period [N·m] (the CSV's, zero without a strike)
+        self.strike = None
         self._ref_k0, self._ref = 0, self.reference.evaluate(np.zeros(0))
         if fresh:
             return
@@ -160,10 +177,35 @@ class ArmRunner:
             grown = np.empty((max(need, 2 * len(self._log)), self._cols))
             grown[: self.k] = self._log[: self.k]
             self._log = grown
+            ext = np.zeros((len(grown), self.n))
+            ext[: self.k] = self._ext[: self.k]
+            self._ext = ext
+        strike = self._strike()
+        ka, kb = strike.strike.periods(self.Ts) if strike is not None else (need, need)
         flat = self._flat_law()
-        if flat is None:
-            self._periods(self.k, need)
-            return
+        while self.k < need:
+            if ka <= self.k < kb:  # the strike's periods: in Python, with τ_ext
+                self._periods(self.k, min(kb, need))
+                continue
+            end = min(need, ka) if self.k < ka else need
+            if flat is None:
+                self._periods(self.k, end)
+            else:
+                self._flat_periods(end, flat)
+
+    def _strike(self) -> StrikeOnArm | None:
+        """This run's strike on the arm (built at the first step after ``disturbance`` was set)."""
+        d = self.disturbance
+        if d is None:
+            self.strike = None
+        elif self.strike is None or self.strike.strike is not d:
+            if not isinstance(d, ArmStrike):
+                raise ParameterError("disturbance", "an ArmStrike or None", type(d).__name__)
+            self.strike = d.on(self.arm)
+        return self.strike
+
+    def _flat_periods(self, need: int, flat: tuple[np.ndarray, np.ndarray]) -> None:
+        """Periods k … need − 1 of MPC-fast through the flat path (no τ_ext)."""
         # the flat path: periods in C while every joint's unconstrained minimiser is inside its
         # bounds, the Python path for a period whose QP has a bound active (its backend's solve)
         law, G = flat
@@ -204,6 +246,8 @@ class ArmRunner:
         n4, x = 4 * self.n, self.x
         s_cmd, s_m, s_slow, s_fast = b["tau_m_cmd"], b["tau_m"], b["tau_m_slow"], b["tau_m_fast"]
         i_solve, i_status = b["qp_solve_s"].start, b["qp_status"].start
+        strike = self.strike if self.disturbance is not None else None
+        ka, kb = strike.strike.periods(self.Ts) if strike is not None else (0, 0)
         hi = np.asarray(arm.tau_max, dtype=float)
         lo = -hi
         for k in range(k0, k1):
@@ -215,7 +259,10 @@ class ArmRunner:
             row[:n4] = x
             row[s_cmd], row[s_slow], row[s_fast] = out.tau_m, out.tau_m_slow, out.tau_m_fast
             row[i_solve], row[i_status] = out.solve_s, out.status
-            x = arm.step(x, tm)
+            ext = strike.tau_ext(x, k * self.Ts, self.Ts, arm) if strike is not None and ka <= k < kb else None
+            if ext is not None:
+                self._ext[k] = ext
+            x = arm.step(x, tm, ext)
             self.last = out
             self.k = k + 1
             self.x = x
@@ -248,6 +295,7 @@ class ArmRunner:
         for name, sl in lb.items():
             data[:, cb[name]] = log[:, sl]
         data[:, cb["tau"]] = self.arm.K * (log[:, lb["theta"]] - log[:, lb["q"]])
+        data[:, cb["tau_ext"]] = self._ext[: self.k]
         name = getattr(self.controller, "name", type(self.controller).__name__)
         has_qp = bool(getattr(type(self.controller), "has_qp", False))
         return ArmTrajectory(data, n, str(name), self.reference.kind, self.params, has_qp)
@@ -318,11 +366,14 @@ def simulate_arm(
     gains: Gains | None = None,
     *,
     fast: bool = True,
+    flat: bool = True,
+    disturbance: ArmStrike | None = None,
 ) -> ArmTrajectory:
     """Run the arm loop for ``duration`` [s] (default: the reference's) and return the trajectory.
 
-    ``reference`` may be a kind's name (``septic``, ``chirp``, …), fitted to the arm's limits."""
-    runner = ArmRunner(robot, controller, gains, None, fast=fast)
+    ``reference`` may be a kind's name (``septic``, ``chirp``, …), fitted to the arm's limits;
+    ``disturbance`` a pendulum strike on the last link (``ArmStrike``)."""
+    runner = ArmRunner(robot, controller, gains, None, fast=fast, flat=flat, disturbance=disturbance)
     if isinstance(reference, str):
         reference = make_arm_reference(reference, runner.n, arm=runner.arm)
     if reference is not None and not isinstance(reference, ArmReference):

@@ -7,7 +7,10 @@ A setting is one of
   (``amplitude``, ``offset``): ``NAME=v`` for every joint, ``NAME=v1,v2,…`` one per joint, or
   ``NAME.i=v`` for joint i alone (1 … n);
 * a field of the reference (``T``, ``t0``, ``f0``, ``f1``, ``frequency``), the same on every joint;
-* a controller gain (a ``Gains`` field: ``N_C``, ``omega_n``, …), one set for every joint.
+* a controller gain (a ``Gains`` field: ``N_C``, ``omega_n``, …), one set for every joint;
+* a field of the pendulum strike (``m_p``, ``l_p``, ``release_angle``, ``restitution``,
+  ``t_impact``, ``contact``; ``strike_point``: its distance from the last joint along the last
+  link [m]), read by ``make_disturbance("impact")``.
 
 Every value is checked against the single joint's range of that name (``engine/specs.py``);
 the first bad one raises a ``ParameterError`` naming it (``K.4`` on a 3-joint arm: the index).
@@ -32,7 +35,9 @@ DRIVE = ("K", "B", "tau_max", "d_theta")  #: per-joint values of ``ArmParams``
 REFERENCE_PER_JOINT = ("amplitude", "offset")  #: per-joint values of the reference
 REFERENCE_FIELDS = ("T", "t0", "f0", "f1", "frequency")  #: the reference's shared fields
 GAINS = tuple(f.name for f in dataclasses.fields(Gains))  #: the controllers' gains
-_SPEC_OF = {"offset": "amplitude", "T": "duration", "t0": "time"}  # whose range a name takes
+#: the pendulum strike's fields (``engine.arm_strike``): the single joint's pendulum and the point
+STRIKE = ("m_p", "l_p", "release_angle", "restitution", "t_impact", "contact", "strike_point")
+_SPEC_OF = {"offset": "amplitude", "T": "duration", "t0": "time", "strike_point": "l_p"}  # whose range a name takes
 
 
 @dataclass(frozen=True)
@@ -48,6 +53,7 @@ class ArmSetup:
     amplitude: tuple[float, ...] | None = None
     offset: tuple[float, ...] | None = None
     ref_fields: dict[str, Any] = field(default_factory=dict)
+    strike: dict[str, float] = field(default_factory=dict)  # the pendulum strike's fields
 
     @property
     def n(self) -> int:
@@ -61,6 +67,21 @@ class ArmSetup:
 
         name = controller or self.controller
         return dataclasses.replace(PRESETS.get(name, Gains()), **self.gains)
+
+    def make_disturbance(self, kind: str | None) -> Any:
+        """The disturbance ``kind`` on the arm: None ("none"), the pendulum strike ("impact": an
+        ``ArmStrike`` with this setup's fields); push and wall are refused (not on the arm yet)."""
+        if kind in (None, "none"):
+            if self.strike:
+                raise ParameterError("--disturbance", "impact for the strike's settings", "none")
+            return None
+        if kind != "impact":
+            raise ParameterError("--disturbance", "none or impact on the arm (push and wall: not on the arm yet)", kind)
+        from fjmpc_lab.engine.arm_strike import ArmStrike
+        from fjmpc_lab.engine.disturbances import PendulumImpact
+
+        fields = {k: v for k, v in self.strike.items() if k != "strike_point"}
+        return ArmStrike(PendulumImpact(**fields), self.strike.get("strike_point"))
 
     def make_reference(self, arm: Any) -> ArmReference:
         """The per-joint reference, its default amplitudes fitted to ``arm`` (``arm_reference``)."""
@@ -98,6 +119,7 @@ def arm_setup(
     per_joint: dict[str, list[float]] = {}
     gains: dict[str, Any] = {}
     ref_fields: dict[str, Any] = {}
+    strike: dict[str, float] = {}
     for key, value in (settings or {}).items():
         name, dot, index = str(key).partition(".")
         if name in DRIVE or name in REFERENCE_PER_JOINT:
@@ -111,11 +133,18 @@ def arm_setup(
             raise ParameterError(key, f"NAME.i with NAME one of {', '.join(DRIVE + REFERENCE_PER_JOINT)}", key)
         elif name in REFERENCE_FIELDS:
             ref_fields[name] = _number(name, name, value)
+        elif name in STRIKE:
+            strike[name] = _number(name, name, value)
         elif name in GAINS:
             v = parse_value(name, value) if isinstance(value, str) else value
             gains[name] = v if SPECS[name].kind == "choice" else check(name, v)
         else:
-            allowed = ", ".join((*DRIVE, *REFERENCE_PER_JOINT, *REFERENCE_FIELDS)) + " or a gain (" + GAINS[0] + ", …)"
+            allowed = (
+                ", ".join((*DRIVE, *REFERENCE_PER_JOINT, *REFERENCE_FIELDS, *STRIKE))
+                + " or a gain ("
+                + GAINS[0]
+                + ", …)"
+            )
             raise ParameterError("--set", f"NAME=VALUE with NAME one of {allowed} on the arm", key)
     drive = {k: tuple(per_joint.get(k, _defaults(base, k, n, reference))) for k in DRIVE}
     params = ArmParams(
@@ -129,7 +158,7 @@ def arm_setup(
     )
     amp = tuple(per_joint["amplitude"]) if "amplitude" in per_joint else None
     off = tuple(per_joint["offset"]) if "offset" in per_joint else None
-    setup = ArmSetup(robot_name, params, controller, reference, duration, gains, amp, off, ref_fields)
+    setup = ArmSetup(robot_name, params, controller, reference, duration, gains, amp, off, ref_fields, strike)
     make_arm_reference(reference, n, amplitude=amp or 0.0, offset=off, **ref_fields)  # its fields checked now
     return setup
 
@@ -175,4 +204,4 @@ def _values(name: str, value: Any, n: int) -> list[float]:
     return [_number(name, name, value)] * n
 
 
-__all__ = ["DRIVE", "GAINS", "REFERENCE_FIELDS", "REFERENCE_PER_JOINT", "ArmSetup", "arm_setup"]
+__all__ = ["DRIVE", "GAINS", "REFERENCE_FIELDS", "REFERENCE_PER_JOINT", "STRIKE", "ArmSetup", "arm_setup"]
