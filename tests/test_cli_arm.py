@@ -35,6 +35,37 @@ def test_run_writes_the_arms_csv_the_runner_computes(tmp_path, capsys) -> None: 
     assert data[-1, header.index("q_d_2")] == pytest.approx(-0.1)
 
 
+def test_run_with_the_strike_writes_tau_ext_per_joint_as_the_runner_computes(tmp_path, capsys) -> None:  # noqa: ANN001
+    from fjmpc_lab.engine.arm_strike import ArmStrike
+    from fjmpc_lab.engine.disturbances import PendulumImpact
+
+    out = tmp_path / "F.csv"
+    args = ["run", "--robot", "arm-3", "--controller", "mpc-fast", "--disturbance", "impact", "--duration", "1"]
+    assert main([*args, "--set", "m_p=2", "strike_point=0.1", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "strike at 0.1 m on the last link: P = " in text and "m_eff = " in text
+    header = out.read_text().splitlines()[0].split(",")
+    assert tuple(header) == columns(ARM_CSV, 3) and "tau_ext_3" in header
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    ext = data[:, [header.index(f"tau_ext_{i}") for i in (1, 2, 3)]]
+    assert np.nonzero(ext.any(axis=1))[0].tolist() == list(range(500, 510))  # the default t_impact = 0.5 s
+    run = ArmRunner("arm-3", "mpc-fast", disturbance=ArmStrike(PendulumImpact(m_p=2.0), 0.1))
+    run.step(1000)
+    keep = [i for i, c in enumerate(header) if c != "qp_solve_s"]
+    np.testing.assert_allclose(data[:, keep], run.trajectory().data[:, keep], rtol=1e-9, atol=1e-12)
+
+
+def test_compare_strikes_every_controller_with_the_same_pendulum(tmp_path, capsys) -> None:  # noqa: ANN001
+    args = ["compare", "--robot", "arm-3", "--disturbance", "impact", "--duration", "0.7", "--out", str(tmp_path)]
+    assert main([*args, "--controllers", "motor-pd,mpc-fast"]) == 0
+    assert "with a pendulum strike on the last link at t = 0.5 s" in capsys.readouterr().out
+    for name in ("motor-pd", "mpc-fast"):
+        path = tmp_path / f"arm-3_chirp_{name}.csv"
+        header = path.read_text().splitlines()[0].split(",")
+        data = np.loadtxt(path, delimiter=",", skiprows=1)
+        assert np.abs(data[:, header.index("tau_ext_3")]).max() > 1.0
+
+
 def test_compare_runs_every_arm_controller(tmp_path, capsys) -> None:  # noqa: ANN001
     args = ["compare", "--robot", "arm-2", "--reference", "step", "--duration", "0.2", "--out", str(tmp_path)]
     assert main([*args, "--controllers", "motor-pd,sp"]) == 0
@@ -55,7 +86,11 @@ def test_compare_runs_every_arm_controller(tmp_path, capsys) -> None:  # noqa: A
         (["run", "--robot", "arm-2", "--controller", "lqr"], "controller"),
         (["run", "--robot", "arm-2", "--reference", "zigzag"], "reference"),
         (["run", "--robot", "arm-2", "--realism", "hardware"], "--realism"),
-        (["run", "--robot", "arm-2", "--disturbance", "impact"], "--disturbance"),
+        (["run", "--robot", "arm-2", "--disturbance", "push"], "--disturbance"),
+        (["compare", "--robot", "arm-2", "--disturbance", "wall"], "--disturbance"),
+        (["run", "--robot", "arm-2", "--set", "m_p=2"], "--disturbance"),
+        (["run", "--robot", "arm-2", "--disturbance", "impact", "--set", "strike_point=-1"], "strike_point"),
+        (["run", "--robot", "arm-2", "--disturbance", "impact", "--set", "restitution=2"], "restitution"),
         (["run", "--urdf", "x.urdf"], "--urdf"),
         (["compare", "--robot", "arm-2", "--controllers", "sp,lqr"], "--controllers"),
         (["compare", "--robot", "arm-2", "--repeat"], "--repeat"),
