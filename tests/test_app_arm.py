@@ -258,3 +258,100 @@ def test_a_tab_chooses_arm_3_runs_refuses_a_bad_joint_value_and_is_freed(lab_ser
         _wait(lambda: {t.name for t in threading.enumerate()} <= threads, timeout=60.0)
     except AssertionError:
         raise AssertionError(f"threads left: {sorted({t.name for t in threading.enumerate()} - threads)}") from None
+
+
+def test_the_labs_strike_is_the_same_in_its_c_loop_and_in_python_and_is_the_runners(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The pendulum released in the lab's arm loop: its pulse's periods (in Python, with τ_ext) and
+    the rest (MPC-fast in C) give the log of the Python loop alone; τ_ext is ArmRunner's for the
+    same strike, and only in the pulse's periods."""
+    from fjmpc_lab.engine.arm_strike import ArmStrike
+    from fjmpc_lab.runs.arm_run import ArmRunner
+    from fjmpc_lab.session import arm_session as mod
+
+    can = mod.can_run_flat
+
+    def run(flat: bool) -> ArmSession:
+        monkeypatch.setattr(mod, "can_run_flat", can if flat else (lambda ctl, arm: False))
+        s = ArmSession("arm-3", "mpc-fast", "hold")
+        s.step(150)
+        t_impact = s.release_pendulum()
+        assert s.pendulum_release_t == pytest.approx(0.15) and t_impact == pytest.approx(0.15 + s.pendulum.swing_time)
+        for chunk in (17, 300, 83, 400):
+            s.step(chunk)
+        return s
+
+    python, compiled = run(False), run(True)
+    assert python.flat_periods == 0 and compiled.flat_periods > 900
+    np.testing.assert_array_equal(compiled.history.last()[:, :-1], python.history.last()[:, :-1])
+    log = compiled.history.last()
+    ext = log[:, [col("tau_ext", i) for i in (1, 2, 3)]]
+    on = np.nonzero(ext.any(axis=1))[0]
+    t_impact = compiled.strike.strike.t_impact
+    assert on[0] == int(t_impact / 1e-3) and len(on) == 11  # 10 ms of contact over 11 periods
+    assert (ext[on, 2] > 0).all() and compiled.strike.P > 0
+    assert np.abs(log[:, col("q", 3)]).max() > 0.02  # the wrist was struck
+    # ArmRunner (the CLI's loop) with the same strike, hanging at rest: the same τ_ext, to rounding
+    from fjmpc_lab.engine.arm_reference import make_arm_reference
+
+    runner = ArmRunner("arm-3", "mpc-fast", disturbance=ArmStrike(compiled.pendulum).released_at(0.15))
+    runner.reference = make_arm_reference("hold", 3, amplitude=compiled.amplitudes)
+    runner.reset()
+    runner.step(len(log))
+    np.testing.assert_allclose(ext, runner.trajectory().joint("tau_ext"), rtol=1e-9, atol=1e-9)
+    # reset: the pendulum hangs aside again, nothing strikes
+    compiled.reset()
+    assert compiled.strike is None and compiled.pendulum_release_t is None
+
+
+def test_the_drawn_pendulum_hangs_aside_then_swings_into_the_last_links_far_end() -> None:
+    from fjmpc_lab.app.views.arm_scene import BOB, ArmScene
+    from fjmpc_lab.session.arm_urdf import tip as tip_of
+
+    class _Handle:
+        def __init__(self) -> None:
+            self.props: dict = {}
+
+        def remove(self) -> None:
+            pass
+
+    class _Scene:
+        def __getattr__(self, name: str):  # noqa: ANN204 (add_box, add_label, add_batched_meshes_simple …)
+            return lambda *a, **k: _Handle()
+
+    class _Camera:
+        position = look_at = None
+
+    class _Client:
+        scene, camera = _Scene(), _Camera()
+
+    segs = chain(robot("arm-3").urdf)
+    import fjmpc_lab.app.views.arm_scene as scene_mod
+
+    pushed: list[dict] = []
+    orig = scene_mod.push
+    scene_mod.push = lambda handle, **props: pushed.append(props)
+    try:
+        sc = ArmScene(_Client(), segs)
+        q = np.array([0.1, -0.2, 0.15])
+        quat, pos = sc.poses(q, q, q, 10.0)
+        t_release = 1.0
+        # held aside at φ₀ = 0.6 on the +x side, its pivot above the tip
+        _, held, pivot, phi = sc.pendulum(quat[-1], pos[-1], 0.5, None, 0.6)
+        assert phi == pytest.approx(0.6) and held[1][0] > pos[-1][0] + 0.2
+        # let go: at the swing time the bob is at the bottom, beside the tip (touching the link's side)
+        from fjmpc_lab.engine.disturbances import PendulumImpact
+
+        T = PendulumImpact().swing_time
+        _, at, pivot2, phi = sc.pendulum(quat[-1], pos[-1], t_release + T, t_release, 0.6)
+        assert phi == pytest.approx(0.0, abs=1e-12)
+        np.testing.assert_allclose(pivot2, pivot)  # the pivot stays where it was let go from
+        tip_world = tip_of(segs, q) + scene_mod.MOUNT
+        np.testing.assert_allclose(pos[-1], tip_world, atol=1e-12)
+        gap = at[1] - tip_world
+        assert abs(gap[2]) < 1e-9 and gap[0] == pytest.approx(0.5 * BOB + segs[-1].radius, rel=1e-9)
+        sc.update(q, q, q, 10.0, 0.0, (t_release + T, t_release, 0.6))
+        assert pushed[-1]["batched_positions"].shape == (4 * 3 + 3, 3)  # links' parts, the block, rod and bob
+    finally:
+        scene_mod.push = orig

@@ -20,6 +20,12 @@ controllers both carry it), ``paused``, ``plot_joint``. A change of the arm (K, 
 payload, controller) builds the new arm and controller off the loop and swaps them in
 between two steps, keeping the state x; a reference change starts the new references at
 the present time.
+
+``release_pendulum`` lets the pendulum go now (``engine.arm_strike``: the single joint's
+pendulum, striking the last link's far end one swing time later, its impulse fixed by the
+arm's effective mass there when it arrives); the periods its pulse may act in run in Python
+with τ_ext, the rest as before (MPC-fast's C loop has no τ_ext), and the log's ``tau_ext_i``
+columns carry it.
 """
 
 from __future__ import annotations
@@ -38,6 +44,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from fjmpc_lab.engine.arm import ROBOTS, ArmParams, robot
+from fjmpc_lab.engine.arm_strike import ArmStrike, StrikeOnArm
+from fjmpc_lab.engine.disturbances import PendulumImpact
 from fjmpc_lab.engine.params import PRESETS, Gains
 from fjmpc_lab.engine.references import REFERENCES
 from fjmpc_lab.engine.specs import check
@@ -55,13 +63,27 @@ PAYLOAD_STEP = 0.1  # the payload's grid [kg] (the slider's step)
 PAYLOAD_MAX = 5.0  # heaviest payload at the tip [kg]: arm-3 held horizontal needs 68, 32, 8 N·m of 100, 60, 20
 Q_LIMIT = 20.0  # |q|, |θ| beyond this [rad] or a non-finite state: the run diverged and stops
 #: per joint, in this order after t: the columns of the log (and of the arm's CSV)
-PER_JOINT = ("q", "dq", "theta", "dtheta", "q_d", "tau_m", "tau_m_slow", "tau_m_fast", "tau_m_cmd", "tau", "dtau")
+PER_JOINT = (
+    "q",
+    "dq",
+    "theta",
+    "dtheta",
+    "q_d",
+    "tau_m",
+    "tau_m_slow",
+    "tau_m_fast",
+    "tau_m_cmd",
+    "tau",
+    "dtau",
+    "tau_ext",
+)
 _INDEXED = re.compile(r"^(K|B|tau_max|amplitude)\.(\d)$")
 
 
 def columns(n: int) -> tuple[str, ...]:
     """The log's columns for an arm of ``n`` joints: t [s], then ``PER_JOINT`` per joint
-    (``q_1`` … in rad, rad/s, N·m, N·m/s), then qp_solve_s [s] (all the joints' QPs of a step)."""
+    (``q_1`` … in rad, rad/s, N·m, N·m/s; ``tau_ext_i`` a strike's mean over the step), then
+    qp_solve_s [s] (all the joints' QPs of a step)."""
     return ("t", *(f"{c}_{i + 1}" for i in range(n) for c in PER_JOINT), "qp_solve_s")
 
 
@@ -199,6 +221,9 @@ class ArmSession:
         self.closed = False
         self._flat: tuple[Any, Any] | None = None  # (controller, its flat_law()) of the C loop
         self.flat_periods = 0  #: periods run by the C loop (the rest in Python)
+        self.pendulum = PendulumImpact()  #: the pendulum the strike releases (the single joint's default)
+        self.strike: StrikeOnArm | None = None  #: the last released strike (its impulse once it hit)
+        self.pendulum_release_t: float | None = None  #: when it was let go [s] (None: held aside)
         self._set_references(0.0)
         self._rebase()
 
@@ -340,6 +365,20 @@ class ArmSession:
                 setattr(self, base, v)
             self.version += 1
 
+    def release_pendulum(self) -> float:
+        """Let the pendulum go now: it strikes the last link one swing time later. Returns t_impact [s]."""
+        with self.lock:
+            t, arm = self.t, self.arm
+        strike = ArmStrike(self.pendulum).released_at(t).on(arm)  # (its kinematics built outside the loop's lock)
+        with self.lock:
+            if self.closed:
+                return strike.strike.t_impact
+            if self.t != t:  # the loop ran meanwhile: released now
+                strike = ArmStrike(self.pendulum).released_at(self.t).on(arm)
+            self.strike, self.pendulum_release_t = strike, self.t
+            self.version += 1
+            return strike.strike.t_impact
+
     def reset(self) -> None:
         """At rest at t = 0 again, the log cleared (the settings kept)."""
         with self._config_lock:
@@ -351,6 +390,7 @@ class ArmSession:
                 self.history.clear()
                 self.steps_total = self.deadline_misses = 0
                 self.stop_reason = None
+                self.strike = self.pendulum_release_t = None
                 self._set_references(0.0)
                 self._rebase()
                 self.version += 1
@@ -399,7 +439,23 @@ class ArmSession:
 
         MPC-fast on the compiled arm runs its periods in C while no joint's QP has a bound active
         (``FastArm.mpc_fast_periods``, as ``ArmRunner``'s flat path: the same numbers), and a
-        period with a bound active in Python; every other controller runs in Python."""
+        period with a bound active in Python; every other controller runs in Python, and so do
+        the periods a strike's pulse may act in (``ArmStrike.periods``)."""
+        taken = 0
+        while taken < n and self.running:
+            k, s = self.k, self.strike
+            ka, kb = s.strike.periods(self.Ts) if s is not None else (0, 0)
+            if ka <= k < kb:
+                done = self._step_python(min(n - taken, kb - k))
+            else:
+                done = self._step_chunk(min(n - taken, ka - k) if k < ka else n - taken)
+            if done <= 0:
+                break
+            taken += done
+        return taken
+
+    def _step_chunk(self, n: int) -> int:
+        """``n`` periods without a strike: MPC-fast's C loop where it can, else Python."""
         if n <= 0 or not self.running:
             return 0
         if not can_run_flat(self.controller, self.arm):
@@ -430,7 +486,7 @@ class ArmSession:
         up to the first that diverged (then the run stops); returns the periods logged."""
         N, k0, m = self.n, self.k, len(L)
         q, dq, th, dth, cmd, tm, slow, fast = (L[:, i * N : (i + 1) * N] for i in range(8))
-        per = np.stack((q, dq, th, dth, q_d, tm, slow, fast, cmd, K * (th - q), K * (dth - dq)), axis=1)
+        per = np.stack((q, dq, th, dth, q_d, tm, slow, fast, cmd, K * (th - q), K * (dth - dq), 0.0 * q), axis=1)
         after = np.vstack((L[1:, : 4 * N], x))  # the state after each period
         xa = np.abs(after)
         bad = ~((xa[:, :N].max(axis=1) < Q_LIMIT) & (xa[:, 2 * N : 3 * N].max(axis=1) < Q_LIMIT))
@@ -462,6 +518,9 @@ class ArmSession:
         Y = np.empty((n, 6, N))  # each step's measurement: q, q̇, θ, θ̇, τ, τ̇
         U = np.empty((n, 4, N))  # its command: τ_m, τ_m,slow, τ_m,fast, τ_m,cmd
         solve = np.empty(n)
+        E = np.zeros((n, N))  # τ_ext of a strike
+        s = self.strike
+        ka, kb = s.strike.periods(self.Ts) if s is not None else (0, 0)
         x, taken = self.x, n
         for j in range(n):
             y = measure(x, K, Y[j])  # (the exact sensors of ``ArmRunner``)
@@ -471,7 +530,10 @@ class ArmSession:
             u[0] = arm.clip(u[3])
             u[1], u[2] = out.tau_m_slow, out.tau_m_fast
             solve[j] = out.solve_s
-            x = arm.step(x, u[0])
+            e = s.tau_ext(x, (k0 + j) * self.Ts, self.Ts, arm) if s is not None and ka <= k0 + j < kb else None
+            if e is not None:
+                E[j] = e
+            x = arm.step(x, u[0], e)
             xa = np.abs(x)  # (a NaN fails both comparisons too)
             if not (xa[:N].max() < Q_LIMIT and xa[2 * N : 3 * N].max() < Q_LIMIT and np.isfinite(xa).all()):
                 self.stop_reason = (
@@ -479,9 +541,9 @@ class ArmSession:
                 )
                 taken = j + 1
                 break
-        # the rows, joint by joint in ``PER_JOINT``'s order: (steps, N, 11) laid out as the columns
+        # the rows, joint by joint in ``PER_JOINT``'s order: (steps, N, 12) laid out as the columns
         Y, U = Y[:taken], U[:taken]
-        per = np.concatenate((Y[:, :4], ref[:taken, :1], U, Y[:, 4:]), axis=1)  # (steps, 11, N)
+        per = np.concatenate((Y[:, :4], ref[:taken, :1], U, Y[:, 4:], E[:taken, None]), axis=1)  # (steps, 12, N)
         rows = np.empty((taken, len(columns(N))))
         rows[:, 0] = (k0 + np.arange(taken)) * self.Ts
         rows[:, 1:-1] = per.transpose(0, 2, 1).reshape(taken, -1)

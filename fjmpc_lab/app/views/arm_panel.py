@@ -54,9 +54,10 @@ JOINT_NAMES = tuple(f"joint {i}" for i in range(1, MAX_JOINTS + 1))
 #: the arm controllers offered before the registry lands (then refused: "not installed yet")
 FIVE = ("motor-pd", "sp", "mpc-fast", "mpc-slow", "mpc-full")
 NOT_YET = (
-    "<small>On the arm: the controls below, the arm's own plots tab (*Arm joint*, with the eigenvalues "
-    "of the arm linearised where it is) and its CSV. Compare mode, lessons, the lab report, the Analysis "
-    "tab and the pendulum strike are the single joint's, **not on the arm yet** (choose *joint* for them).</small>"
+    "<small>On the arm: the controls below, the pendulum strike on the last link (*Release pendulum*), "
+    "the arm's own plots tab (*Arm joint*, with the eigenvalues of the arm linearised where it is) and "
+    "its CSV. Compare mode, lessons, the lab report, the Analysis tab, the push and the wall are the "
+    "single joint's, **not on the arm yet** (choose *joint* for them).</small>"
 )
 
 
@@ -115,6 +116,11 @@ class ArmPanel:
             self._choice("reference", "Arm reference", tuple(REFERENCES), "septic", "every joint its own amplitude")
             self.pause = self._button("Pause", lambda: self._set("paused", not self._arm_value("paused", False)))
             self.reset = self._button("Reset", self._on_reset)
+            self.strike = self._button(
+                "Release pendulum",
+                self._on_strike,
+                "it swings down and strikes the last link's far end (1 kg on 0.5 m, from 0.6 rad)",
+            )
             self._choice("plot_joint", "Plot joint", JOINT_NAMES, JOINT_NAMES[1], "the joint the Arm joint plots show")
             self._slider(
                 "payload",
@@ -197,8 +203,8 @@ class ArmPanel:
         h = self.client.gui.add_slider(label, min=lo, max=hi, step=step, initial_value=value, hint=hint)
         self._bind(h, name, self._arm_check(name, float), lambda v: self._set(name, v))
 
-    def _button(self, label: str, action: Callable[[], None]) -> Any:
-        h = self.client.gui.add_button(label)
+    def _button(self, label: str, action: Callable[[], None], hint: str | None = None) -> Any:
+        h = self.client.gui.add_button(label, hint=hint)
         uuid = handle_id(h)
         self.validators[uuid] = check_click
         self.names[uuid] = label
@@ -242,6 +248,12 @@ class ArmPanel:
             self.refresh(tuple(n for n in self.inputs if n != name))
 
         self._queue("arm-set:" + name, job)
+
+    def _on_strike(self) -> None:
+        arm = self.session.arm
+        if arm is None:
+            raise ParameterError("robot", "an arm (arm-2 or arm-3) for its pendulum", "joint")
+        arm.release_pendulum()
 
     def _on_reset(self) -> None:
         arm = self.session.arm
@@ -336,7 +348,8 @@ class ArmPanel:
             q = [row[col("q", i)] for i in range(1, n + 1)]
             th = [row[col("theta", i)] for i in range(1, n + 1)]
             qd = [row[col("q_d", i)] for i in range(1, n + 1)]
-            scene.update(q, th, qd, self.session.exaggeration, arm.payload)  # type: ignore[arg-type]
+            pendulum = (float(row[0]), arm.pendulum_release_t, arm.pendulum.release_angle)
+            scene.update(q, th, qd, self.session.exaggeration, arm.payload, pendulum)  # type: ignore[arg-type]
 
     def update_plots(self) -> bool:
         """Send the plotted joint's newest window; False if nothing was sent."""

@@ -3,10 +3,11 @@
 Five time plots over the last ``plot_window`` seconds of the arm's log, decimated to
 ``POINTS`` points as the joint's: q_i against q_d,i; the tracking error q_d,i − q_i; the
 motor torque split τ_m,slow, τ_m,fast with the total τ_m and the command; the joint torque
-τ_i; its rate τ̇_i. The titles name no joint (a changed uPlot title freezes its data in the
-browser): the line above the plots says which joint they show. Below them, the eigenvalues of
-the arm linearised at its present configuration under the running controller, against the
-ideal slow and fast subsystems (``analysis.arm_eigen``; ``eigen_text``).
+τ_i with the external torque τ_ext,i of a pendulum strike (J(q)ᵀn·F̄ on joint i); its rate
+τ̇_i. The titles name no joint (a changed uPlot title freezes its data in the browser): the
+line above the plots says which joint they show. Below them, the eigenvalues of the arm
+linearised at its present configuration under the running controller, against the ideal
+slow and fast subsystems (``analysis.arm_eigen``; ``eigen_text``).
 """
 
 from __future__ import annotations
@@ -50,7 +51,12 @@ PLOTS = (
             ("τ_m,cmd", "#9467bd", (3, 3)),
         ),
     ),
-    ("tau", "Joint torque τ = K(θ − q) [N·m]", "N·m", (("τ", "#000", None),)),
+    (
+        "tau",
+        "Joint torque τ = K(θ − q) and external τ_ext [N·m]",
+        "N·m",
+        (("τ", "#000", None), ("τ_ext", "#d62728", None)),
+    ),
     ("dtau", "Torque rate dτ/dt [N·m/s]", "N·m/s", (("dτ/dt", "#8c564b", None),)),
 )
 
@@ -64,8 +70,9 @@ class ArmPlots:
         gui.add_markdown(
             "<small>Choose the joint under *Arm → Plot joint*; the eigenvalues are below the plots (again: "
             "*Eigenvalues where the arm is now*). The "
-            "other plot tabs, the Analysis tab, compare mode, lessons and the lab report are the single "
-            "joint's: **not on the arm yet**. No pendulum strike on the arm yet.</small>"
+            "other plot tabs, the Analysis tab, compare mode, lessons, the lab report, the push and the wall "
+            "are the single joint's: **not on the arm yet**. *Arm → Release pendulum* strikes the last link: "
+            "its torque on this joint is τ_ext (red) beside τ.</small>"
         )
         t = _series("t [s]", "#000")
         self.plots: dict[str, Any] = {}
@@ -112,7 +119,7 @@ class ArmPlots:
             "position": (t, qd, q),
             "error": (t, 1e3 * (qd - q)),
             "torque": (t, column("tau_m_slow"), column("tau_m_fast"), column("tau_m"), column("tau_m_cmd")),
-            "tau": (t, column("tau")),
+            "tau": (t, column("tau"), column("tau_ext")),
             "dtau": (t, column("dtau")),
         }
         for attr, d in data.items():

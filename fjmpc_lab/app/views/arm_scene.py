@@ -3,8 +3,15 @@
 Per joint, in one batched mesh: the link at q_i (a bar of the URDF cylinder's length), the
 motor's pointer at θ_vis = q_i + X·(θ_i − q_i) beside it (X the exaggeration: the spring's
 deflection θ_i − q_i is the angle between pointer and link), a hub, and a transparent
-ghost link at q_d,i; at the tip a block that grows with the payload. The arm hangs from a
-wall bracket at ``MOUNT`` (the URDFs hang at q = 0 and turn about y).
+ghost link at q_d,i; at the tip a block that grows with the payload; and the pendulum that
+strikes the last link (``engine.arm_strike``), its rod and bob in the same mesh. The arm hangs
+from a wall bracket at ``MOUNT`` (the URDFs hang at q = 0 and turn about y).
+
+The pendulum swings in the arm's plane: its pivot l_p above the last link's far end (less the
+bob's and the link's radii along the strike's normal n, so that the bob meets the link's side),
+on the side the bob comes from (−n: +x on an arm hanging at q = 0), held aside there by φ₀;
+it follows the arm until released, then stays where it was let go and swings down in its
+swing time (``scene.pendulum_angle``, as the single joint's).
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ import numpy as np
 import viser
 
 from fjmpc_lab.app.infra.viser_adapter import push
+from fjmpc_lab.app.views.scene import pendulum_angle
 from fjmpc_lab.session.arm_urdf import Segment
 
 MOUNT = np.array([0.0, 0.0, 1.05])  # the shoulder's place in the scene [m] (above the floor by the arm's reach)
@@ -22,6 +30,8 @@ POINTER = 0.16  # drawn length of a motor pointer [m]
 SIDE = 0.07  # the motor pointers lie this far beside the links, towards the viewer, along the axis [m]
 
 _LINK, _POINTER, _HUB, _GHOST = (60, 120, 200), (230, 150, 40), (80, 80, 90), (60, 200, 90)
+_ROD, _BOB = (120, 120, 130), (200, 60, 160)
+BOB = 0.07  # the bob's drawn size [m]
 
 
 Quat = tuple[float, float, float, float]
@@ -162,11 +172,24 @@ class ArmScene:
         scales.append((0.06, 0.06, 0.06))
         colors.append((190, 50, 60))
         opacity.append(1.0)
+        # the pendulum: its rod (l_p long) and its bob
+        self._l_p = 0.5
+        scales += [(0.012, 0.012, self._l_p), (BOB, BOB, BOB)]
+        colors += [_ROD, _BOB]
+        opacity += [1.0, 1.0]
+        last = segments[-1]
+        d = last.centre / (float(np.linalg.norm(last.centre)) or 1.0)
+        if not np.any(last.centre):
+            d = np.array([0.0, 0.0, -1.0])
+        self._normal_local = _vec(np.cross(last.axis, d))  # the strike's normal n in the last joint's frame
+        self._gap = 0.5 * BOB + last.radius  # the bob's centre from the link's axis at contact [m]
+        self._pivot: np.ndarray | None = None  # where the pendulum was let go from (None: it follows the arm)
+        self._released: float | None = None
         self._scales = np.array(scales, dtype=np.float32)
-        self._base_payload = self._scales[-1].copy()
+        self._base_payload = self._scales[-3].copy()
         self._payload = 0.0
         v, f = _cube()
-        k = 4 * n + 1
+        k = 4 * n + 3
         self.parts = sc.add_batched_meshes_simple(
             "/arm/parts",
             v,
@@ -179,6 +202,7 @@ class ArmScene:
             lod="off",
         )
         self._nodes.append(self.parts)
+        self._nodes.append(sc.add_label("/arm/labels/pendulum", "pendulum", position=(0.55, -0.1, MOUNT[2] - 0.2)))
         self.pushes = 0
         self.update(np.zeros(n), np.zeros(n), np.zeros(n), 10.0, 0.0)
         client.camera.position = (0.15, -1.3, 0.8)  # across the arm's plane (x, z), a little from above
@@ -191,13 +215,50 @@ class ArmScene:
         quat, pos = arm_poses(self._plain, q, theta, q_d, exaggeration)
         return quat, pos + MOUNT
 
-    def update(self, q: np.ndarray, theta: np.ndarray, q_d: np.ndarray, exaggeration: float, payload: float) -> None:
-        """Move the arm: angles [rad] per joint, the exaggeration of θ − q, the payload [kg]."""
+    def pendulum(
+        self, tip_wxyz: np.ndarray, tip: np.ndarray, t: float, t_release: float | None, phi0: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """The pendulum's rod and bob (orientations (2, 4), positions (2, 3)) in the scene, its pivot
+        and angle φ [rad], for the last link's far end at ``tip`` turned by ``tip_wxyz``, at
+        simulated time t [s], let go at ``t_release`` [s] (None: held aside) from φ₀ [rad]."""
+        R = (float(tip_wxyz[0]), float(tip_wxyz[1]), float(tip_wxyz[2]), float(tip_wxyz[3]))
+        n = np.array(_rotate(R, self._normal_local))
+        if t_release is None or t_release != self._released:  # held aside, or just let go: from here
+            h = -n.copy()
+            h[2] = 0.0
+            norm = float(np.linalg.norm(h))
+            h = h / norm if norm > 0.3 else np.array([1.0, 0.0, 0.0])  # (a link near horizontal: from +x)
+            self._pivot = tip + self._gap * h + np.array([0.0, 0.0, self._l_p])
+            self._h = h
+            self._released = t_release
+        assert self._pivot is not None
+        phi = pendulum_angle(t, t_release, phi0)
+        h = self._h
+        down = math.sin(phi) * h - math.cos(phi) * np.array([0.0, 0.0, 1.0])
+        axis = np.cross(np.array([0.0, 0.0, -1.0]), h)  # turns −z towards h by φ
+        rot = _about(_vec(axis / (float(np.linalg.norm(axis)) or 1.0)), phi)
+        wxyz = np.array([rot, rot])
+        pos = np.array([self._pivot + 0.5 * self._l_p * down, self._pivot + self._l_p * down])
+        return wxyz, pos, self._pivot.copy(), phi
+
+    def update(
+        self,
+        q: np.ndarray,
+        theta: np.ndarray,
+        q_d: np.ndarray,
+        exaggeration: float,
+        payload: float,
+        pendulum: tuple[float, float | None, float] = (0.0, None, 0.6),
+    ) -> None:
+        """Move the arm: angles [rad] per joint, the exaggeration of θ − q, the payload [kg], and the
+        pendulum: (t, its release time or None, φ₀) [s, s, rad]."""
         quat, pos = self.poses(np.asarray(q, float), np.asarray(theta, float), np.asarray(q_d, float), exaggeration)
+        pq, pp, _pivot, _phi = self.pendulum(quat[-1], pos[-1], *pendulum)
+        quat, pos = np.vstack((quat, pq)), np.vstack((pos, pp))
         props: dict = {"batched_wxyzs": quat.astype(np.float32), "batched_positions": pos.astype(np.float32)}
         if payload != self._payload:  # the block's size ∝ ∛mass (a denser look than a fixed block)
             self._payload = payload
-            self._scales[-1] = self._base_payload * (1.0 + 1.5 * np.cbrt(max(payload, 0.0)))
+            self._scales[-3] = self._base_payload * (1.0 + 1.5 * np.cbrt(max(payload, 0.0)))
             props["batched_scales"] = self._scales.copy()
         push(self.parts, **props)
         self.pushes += 1
