@@ -145,8 +145,9 @@ def _strike_line(s: Any) -> str:
         return "strike: the pendulum did not reach the link within the run"
     q = ", ".join(f"{v:.3g}" for v in s.q_strike)
     h = ", ".join(f"{v:.3g}" for v in s.received)
+    body = " (the pendulum a body: P its ∫F dt)" if s.strike.form == "collision" else ""
     return (
-        f"strike at {s.r:g} m on the last link: P = {s.P:.4g} N·s along n, m_eff = {s.m_eff:.4g} kg "
+        f"strike at {s.r:g} m on the last link{body}: P = {s.P:.4g} N·s along n, m_eff = {s.m_eff:.4g} kg "
         f"at q* = ({q}) rad; ∫τ_ext dt = ({h}) N·m·s"
     )
 

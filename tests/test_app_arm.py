@@ -355,3 +355,33 @@ def test_the_drawn_pendulum_hangs_aside_then_swings_into_the_last_links_far_end(
         assert pushed[-1]["batched_positions"].shape == (4 * 3 + 3, 3)  # links' parts, the block, rod and bob
     finally:
         scene_mod.push = orig
+
+
+def test_the_labs_strike_with_the_pendulum_a_body_and_a_bad_form_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    from fjmpc_lab.engine.arm_strike import CAUGHT, ArmCollision
+    from fjmpc_lab.session import arm_session as mod
+    from fjmpc_lab.session.arm_session import pendulum_phi
+
+    can = mod.can_run_flat
+
+    def run(flat: bool) -> ArmSession:
+        monkeypatch.setattr(mod, "can_run_flat", can if flat else (lambda ctl, arm: False))
+        s = ArmSession("arm-3", "mpc-fast", "hold")
+        s.set_value("strike_form", "collision")
+        s.step(100)
+        s.release_pendulum()
+        s.step(200)
+        assert pendulum_phi(s) is not None and 0.0 < pendulum_phi(s) < s.pendulum.release_angle  # swinging
+        for chunk in (300, 83, 400):
+            s.step(chunk)
+        return s
+
+    python, compiled = run(False), run(True)
+    assert isinstance(compiled.strike, ArmCollision) and compiled.strike.phase == CAUGHT
+    assert pendulum_phi(compiled) is None and compiled.flat_periods > 500
+    np.testing.assert_array_equal(compiled.history.last()[:, :-1], python.history.last()[:, :-1])
+    ext = compiled.history.last()[:, col("tau_ext", 3)]
+    assert ext.max() > 1.0 and 5 <= np.count_nonzero(ext) <= 30
+    with pytest.raises(ParameterError) as info:
+        compiled.set_value("strike_form", "hammer")
+    assert info.value.name == "strike_form" and compiled.strike_form == "collision"

@@ -195,3 +195,88 @@ def test_bad_strikes_are_refused_in_one_line() -> None:
         with pytest.raises(ParameterError) as info:
             make()
         assert info.value.name == name and "\n" not in str(info.value)
+
+
+# ---- the pendulum as a body (form="collision") -------------------------------------------------
+
+
+def _collide(arm: Arm, p: PendulumImpact, steps: int, substeps: int = 40):  # noqa: ANN202
+    """The pendulum against arm-3 hanging at rest, motors off (τ_m = 0), from t = 0."""
+    c = ArmStrike(p, form="collision").on(arm)
+    c.substeps = substeps
+    x = np.zeros(4 * arm.n)
+    Ts = arm.params.Ts
+    energies, torques = [], []
+    for k in range(steps):
+        energies.append((c.phase, c.energy(arm, x)))
+        x, e = c.step(x, np.zeros(arm.n), k * Ts, Ts)
+        torques.append(np.zeros(arm.n) if e is None else e)
+    energies.append((c.phase, c.energy(arm, x)))
+    return c, x, np.array(torques), energies
+
+
+def test_an_elastic_strike_on_the_arm_conserves_the_energy_of_arm_and_pendulum(arm3: Arm) -> None:
+    """e = 1, motors off, no friction: the energy at release is the pendulum's, and after it is caught
+    the same (arm and pendulum), to the RK4's accuracy over the stiff contact."""
+    from fjmpc_lab.engine.arm_strike import CAUGHT, SWING
+
+    p = PendulumImpact(restitution=1.0, t_impact=0.0)  # released at once: it meets the link after its swing time
+    c, x, torques, energies = _collide(arm3, p, 800)
+    assert c.phase == CAUGHT and c.k_caught is not None
+    released = next(E for phase, E in energies if phase == SWING)
+    rest = arm3.energy(np.zeros(12))  # (the links' potential energy hanging)
+    assert released - rest == pytest.approx(p.energy, rel=1e-12)
+    assert energies[-1][1] - rest == pytest.approx(released - rest, rel=1e-7)
+    assert torques[:, 2].max() > 5.0 and np.abs(x[3:6]).max() > 0.5  # a real strike
+    np.testing.assert_allclose(c.normal, [-1.0, 0.0, 0.0], atol=1e-12)  # the bob along −x, as the pulse's n
+
+
+def test_the_arms_collision_matches_dop853(arm3: Arm) -> None:
+    """The same coupled equations (e = 1: F = k·δ^1.5) by scipy's DOP853 at tight tolerances, from
+    release to the period the bob leaves the link (then it is caught; DOP853's would strike again)."""
+    from scipy.integrate import solve_ivp
+
+    p = PendulumImpact(restitution=1.0, t_impact=0.0)
+    c, _, _, _ = _collide(arm3, p, 500)
+    steps = c.k_caught
+    assert steps is not None and c._touched
+    c, x, _, _ = _collide(arm3, p, steps)
+    ref = ArmStrike(p, form="collision").on(arm3)
+    ref.release(np.zeros(3))
+    n = 3
+
+    def f(t: float, s: np.ndarray) -> np.ndarray:
+        return ref.derivative(arm3, s, np.zeros(n))[0]
+
+    s0 = np.concatenate((np.zeros(4 * n), [p.release_angle, 0.0]))
+    sol = solve_ivp(f, (0.0, steps * 1e-3), s0, method="DOP853", rtol=1e-11, atol=1e-12, max_step=2e-4)
+    end = sol.y[:, -1]
+    np.testing.assert_allclose(x, end[: 4 * n], rtol=1e-7, atol=1e-9)
+    assert c.phi == pytest.approx(end[4 * n], abs=1e-8)
+
+
+def test_a_lossy_collision_on_a_free_arm_hands_over_about_the_pulses_impulse() -> None:
+    """Soft springs (free over the contact), e = 0.5: the body's linear impulse along n is near the
+    pulse's (1 + e)·m_p·m_eff/(m_p + m_eff)·v_p."""
+    base = robot("arm-3")
+    arm = Arm(ArmParams(base.urdf, K=(0.01,) * 3, B=base.B, tau_max=base.tau_max))
+    p = PendulumImpact(restitution=0.5, t_impact=0.0)
+    c, _, torques, energies = _collide(arm, p, int(p.swing_time / 1e-3) + 40)
+    pulse = ArmStrike(p).impulse(c.effective_mass(arm, np.zeros(3)))
+    assert c.P == pytest.approx(pulse, rel=0.03)
+    w = c.lever(np.zeros(3))
+    assert w @ c.received / (w @ w) == pytest.approx(c.P, rel=0.01)
+    assert energies[-1][1] - arm.energy(np.zeros(12)) < 0.9 * p.energy  # the contact took energy
+
+
+def test_mpc_fast_with_the_pendulum_a_body_is_the_same_run_with_and_without_its_flat_c_path() -> None:
+    strike = ArmStrike(PendulumImpact(t_impact=0.8), form="collision")
+    flat = ArmRunner("arm-3", "mpc-fast", disturbance=strike)
+    loop = ArmRunner("arm-3", "mpc-fast", disturbance=strike, flat=False)
+    flat.step(1100)
+    loop.step(1100)
+    a, b = flat.trajectory(), loop.trajectory()
+    keep = [i for i, c in enumerate(a.names) if c != "qp_solve_s"]
+    np.testing.assert_allclose(a.data[:, keep], b.data[:, keep], rtol=0, atol=1e-12)
+    assert flat.strike.k_caught is not None and flat.flat_periods > 1100 - flat.strike.k_caught - 5
+    assert flat.flat_periods >= 1100 - flat.strike.k_caught - 1 and np.abs(a.joint("tau_ext")).max() > 5.0

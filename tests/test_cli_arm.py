@@ -55,6 +55,24 @@ def test_run_with_the_strike_writes_tau_ext_per_joint_as_the_runner_computes(tmp
     np.testing.assert_allclose(data[:, keep], run.trajectory().data[:, keep], rtol=1e-9, atol=1e-12)
 
 
+def test_run_with_the_pendulum_a_body_is_the_runners(tmp_path, capsys) -> None:  # noqa: ANN001
+    from fjmpc_lab.engine.arm_strike import ArmStrike
+    from fjmpc_lab.engine.disturbances import PendulumImpact
+
+    out = tmp_path / "C.csv"
+    args = ["run", "--robot", "arm-2", "--controller", "sp", "--disturbance", "impact", "--duration", "0.8"]
+    assert main([*args, "--set", "strike_form=collision", "restitution=0.8", "--out", str(out)]) == 0
+    assert "strike at 0.4 m on the last link (the pendulum a body" in capsys.readouterr().out
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    run = ArmRunner("arm-2", "sp", disturbance=ArmStrike(PendulumImpact(restitution=0.8), form="collision"))
+    run.step(800)
+    want = run.trajectory()
+    header = out.read_text().splitlines()[0].split(",")
+    keep = [i for i, c in enumerate(header) if c != "qp_solve_s"]
+    np.testing.assert_allclose(data[:, keep], want.data[:, keep], rtol=1e-9, atol=1e-12)
+    assert np.abs(want.joint("tau_ext")).max() > 1.0
+
+
 def test_compare_strikes_every_controller_with_the_same_pendulum(tmp_path, capsys) -> None:  # noqa: ANN001
     args = ["compare", "--robot", "arm-3", "--disturbance", "impact", "--duration", "0.7", "--out", str(tmp_path)]
     assert main([*args, "--controllers", "motor-pd,mpc-fast"]) == 0
@@ -91,6 +109,7 @@ def test_compare_runs_every_arm_controller(tmp_path, capsys) -> None:  # noqa: A
         (["run", "--robot", "arm-2", "--set", "m_p=2"], "--disturbance"),
         (["run", "--robot", "arm-2", "--disturbance", "impact", "--set", "strike_point=-1"], "strike_point"),
         (["run", "--robot", "arm-2", "--disturbance", "impact", "--set", "restitution=2"], "restitution"),
+        (["run", "--robot", "arm-2", "--disturbance", "impact", "--set", "strike_form=hammer"], "strike_form"),
         (["run", "--urdf", "x.urdf"], "--urdf"),
         (["compare", "--robot", "arm-2", "--controllers", "sp,lqr"], "--controllers"),
         (["compare", "--robot", "arm-2", "--repeat"], "--repeat"),

@@ -26,7 +26,7 @@ from fjmpc_lab.engine.arm import Arm, ArmParams, robot
 from fjmpc_lab.engine.arm_control.base import STATUS_OK, ArmOutput
 from fjmpc_lab.engine.arm_reference import ArmReference, make_arm_reference
 from fjmpc_lab.engine.arm_schema import ARM_CSV, ARM_LOG, blocks, columns
-from fjmpc_lab.engine.arm_strike import ArmStrike, StrikeOnArm
+from fjmpc_lab.engine.arm_strike import ArmCollision, ArmStrike, StrikeOnArm
 from fjmpc_lab.engine.params import Gains
 from fjmpc_lab.engine.specs import check_number
 from fjmpc_lab.errors import ParameterError
@@ -181,11 +181,12 @@ class ArmRunner:
             ext[: self.k] = self._ext[: self.k]
             self._ext = ext
         strike = self._strike()
-        ka, kb = strike.strike.periods(self.Ts) if strike is not None else (need, need)
         flat = self._flat_law()
         while self.k < need:
+            # (a collision's periods end when the pendulum is caught: looked at again every 50 periods)
+            ka, kb = strike.periods(self.Ts) if strike is not None else (need, need)
             if ka <= self.k < kb:  # the strike's periods: in Python, with τ_ext
-                self._periods(self.k, min(kb, need))
+                self._periods(self.k, min(kb, need, self.k + 50))
                 continue
             end = min(need, ka) if self.k < ka else need
             if flat is None:
@@ -247,7 +248,8 @@ class ArmRunner:
         s_cmd, s_m, s_slow, s_fast = b["tau_m_cmd"], b["tau_m"], b["tau_m_slow"], b["tau_m_fast"]
         i_solve, i_status = b["qp_solve_s"].start, b["qp_status"].start
         strike = self.strike if self.disturbance is not None else None
-        ka, kb = strike.strike.periods(self.Ts) if strike is not None else (0, 0)
+        ka, kb = strike.periods(self.Ts) if strike is not None else (0, 0)
+        body = isinstance(strike, ArmCollision)
         hi = np.asarray(arm.tau_max, dtype=float)
         lo = -hi
         for k in range(k0, k1):
@@ -259,10 +261,13 @@ class ArmRunner:
             row[:n4] = x
             row[s_cmd], row[s_slow], row[s_fast] = out.tau_m, out.tau_m_slow, out.tau_m_fast
             row[i_solve], row[i_status] = out.solve_s, out.status
-            ext = strike.tau_ext(x, k * self.Ts, self.Ts, arm) if strike is not None and ka <= k < kb else None
+            if body and ka <= k < kb:  # the pendulum a body: stepped with the arm
+                x, ext = strike.step(x, tm, k * self.Ts, self.Ts, arm)  # type: ignore[union-attr]
+            else:
+                ext = strike.tau_ext(x, k * self.Ts, self.Ts, arm) if strike is not None and ka <= k < kb else None
+                x = arm.step(x, tm, ext)
             if ext is not None:
                 self._ext[k] = ext
-            x = arm.step(x, tm, ext)
             self.last = out
             self.k = k + 1
             self.x = x

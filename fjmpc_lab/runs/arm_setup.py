@@ -9,8 +9,9 @@ A setting is one of
 * a field of the reference (``T``, ``t0``, ``f0``, ``f1``, ``frequency``), the same on every joint;
 * a controller gain (a ``Gains`` field: ``N_C``, ``omega_n``, …), one set for every joint;
 * a field of the pendulum strike (``m_p``, ``l_p``, ``release_angle``, ``restitution``,
-  ``t_impact``, ``contact``; ``strike_point``: its distance from the last joint along the last
-  link [m]), read by ``make_disturbance("impact")``.
+  ``t_impact``, ``contact``, ``contact_stiffness``; ``strike_point``: its distance from the last
+  joint along the last link [m]; ``strike_form``: ``pulse`` or ``collision``), read by
+  ``make_disturbance("impact")``.
 
 Every value is checked against the single joint's range of that name (``engine/specs.py``);
 the first bad one raises a ``ParameterError`` naming it (``K.4`` on a 3-joint arm: the index).
@@ -36,7 +37,17 @@ REFERENCE_PER_JOINT = ("amplitude", "offset")  #: per-joint values of the refere
 REFERENCE_FIELDS = ("T", "t0", "f0", "f1", "frequency")  #: the reference's shared fields
 GAINS = tuple(f.name for f in dataclasses.fields(Gains))  #: the controllers' gains
 #: the pendulum strike's fields (``engine.arm_strike``): the single joint's pendulum and the point
-STRIKE = ("m_p", "l_p", "release_angle", "restitution", "t_impact", "contact", "strike_point")
+STRIKE = (
+    "m_p",
+    "l_p",
+    "release_angle",
+    "restitution",
+    "t_impact",
+    "contact",
+    "contact_stiffness",
+    "strike_point",
+    "strike_form",
+)
 _SPEC_OF = {"offset": "amplitude", "T": "duration", "t0": "time", "strike_point": "l_p"}  # whose range a name takes
 
 
@@ -53,7 +64,7 @@ class ArmSetup:
     amplitude: tuple[float, ...] | None = None
     offset: tuple[float, ...] | None = None
     ref_fields: dict[str, Any] = field(default_factory=dict)
-    strike: dict[str, float] = field(default_factory=dict)  # the pendulum strike's fields
+    strike: dict[str, Any] = field(default_factory=dict)  # the pendulum strike's fields
 
     @property
     def n(self) -> int:
@@ -80,8 +91,9 @@ class ArmSetup:
         from fjmpc_lab.engine.arm_strike import ArmStrike
         from fjmpc_lab.engine.disturbances import PendulumImpact
 
-        fields = {k: v for k, v in self.strike.items() if k != "strike_point"}
-        return ArmStrike(PendulumImpact(**fields), self.strike.get("strike_point"))
+        fields = {k: v for k, v in self.strike.items() if not k.startswith("strike_")}
+        form = self.strike.get("strike_form", "pulse")
+        return ArmStrike(PendulumImpact(**fields), self.strike.get("strike_point"), form)
 
     def make_reference(self, arm: Any) -> ArmReference:
         """The per-joint reference, its default amplitudes fitted to ``arm`` (``arm_reference``)."""
@@ -119,7 +131,7 @@ def arm_setup(
     per_joint: dict[str, list[float]] = {}
     gains: dict[str, Any] = {}
     ref_fields: dict[str, Any] = {}
-    strike: dict[str, float] = {}
+    strike: dict[str, Any] = {}
     for key, value in (settings or {}).items():
         name, dot, index = str(key).partition(".")
         if name in DRIVE or name in REFERENCE_PER_JOINT:
@@ -133,6 +145,10 @@ def arm_setup(
             raise ParameterError(key, f"NAME.i with NAME one of {', '.join(DRIVE + REFERENCE_PER_JOINT)}", key)
         elif name in REFERENCE_FIELDS:
             ref_fields[name] = _number(name, name, value)
+        elif name == "strike_form":
+            if value not in ("pulse", "collision"):
+                raise ParameterError("strike_form", "pulse or collision", str(value)[:40])
+            strike[name] = value
         elif name in STRIKE:
             strike[name] = _number(name, name, value)
         elif name in GAINS:

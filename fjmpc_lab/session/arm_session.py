@@ -16,7 +16,8 @@ Controls (``set_value``), each checked raw and refused in one line naming it:
 [kg·m²], ``tau_max.i`` [N·m] (the single joint's slider ranges, per joint), ``payload``
 [kg] (a point mass at the last link's tip: ``payload_urdf`` writes a copy of the URDF with
 the last link's mass, centre and inertia combined with it, so the plant and the
-controllers both carry it), ``paused``, ``plot_joint``. A change of the arm (K, B, τ_max,
+controllers both carry it), ``paused``, ``plot_joint``, ``strike_form`` (the next strike's: ``pulse``
+or ``collision``). A change of the arm (K, B, τ_max,
 payload, controller) builds the new arm and controller off the loop and swaps them in
 between two steps, keeping the state x; a reference change starts the new references at
 the present time.
@@ -44,7 +45,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from fjmpc_lab.engine.arm import ROBOTS, ArmParams, robot
-from fjmpc_lab.engine.arm_strike import ArmStrike, StrikeOnArm
+from fjmpc_lab.engine.arm_strike import SWING, ArmCollision, ArmStrike, StrikeOnArm
 from fjmpc_lab.engine.disturbances import PendulumImpact
 from fjmpc_lab.engine.params import PRESETS, Gains
 from fjmpc_lab.engine.references import REFERENCES
@@ -222,6 +223,7 @@ class ArmSession:
         self._flat: tuple[Any, Any] | None = None  # (controller, its flat_law()) of the C loop
         self.flat_periods = 0  #: periods run by the C loop (the rest in Python)
         self.pendulum = PendulumImpact()  #: the pendulum the strike releases (the single joint's default)
+        self.strike_form = "pulse"  #: the next strike's form: the prescribed pulse or the pendulum a body
         self.strike: StrikeOnArm | None = None  #: the last released strike (its impulse once it hit)
         self.pendulum_release_t: float | None = None  #: when it was let go [s] (None: held aside)
         self._set_references(0.0)
@@ -284,6 +286,7 @@ class ArmSession:
             "payload": self.payload,
             "paused": self.paused,
             "plot_joint": self.plot_joint,
+            "strike_form": self.strike_form,
         }[name]
 
     def _joint(self, digits: str, name: str) -> int:
@@ -317,6 +320,8 @@ class ArmSession:
                 what = f"a number in [0, {PAYLOAD_MAX:g}] kg in steps of {PAYLOAD_STEP:g}"
                 raise ParameterError("payload", what, str(raw)[:40])
             return round(round(steps) * PAYLOAD_STEP, 10)
+        if name == "strike_form":
+            return _strike_form(raw)
         if name == "paused":
             if not isinstance(raw, bool):
                 raise ParameterError("paused", "true or false", str(raw)[:40])
@@ -325,7 +330,9 @@ class ArmSession:
             if isinstance(raw, bool) or not isinstance(raw, int) or not 1 <= raw <= self.n:
                 raise ParameterError("plot_joint", f"a joint index in [1, {self.n}] for {self.name}", str(raw)[:40])
             return raw
-        raise ParameterError(name[:40], "one of controller, reference, amplitude.i, K.i, B.i, tau_max.i, payload")
+        raise ParameterError(
+            name[:40], "one of controller, reference, amplitude.i, K.i, B.i, tau_max.i, payload, strike_form"
+        )
 
     def set_value(self, name: str, raw: Any) -> None:
         """Check ``raw`` and apply it from the next step on (nothing changes if it is refused)."""
@@ -369,12 +376,13 @@ class ArmSession:
         """Let the pendulum go now: it strikes the last link one swing time later. Returns t_impact [s]."""
         with self.lock:
             t, arm = self.t, self.arm
-        strike = ArmStrike(self.pendulum).released_at(t).on(arm)  # (its kinematics built outside the loop's lock)
+        form = self.strike_form
+        strike = ArmStrike(self.pendulum, form=form).released_at(t).on(arm)  # (built outside the loop's lock)
         with self.lock:
             if self.closed:
                 return strike.strike.t_impact
             if self.t != t:  # the loop ran meanwhile: released now
-                strike = ArmStrike(self.pendulum).released_at(self.t).on(arm)
+                strike = ArmStrike(self.pendulum, form=form).released_at(self.t).on(arm)
             self.strike, self.pendulum_release_t = strike, self.t
             self.version += 1
             return strike.strike.t_impact
@@ -444,9 +452,9 @@ class ArmSession:
         taken = 0
         while taken < n and self.running:
             k, s = self.k, self.strike
-            ka, kb = s.strike.periods(self.Ts) if s is not None else (0, 0)
-            if ka <= k < kb:
-                done = self._step_python(min(n - taken, kb - k))
+            ka, kb = s.periods(self.Ts) if s is not None else (0, 0)
+            if ka <= k < kb:  # (a collision's end looked at again every 50 periods)
+                done = self._step_python(min(n - taken, kb - k, 50))
             else:
                 done = self._step_chunk(min(n - taken, ka - k) if k < ka else n - taken)
             if done <= 0:
@@ -520,7 +528,8 @@ class ArmSession:
         solve = np.empty(n)
         E = np.zeros((n, N))  # τ_ext of a strike
         s = self.strike
-        ka, kb = s.strike.periods(self.Ts) if s is not None else (0, 0)
+        ka, kb = s.periods(self.Ts) if s is not None else (0, 0)
+        body = isinstance(s, ArmCollision)
         x, taken = self.x, n
         for j in range(n):
             y = measure(x, K, Y[j])  # (the exact sensors of ``ArmRunner``)
@@ -530,10 +539,13 @@ class ArmSession:
             u[0] = arm.clip(u[3])
             u[1], u[2] = out.tau_m_slow, out.tau_m_fast
             solve[j] = out.solve_s
-            e = s.tau_ext(x, (k0 + j) * self.Ts, self.Ts, arm) if s is not None and ka <= k0 + j < kb else None
+            if body and ka <= k0 + j < kb:  # the pendulum a body, stepped with the arm
+                x, e = s.step(x, u[0], (k0 + j) * self.Ts, self.Ts, arm)  # type: ignore[union-attr]
+            else:
+                e = s.tau_ext(x, (k0 + j) * self.Ts, self.Ts, arm) if s is not None and ka <= k0 + j < kb else None
+                x = arm.step(x, u[0], e)
             if e is not None:
                 E[j] = e
-            x = arm.step(x, u[0], e)
             xa = np.abs(x)  # (a NaN fails both comparisons too)
             if not (xa[:N].max() < Q_LIMIT and xa[2 * N : 3 * N].max() < Q_LIMIT and np.isfinite(xa).all()):
                 self.stop_reason = (
@@ -569,6 +581,23 @@ class ArmSession:
         with self.lock:
             data = self.history.last()
         return ",".join(columns(self.n)).encode() + b"\n" + format_rows(data)
+
+
+STRIKE_FORMS = ("pulse", "collision")  #: the strike's forms (``ArmStrike.form``)
+
+
+def _strike_form(raw: Any) -> str:
+    if not isinstance(raw, str) or raw not in STRIKE_FORMS:
+        raise ParameterError("strike_form", "one of " + ", ".join(STRIKE_FORMS), str(raw)[:40])
+    return raw
+
+
+def pendulum_phi(arm: ArmSession) -> float | None:
+    """The pendulum's angle now [rad] when it is a body swinging (``collision``), else None (drawn as scripted)."""
+    s = arm.strike
+    if isinstance(s, ArmCollision) and s.phase == SWING:
+        return float(s.phi)
+    return None
 
 
 def robot_names() -> tuple[str, ...]:

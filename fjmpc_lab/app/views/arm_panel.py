@@ -39,10 +39,12 @@ from fjmpc_lab.session.arm_session import (
     MAX_JOINTS,
     PAYLOAD_MAX,
     PAYLOAD_STEP,
+    STRIKE_FORMS,
     ArmSession,
     arm_controllers,
     check_robot,
     col,
+    pendulum_phi,
     robot_names,
 )
 from fjmpc_lab.session.controls import check_click, one_of
@@ -120,6 +122,13 @@ class ArmPanel:
                 "Release pendulum",
                 self._on_strike,
                 "it swings down and strikes the last link's far end (1 kg on 0.5 m, from 0.6 rad)",
+            )
+            self._choice(
+                "strike_form",
+                "Strike",
+                STRIKE_FORMS,
+                "pulse",
+                "pulse: the impulse a free arm would receive, prescribed; collision: the pendulum a body",
             )
             self._choice("plot_joint", "Plot joint", JOINT_NAMES, JOINT_NAMES[1], "the joint the Arm joint plots show")
             self._slider(
@@ -348,7 +357,7 @@ class ArmPanel:
             q = [row[col("q", i)] for i in range(1, n + 1)]
             th = [row[col("theta", i)] for i in range(1, n + 1)]
             qd = [row[col("q_d", i)] for i in range(1, n + 1)]
-            pendulum = (float(row[0]), arm.pendulum_release_t, arm.pendulum.release_angle)
+            pendulum = (float(row[0]), arm.pendulum_release_t, arm.pendulum.release_angle, pendulum_phi(arm))
             scene.update(q, th, qd, self.session.exaggeration, arm.payload, pendulum)  # type: ignore[arg-type]
 
     def update_plots(self) -> bool:

@@ -216,11 +216,18 @@ class ArmScene:
         return quat, pos + MOUNT
 
     def pendulum(
-        self, tip_wxyz: np.ndarray, tip: np.ndarray, t: float, t_release: float | None, phi0: float
+        self,
+        tip_wxyz: np.ndarray,
+        tip: np.ndarray,
+        t: float,
+        t_release: float | None,
+        phi0: float,
+        phi_now: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """The pendulum's rod and bob (orientations (2, 4), positions (2, 3)) in the scene, its pivot
         and angle φ [rad], for the last link's far end at ``tip`` turned by ``tip_wxyz``, at
-        simulated time t [s], let go at ``t_release`` [s] (None: held aside) from φ₀ [rad]."""
+        simulated time t [s], let go at ``t_release`` [s] (None: held aside) from φ₀ [rad];
+        ``phi_now``: its simulated angle (the pendulum a body), else the scripted swing's."""
         R = (float(tip_wxyz[0]), float(tip_wxyz[1]), float(tip_wxyz[2]), float(tip_wxyz[3]))
         n = np.array(_rotate(R, self._normal_local))
         if t_release is None or t_release != self._released:  # held aside, or just let go: from here
@@ -232,7 +239,7 @@ class ArmScene:
             self._h = h
             self._released = t_release
         assert self._pivot is not None
-        phi = pendulum_angle(t, t_release, phi0)
+        phi = pendulum_angle(t, t_release, phi0) if phi_now is None else phi_now
         h = self._h
         down = math.sin(phi) * h - math.cos(phi) * np.array([0.0, 0.0, 1.0])
         axis = np.cross(np.array([0.0, 0.0, -1.0]), h)  # turns −z towards h by φ
@@ -248,10 +255,10 @@ class ArmScene:
         q_d: np.ndarray,
         exaggeration: float,
         payload: float,
-        pendulum: tuple[float, float | None, float] = (0.0, None, 0.6),
+        pendulum: tuple[float, float | None, float, float | None] = (0.0, None, 0.6, None),
     ) -> None:
         """Move the arm: angles [rad] per joint, the exaggeration of θ − q, the payload [kg], and the
-        pendulum: (t, its release time or None, φ₀) [s, s, rad]."""
+        pendulum: (t, its release time or None, φ₀, its simulated φ or None) [s, s, rad, rad]."""
         quat, pos = self.poses(np.asarray(q, float), np.asarray(theta, float), np.asarray(q_d, float), exaggeration)
         pq, pp, _pivot, _phi = self.pendulum(quat[-1], pos[-1], *pendulum)
         quat, pos = np.vstack((quat, pq)), np.vstack((pos, pp))
