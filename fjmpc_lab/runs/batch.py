@@ -280,9 +280,14 @@ class _Group:
         safety: SafetyEnvelope,
         keep_logs: bool,
     ) -> None:
-        single = next((r.single_only for r in realisms if r.single_only), None)
-        if single:  # PlantBatch has no bristle or load state, the batched sensors no low-pass or q from τ
-            raise ParameterError(single, "its default in batches and sweeps (single runs only: simulate)", True)
+        single = next((r for r in realisms if r.single_only), None)
+        if single is not None:  # PlantBatch has no bristle or load state, the batched sensors no low-pass or q from τ
+            name = single.single_only
+            assert name is not None
+            default = Realism().settings()[name]
+            shown = "false" if default is False else f"{default:g}" if isinstance(default, float) else str(default)
+            why = f"{shown} in batches and sweeps (single runs only: run, compare, the lab)"
+            raise ParameterError(name, why, single.settings()[name])
         self.ctrls, self.refs, self.realisms, self.safety = ctrls, refs, realisms, safety
         self.n = n = len(ctrls)
         c0 = ctrls[0]
