@@ -16,9 +16,9 @@ import pytest
 from _util import pick, wait
 
 from fjmpc_lab.engine.arm import Arm, robot
+from fjmpc_lab.engine.arm_urdf import chain, frames, tip
 from fjmpc_lab.errors import ParameterError
 from fjmpc_lab.session.arm_session import ArmSession, build_arm, col, columns
-from fjmpc_lab.session.arm_urdf import chain, frames, tip
 from fjmpc_lab.session.lab_session import LabSession
 
 pin = pytest.importorskip("pinocchio")
@@ -307,7 +307,7 @@ def test_the_labs_strike_is_the_same_in_its_c_loop_and_in_python_and_is_the_runn
 
 def test_the_drawn_pendulum_hangs_aside_then_swings_into_the_last_links_far_end() -> None:
     from fjmpc_lab.app.views.arm_scene import BOB, ArmScene
-    from fjmpc_lab.session.arm_urdf import tip as tip_of
+    from fjmpc_lab.engine.arm_urdf import tip as tip_of
 
     class _Handle:
         def __init__(self) -> None:

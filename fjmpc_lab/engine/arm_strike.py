@@ -166,7 +166,7 @@ class StrikeOnArm:
         import pinocchio as pin
 
         from fjmpc_lab.engine.arm_fast import _axis
-        from fjmpc_lab.session.arm_urdf import chain
+        from fjmpc_lab.engine.arm_urdf import chain
 
         model = arm.model
         jid = model.njoints - 1  # the serial chain's last joint

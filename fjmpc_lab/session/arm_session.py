@@ -46,13 +46,13 @@ import numpy as np
 
 from fjmpc_lab.engine.arm import ROBOTS, ArmParams, robot
 from fjmpc_lab.engine.arm_strike import SWING, ArmCollision, ArmStrike, StrikeOnArm
+from fjmpc_lab.engine.arm_urdf import chain
 from fjmpc_lab.engine.disturbances import PendulumImpact
 from fjmpc_lab.engine.params import PRESETS, Gains
 from fjmpc_lab.engine.references import REFERENCES
 from fjmpc_lab.engine.specs import check
 from fjmpc_lab.errors import FjmpcLabError, ParameterError
 from fjmpc_lab.runs.arm_run import can_run_flat, make_arm, measure
-from fjmpc_lab.session.arm_urdf import chain
 from fjmpc_lab.session.live_reference import DEFAULT_AMPLITUDE, LiveReference
 from fjmpc_lab.session.ring import RingBuffer
 

@@ -1,4 +1,4 @@
-"""The arm in one client's scene, drawn from its URDF (``session.arm_urdf``), one message a frame.
+"""The arm in one client's scene, drawn from its URDF (``engine.arm_urdf``), one message a frame.
 
 Per joint, in one batched mesh: the link at q_i (a bar of the URDF cylinder's length), the
 motor's pointer at θ_vis = q_i + X·(θ_i − q_i) beside it (X the exaggeration: the spring's
@@ -23,7 +23,7 @@ import viser
 
 from fjmpc_lab.app.infra.viser_adapter import push
 from fjmpc_lab.app.views.scene import pendulum_angle
-from fjmpc_lab.session.arm_urdf import Segment
+from fjmpc_lab.engine.arm_urdf import Segment
 
 MOUNT = np.array([0.0, 0.0, 1.05])  # the shoulder's place in the scene [m] (above the floor by the arm's reach)
 POINTER = 0.16  # drawn length of a motor pointer [m]
