@@ -137,14 +137,14 @@ def test_the_eigen_plot_names_the_loop_it_shows_and_rings_the_true_plant(lab) ->
     the SP law, not motor-PD's), so they cannot be read against the Analysis tab's verdict on
     the SP law; the true plant's eigenvalues are open rings larger than the model's points."""
     rc, lab = lab
-    _wait(lambda: "mpc-fast's loop" in lab.eigen.plot.title)
-    assert "verdict on **mpc-fast**" in lab.eigen.text.content
+    # the view sets the title, then the text, in one update on another thread: wait for both
+    _wait(lambda: "mpc-fast's loop" in lab.eigen.plot.title and "verdict on **mpc-fast**" in lab.eigen.text.content)
     ring = lab.eigen.plot.series[4]["points"]
     dot = lab.eigen.plot.series[1]["points"]
     assert ring["fill"] == "rgba(0,0,0,0)" and ring["size"] > dot["size"] and ring["width"] >= 2
     rc.send_gui_value(handle_id(lab.panel.inputs["controller"]), "motor-pd")
-    _wait(lambda: "SP law (not motor-pd's)'s loop" in lab.eigen.plot.title)
-    assert "verdict on **SP law (not motor-pd's)**" in lab.eigen.text.content
+    sp = "SP law (not motor-pd's)"
+    _wait(lambda: f"{sp}'s loop" in lab.eigen.plot.title and f"verdict on **{sp}**" in lab.eigen.text.content)
 
 
 def test_the_page_writes_no_glyph_its_fonts_lack(lab) -> None:  # noqa: ANN001
