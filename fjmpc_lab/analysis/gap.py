@@ -16,18 +16,15 @@ of the paper's ŷ_ref that it leaves open (its MPC-full "phase shift").
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from fjmpc_lab.analysis.claims import FIVE, PAPER, run_scenario
-
-FITTED_JSON = Path(__file__).resolve().parents[1] / "engine" / "fitted.json"
+from fjmpc_lab.engine.realism import FITTED_JSON, stored_fit
 
 
 @dataclass(frozen=True)
@@ -247,8 +244,8 @@ def fit(max_nfev: int = 6) -> Fit:
 
 
 def load_fitted() -> dict[str, Any]:
-    """The stored fit (``FITTED_JSON``)."""
-    return dict(json.loads(FITTED_JSON.read_text(encoding="utf-8")))
+    """The stored fit (``realism.FITTED_JSON``), the one the fitted preset is made from."""
+    return stored_fit()
 
 
 def _cells(e: Errors) -> list[str]:

@@ -65,6 +65,8 @@ import numpy as np
 from fjmpc_lab.engine.disturbances import G, PendulumImpact
 from fjmpc_lab.errors import ParameterError
 
+FORMS = ("pulse", "collision")  #: the strike's forms: the prescribed pulse, the pendulum a body
+
 
 @dataclass(frozen=True)
 class ArmStrike:
@@ -81,8 +83,8 @@ class ArmStrike:
     form: str = "pulse"
 
     def __post_init__(self) -> None:
-        if self.form not in ("pulse", "collision"):
-            raise ParameterError("strike_form", "pulse or collision", self.form)
+        if self.form not in FORMS:
+            raise ParameterError("strike_form", " or ".join(FORMS), self.form)
         if not isinstance(self.pendulum, PendulumImpact):
             raise ParameterError("pendulum", "a PendulumImpact", type(self.pendulum).__name__)
         if self.point is not None:
@@ -230,6 +232,15 @@ class StrikeOnArm:
         tau = self.lever(q) * (F * self.P)
         self.received += tau * Ts
         return tau
+
+    def step(
+        self, x: np.ndarray, tau_m: np.ndarray, t: float, Ts: float, arm: Any | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The arm's state one period later under this strike and the mean τ_ext over it (None:
+        nothing acted); the loops call it in the strike's ``periods``."""
+        arm = self._arm if arm is None else arm
+        ext = self.tau_ext(x, t, Ts, arm)
+        return arm.step(x, tau_m, ext), ext
 
 
 HOLD, SWING, CAUGHT = 0, 1, 2  #: the pendulum's phases (as ``engine.contact``'s)

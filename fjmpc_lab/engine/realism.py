@@ -107,14 +107,16 @@ REALISM: dict[str, dict[str, Any]] = {
 }
 
 
-def _fitted() -> dict[str, Any]:
-    """The ``fitted`` preset: the hardware preset with the values ``fjmpc_lab.analysis.gap.fit``
-    found (stored with its residuals in fitted.json beside this module)."""
-    stored = json.loads((Path(__file__).with_name("fitted.json")).read_text(encoding="utf-8"))
-    return {**REALISM["hardware"], **stored["settings"]}
+FITTED_JSON = Path(__file__).with_name("fitted.json")  #: the fit (``fjmpc-lab reproduce gap --fit``)
 
 
-REALISM["fitted"] = _fitted()
+def stored_fit() -> dict[str, Any]:
+    """The stored fit of ``fjmpc_lab.analysis.gap.fit``: its settings, errors, residuals, ranges."""
+    return dict(json.loads(FITTED_JSON.read_text(encoding="utf-8")))
+
+
+#: the fitted preset: the hardware preset with the fit's settings
+REALISM["fitted"] = {**REALISM["hardware"], **stored_fit()["settings"]}
 
 
 def _attr(name: str) -> str:

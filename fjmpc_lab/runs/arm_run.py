@@ -26,7 +26,7 @@ from fjmpc_lab.engine.arm import Arm, ArmParams, robot
 from fjmpc_lab.engine.arm_control.base import STATUS_OK, ArmOutput
 from fjmpc_lab.engine.arm_reference import ArmReference, make_arm_reference
 from fjmpc_lab.engine.arm_schema import ARM_CSV, ARM_LOG, blocks, columns
-from fjmpc_lab.engine.arm_strike import ArmCollision, ArmStrike, StrikeOnArm
+from fjmpc_lab.engine.arm_strike import ArmStrike, StrikeOnArm
 from fjmpc_lab.engine.params import Gains
 from fjmpc_lab.engine.specs import check_number
 from fjmpc_lab.errors import ParameterError
@@ -249,7 +249,6 @@ class ArmRunner:
         i_solve, i_status = b["qp_solve_s"].start, b["qp_status"].start
         strike = self.strike if self.disturbance is not None else None
         ka, kb = strike.periods(self.Ts) if strike is not None else (0, 0)
-        body = isinstance(strike, ArmCollision)
         hi = np.asarray(arm.tau_max, dtype=float)
         lo = -hi
         for k in range(k0, k1):
@@ -261,11 +260,10 @@ class ArmRunner:
             row[:n4] = x
             row[s_cmd], row[s_slow], row[s_fast] = out.tau_m, out.tau_m_slow, out.tau_m_fast
             row[i_solve], row[i_status] = out.solve_s, out.status
-            if body and ka <= k < kb:  # the pendulum a body: stepped with the arm
-                x, ext = strike.step(x, tm, k * self.Ts, self.Ts, arm)  # type: ignore[union-attr]
+            if strike is not None and ka <= k < kb:  # the strike's periods: the arm stepped under it
+                x, ext = strike.step(x, tm, k * self.Ts, self.Ts, arm)
             else:
-                ext = strike.tau_ext(x, k * self.Ts, self.Ts, arm) if strike is not None and ka <= k < kb else None
-                x = arm.step(x, tm, ext)
+                x, ext = arm.step(x, tm), None
             if ext is not None:
                 self._ext[k] = ext
             self.last = out

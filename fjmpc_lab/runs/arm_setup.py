@@ -146,8 +146,10 @@ def arm_setup(
         elif name in REFERENCE_FIELDS:
             ref_fields[name] = _number(name, name, value)
         elif name == "strike_form":
-            if value not in ("pulse", "collision"):
-                raise ParameterError("strike_form", "pulse or collision", str(value)[:40])
+            from fjmpc_lab.engine.arm_strike import FORMS
+
+            if value not in FORMS:
+                raise ParameterError("strike_form", " or ".join(FORMS), str(value)[:40])
             strike[name] = value
         elif name in STRIKE:
             strike[name] = _number(name, name, value)

@@ -45,7 +45,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from fjmpc_lab.engine.arm import ROBOTS, ArmParams, robot
-from fjmpc_lab.engine.arm_strike import SWING, ArmCollision, ArmStrike, StrikeOnArm
+from fjmpc_lab.engine.arm_strike import FORMS, SWING, ArmCollision, ArmStrike, StrikeOnArm
 from fjmpc_lab.engine.arm_urdf import chain
 from fjmpc_lab.engine.disturbances import PendulumImpact
 from fjmpc_lab.engine.params import PRESETS, Gains
@@ -529,7 +529,6 @@ class ArmSession:
         E = np.zeros((n, N))  # τ_ext of a strike
         s = self.strike
         ka, kb = s.periods(self.Ts) if s is not None else (0, 0)
-        body = isinstance(s, ArmCollision)
         x, taken = self.x, n
         for j in range(n):
             y = measure(x, K, Y[j])  # (the exact sensors of ``ArmRunner``)
@@ -539,11 +538,10 @@ class ArmSession:
             u[0] = arm.clip(u[3])
             u[1], u[2] = out.tau_m_slow, out.tau_m_fast
             solve[j] = out.solve_s
-            if body and ka <= k0 + j < kb:  # the pendulum a body, stepped with the arm
-                x, e = s.step(x, u[0], (k0 + j) * self.Ts, self.Ts, arm)  # type: ignore[union-attr]
+            if s is not None and ka <= k0 + j < kb:  # the strike's periods: the arm stepped under it
+                x, e = s.step(x, u[0], (k0 + j) * self.Ts, self.Ts, arm)
             else:
-                e = s.tau_ext(x, (k0 + j) * self.Ts, self.Ts, arm) if s is not None and ka <= k0 + j < kb else None
-                x = arm.step(x, u[0], e)
+                x, e = arm.step(x, u[0]), None
             if e is not None:
                 E[j] = e
             xa = np.abs(x)  # (a NaN fails both comparisons too)
@@ -583,7 +581,7 @@ class ArmSession:
         return ",".join(columns(self.n)).encode() + b"\n" + format_rows(data)
 
 
-STRIKE_FORMS = ("pulse", "collision")  #: the strike's forms (``ArmStrike.form``)
+STRIKE_FORMS = FORMS  #: the strike's forms (``ArmStrike.form``)
 
 
 def _strike_form(raw: Any) -> str:
