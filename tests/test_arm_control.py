@@ -26,17 +26,17 @@ def _measure(arm: Arm, x: np.ndarray) -> np.ndarray:
 
 
 def _sine_rows(t: float, rows: int, Ts: float, amp: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """(rows, 3, n) of q_d = amp·sin(w t) and its two derivatives at t, t + Ts, …"""
+    """(rows, 4, n) of q_d = amp·sin(w t) and its three derivatives at t, t + Ts, …"""
     tt = t + Ts * np.arange(rows)[:, None]
     s, c = np.sin(w * tt), np.cos(w * tt)
-    return np.stack([amp * s, amp * w * c, -amp * w * w * s], axis=1)
+    return np.stack([amp * s, amp * w * c, -amp * w * w * s, -amp * w**3 * c], axis=1)
 
 
 def _run(arm: Arm, name: str, q_d: np.ndarray, steps: int, keep: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """From rest at q = 0 towards the constant q_d: the final state (every state with ``keep``) and
     each step's unclipped command."""
     ctrl = arm_controller(name, arm)
-    r = np.zeros((ctrl.preview + 1, 3, arm.n))
+    r = np.zeros((ctrl.preview + 1, 4, arm.n))
     r[:, 0] = q_d
     x = np.zeros(4 * arm.n)
     commands = np.empty((steps, arm.n))
@@ -116,8 +116,6 @@ def _compare_to_joints(
             make_controller(name, j, dataclasses.replace(gains, Q_u=(float(w),)))
             for j, w in zip(joints, ctrl.input_weights(), strict=True)
         ]
-    elif name == "mpc-full":  # the arm's MPC-full has the joint's quasi-static reference (mpc_full's doc)
-        singles = [make_controller(name, j, dataclasses.replace(gains, full_ref="quasistatic")) for j in joints]
     else:
         singles = [make_controller(name, j, gains) for j in joints]
     w = np.array([9.0, 13.0, 17.0])[: arm.n]
@@ -130,8 +128,7 @@ def _compare_to_joints(
         out = ctrl.compute(y, r)
         for i, single in enumerate(singles):
             assert single.preview == ctrl.preview
-            jerk = -amp[i] * w[i] ** 3 * np.cos(w[i] * (k * Ts + Ts * np.arange(len(r))))  # the joint's rows carry q⃛_d
-            ref = single.compute(list(y[:, i]), [[*row, j] for row, j in zip(r[:, :, i].tolist(), jerk, strict=True)])
+            ref = single.compute(list(y[:, i]), r[:, :, i].tolist())
             assert ref.tau_m == pytest.approx(out.tau_m[i], abs=1e-9), (k, i)
             assert ref.tau_m_slow == pytest.approx(out.tau_m_slow[i], abs=1e-9), (k, i)
         at_limit += int((np.abs(out.tau_m) >= arm.tau_max - 1e-9).any())
@@ -144,6 +141,8 @@ _VARIANTS = [(name, {}) for name in ARM_CONTROLLERS] + [
     ("mpc-slow", {"slow_inertia": "shaped"}),
     ("mpc-slow", {"preview": False}),
     ("mpc-full", {"full_outputs": "dtheta", "preview": False}),
+    ("mpc-full", {"full_ref": "quasistatic"}),
+    ("mpc-full", {"full_ref": "quasistatic", "full_outputs": "dtheta"}),
     ("mpc-full", {"terminal_cost": False, "N_C": 3}),
 ]
 
@@ -210,7 +209,7 @@ def test_mpc_full_s_coupled_qp_is_solved_alike_by_a_second_solver(arm3: Arm) -> 
     ctrl = arm_controller("mpc-full", arm3, gains)
     other = arm_controller("mpc-full", arm3, dataclasses.replace(gains, solver="qpoases"))
     assert ctrl.mpc.H.shape == (3 * gains.N_C, 3 * gains.N_C)
-    r = np.zeros((ctrl.preview + 1, 3, 3))
+    r = np.zeros((ctrl.preview + 1, 4, 3))
     r[:, 0] = [0.6, -0.5, 0.4]  # far enough that every joint's drive saturates at first
     x = np.zeros(12)
     at_limit = 0
@@ -242,7 +241,69 @@ def test_an_arm_with_its_own_rigid_body_terms_has_them_used() -> None:
 
     own, plain = OwnTerms(robot("arm-2")), Arm(robot("arm-2"))
     y = _measure(plain, np.array([0.1, -0.2, 0.3, 0.1, 0.11, -0.19, 0.2, 0.0]))
-    r = np.zeros((2, 3, 2))
+    r = np.zeros((2, 4, 2))
     a, b = arm_controller("mpc-fast", own).compute(y, r), arm_controller("mpc-fast", plain).compute(y, r)
     assert calls == ["rnea"]
     np.testing.assert_array_equal(a.tau_m, b.tau_m)
+
+
+def _diff(f, t: np.ndarray, h: float) -> np.ndarray:  # noqa: ANN001
+    """f'(t) by the fourth-order central difference (error ~h⁴ f⁽⁵⁾/30)."""
+    return (f(t - 2 * h) - 8 * f(t - h) + 8 * f(t + h) - f(t + 2 * h)) / (12 * h)
+
+
+def test_mpc_full_s_consistent_reference_is_the_arm_s_inverse_dynamics_along_q_d(arm3: Arm) -> None:
+    """Along a septic away from the hanging pose (gravity, C q̇ and a varying M all in play):
+    K(θ_ref − q_d) = M(q_d)q̈_d + C(q_d, q̇_d)q̇_d + g(q_d) (eq. 1, Pinocchio's M and bias), θ̇_ref
+    is θ_ref's rate, and the motor torque eq. (2) then asks, B θ̈_ref + K(θ_ref − q_d) + D_θ θ̇_ref,
+    drives the arm (DOP853) along q_d."""
+    from scipy.integrate import solve_ivp
+
+    from fjmpc_lab.engine.arm_reference import make_arm_reference
+
+    ctrl = arm_controller("mpc-full", arm3)
+    assert ctrl.consistent  # the default, as the joint's
+    T, t0 = 0.6, 0.05
+    ref = make_arm_reference("septic", 3, amplitude=[0.6, -0.8, 0.9], offset=[0.3, 0.5, -0.2], T=T, t0=t0)
+
+    def states(t: np.ndarray) -> np.ndarray:
+        return ctrl.reference_states(ref.evaluate(np.atleast_1d(t)))
+
+    t = np.linspace(t0 + 0.01, t0 + T - 0.01, 117)  # inside the septic (its q⁗_d jumps at the ends)
+    rows, z = ref.evaluate(t), states(t)
+    np.testing.assert_array_equal(z[:, :2], rows[:, :2])
+    for (qd, dqd, ddqd, _), th in zip(rows, z[:, 2], strict=True):
+        np.testing.assert_allclose(arm3.K * (th - qd), arm3.mass_matrix(qd) @ ddqd + arm3.bias(qd, dqd), atol=1e-10)
+    np.testing.assert_allclose(z[:, 3], _diff(lambda s: states(s)[:, 2], t, 1e-3), rtol=0, atol=1e-7)
+
+    B, K, D = arm3.B, arm3.K, arm3.d_theta
+
+    def tau_m(s: float) -> np.ndarray:
+        (_, _, th, dth) = states(s)[0]
+        ddth = _diff(lambda u: states(u)[:, 3], np.array([s]), 1e-3)[0]
+        return B * ddth + K * (th - ref.evaluate(np.array([s]))[0, 0]) + D * dth
+
+    x0 = states(t[0])[0].ravel()
+    sol = solve_ivp(
+        lambda s, x: arm3.derivative(x, tau_m(s)), (t[0], t[-1]), x0, method="DOP853", rtol=1e-11, atol=1e-12, t_eval=t
+    )
+    assert sol.success
+    np.testing.assert_allclose(sol.y[:3].T, rows[:, 0], rtol=0, atol=1e-7)
+    assert np.abs(rows[:, 0] - rows[0, 0]).max() > 0.5  # it moved
+
+
+def test_mpc_full_s_reference_states_kept_across_periods_are_the_ones_computed_afresh(arm3: Arm) -> None:
+    """The window slides one row a period and keeps the states of the rows it shares; the commands
+    are those of a controller that computes every row's state each period, bit for bit."""
+    from fjmpc_lab.engine.arm_reference import make_arm_reference
+
+    warm, cold = arm_controller("mpc-full", arm3), arm_controller("mpc-full", arm3)
+    ref = make_arm_reference("chirp", 3, amplitude=0.02)
+    x, Ts = np.zeros(12), arm3.params.Ts
+    for k in range(300):
+        y, r = _measure(arm3, x), ref.window(k * Ts, warm.preview + 1, Ts)
+        cold._last = None
+        a, b = warm.compute(y, r), cold.compute(y, r)
+        np.testing.assert_array_equal(a.tau_m, b.tau_m)
+        x = arm3.step(x, arm3.clip(a.tau_m))
+    assert np.abs(x[:3]).max() > 1e-3  # it moved

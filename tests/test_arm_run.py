@@ -30,10 +30,10 @@ def test_each_joint_follows_the_single_joints_reference_plus_its_offset() -> Non
     ref = make_arm_reference("septic", 3, amplitude=[0.1, -0.2, 0.3], offset=[0.0, 0.5, -0.1], T=0.8)
     t = np.linspace(0.0, 2.0, 57)
     r = ref.evaluate(t)
-    assert r.shape == (57, 3, 3)
+    assert r.shape == (57, 4, 3)
     for i, (a, o) in enumerate([(0.1, 0.0), (-0.2, 0.5), (0.3, -0.1)]):
         single = make_reference("septic", amplitude=a, T=0.8).evaluate(t)
-        np.testing.assert_array_equal(r[:, 1:, i], single[:, 1:3])  # (the arm reads no jerk)
+        np.testing.assert_array_equal(r[:, 1:, i], single[:, 1:])  # q̇_d, q̈_d and the jerk q⃛_d
         np.testing.assert_allclose(r[:, 0, i], single[:, 0] + o, rtol=0, atol=1e-15)
     assert ref.final == pytest.approx((0.1, 0.3, 0.2))
 
@@ -49,7 +49,7 @@ def test_default_amplitudes_keep_the_inverse_dynamics_within_the_share_of_tau_ma
         ref = make_arm_reference(kind, 3, arm=arm3)
         r = ref.evaluate(np.arange(0.0, ref.duration, 1e-3))
         peak = np.zeros(3)
-        for qd, dqd, ddqd in r[::3]:  # (a grid other than the fit's 2 ms)
+        for qd, dqd, ddqd in r[::3, :3]:  # (a grid other than the fit's 2 ms)
             tau = arm3.mass_matrix(qd) @ ddqd + arm3.B * ddqd + arm3.bias(qd, dqd)
             peak = np.maximum(peak, np.abs(tau))
         assert np.all(peak <= TORQUE_SHARE * arm3.tau_max * 1.01), (kind, peak)

@@ -94,8 +94,8 @@ def measure(arm: Any, x: np.ndarray) -> np.ndarray:
 
 
 def hold_reference(ctrl: ArmController, q0: np.ndarray) -> np.ndarray:
-    """The reference window of q_d = q0 held, (preview + 1, 3, n)."""
-    r = np.zeros((ctrl.preview + 1, 3, ctrl.n))
+    """The reference window of q_d = q0 held, (preview + 1, 4, n)."""
+    r = np.zeros((ctrl.preview + 1, 4, ctrl.n))
     r[:, 0] = q0
     return r
 

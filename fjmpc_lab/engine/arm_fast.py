@@ -450,9 +450,10 @@ class _Caller:
 
 class MPCFastLaw:
     """MPC-fast's law on the arm in one C call (``fj_mpc_fast_compute``): for a measurement y (6, n)
-    and reference rows r (≥ 2, 3, n), [τ_m,slow (n), U*_0 (n), z_0 (n), z_1 (n), inside (n), the check's
-    time [s]] as ``ArmMPCFast.compute`` computes them, in its order of operations (``law``, ``G`` as
-    ``FastArm.mpc_fast_periods``'). Its own buffers: one per controller, not shared between threads."""
+    and reference rows r (≥ 2, ≥ 3, n; q⃛_d is not read), [τ_m,slow (n), U*_0 (n), z_0 (n),
+    z_1 (n), inside (n), the check's time [s]] as ``ArmMPCFast.compute`` computes them, in its
+    order of operations (``law``, ``G`` as ``FastArm.mpc_fast_periods``'). Its own buffers: one per
+    controller, not shared between threads."""
 
     def __init__(self, lib: Any, n: int, law: np.ndarray, G: np.ndarray) -> None:
         self.n = n
@@ -470,7 +471,7 @@ class MPCFastLaw:
 
     def __call__(self, y: np.ndarray, r: np.ndarray) -> list[float]:
         self._y[:] = y
-        self._r[:] = r[:2]
+        self._r[:] = r[:2, :3]
         self._fn(*self._args)
         return self.out.tolist()  # type: ignore[no-any-return]
 

@@ -1,8 +1,8 @@
 """Per-joint references for an arm of n joints: one of ``references.py``'s kinds on every joint.
 
 Joint i follows q_d,i(t) = offset_i + r_i(t), r_i the single joint's reference of that kind
-with joint i's own amplitude. ``evaluate(t)`` gives (len(t), 3, n) rows [q_d, q̇_d, q̈_d]
-[rad, rad/s, rad/s²] per joint; ``window(t_k, rows)`` the controllers' preview from t_k.
+with joint i's own amplitude. ``evaluate(t)`` gives (len(t), 4, n) rows [q_d, q̇_d, q̈_d, q⃛_d]
+[rad, rad/s, rad/s², rad/s³] per joint; ``window(t_k, rows)`` the controllers' preview from t_k.
 
 Default amplitudes (``make_arm_reference`` with an ``arm``): the single joint's default on
 every joint, scaled down until the reference's rigid inverse dynamics, motor inertia
@@ -72,16 +72,16 @@ class ArmReference:
         return tuple(o + float(j.final or 0.0) for o, j in zip(self.offset, self.joints, strict=True))
 
     def evaluate(self, t: np.ndarray) -> np.ndarray:
-        """Rows [q_d, q̇_d, q̈_d] of every joint at the times t [s], shape (len(t), 3, n)."""
+        """Rows [q_d, q̇_d, q̈_d, q⃛_d] of every joint at the times t [s], shape (len(t), 4, n)."""
         t = np.asarray(t, dtype=float)
-        out = np.empty((len(t), 3, self.n))
+        out = np.empty((len(t), 4, self.n))
         for i, (ref, off) in enumerate(zip(self.joints, self.offset, strict=True)):
-            out[:, :, i] = ref.evaluate(t)[:, :3]  # (the arm's controllers read no jerk)
+            out[:, :, i] = ref.evaluate(t)
             out[:, 0, i] += off
         return out
 
     def window(self, t_k: float, rows: int, Ts: float = 1e-3) -> np.ndarray:
-        """The preview from t_k: ``rows`` rows at t_k + j·Ts [s], j = 0 … rows − 1, shape (rows, 3, n)."""
+        """The preview from t_k: ``rows`` rows at t_k + j·Ts [s], j = 0 … rows − 1, shape (rows, 4, n)."""
         return self.evaluate(t_k + Ts * np.arange(rows))
 
 
@@ -148,7 +148,7 @@ def _fit(ref: ArmReference, arm: _ArmModel, fields: dict[str, Any]) -> ArmRefere
         r = ref.evaluate(t)
         peak = np.zeros(ref.n)
         for k in range(len(t)):
-            qd, dqd, ddqd = r[k]
+            qd, dqd, ddqd = r[k, :3]
             tau = arm.mass_matrix(qd) @ ddqd + arm.B * ddqd + arm.bias(qd, dqd)
             np.maximum(peak, np.abs(tau), out=peak)
         scale = float(np.min(limit / np.maximum(peak, 1e-300)))

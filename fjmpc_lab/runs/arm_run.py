@@ -152,6 +152,7 @@ class ArmRunner:
         self._ext = np.zeros((1024, self.n))  # τ_ext per period [N·m] (the CSV's, zero without a strike)
         self.strike = None
         self._ref_k0, self._ref = 0, self.reference.evaluate(np.zeros(0))
+        self._ref3 = self._ref[:, :3]  # the same rows without q⃛_d, C-contiguous (the flat path's)
         if fresh:
             return
         if self._by_name is not None:
@@ -218,7 +219,7 @@ class ArmRunner:
             self._window(k, rows)  # the table holding rows k … k + rows − 1
             i = k - self._ref_k0
             m = min(need - k, len(self._ref) - i - rows + 1)  # periods whose rows are in the table
-            done = self.arm.mpc_fast_periods(m, x, self._ref[i:], self._log[k:need], law, G)
+            done = self.arm.mpc_fast_periods(m, x, self._ref3[i:], self._log[k:need], law, G)
             if done:
                 row, b = self._log[k + done - 1], self._b
                 cmd, slow, fast = (row[b[name]].copy() for name in ("tau_m_cmd", "tau_m_slow", "tau_m_fast"))
@@ -271,12 +272,13 @@ class ArmRunner:
             self.x = x
 
     def _window(self, k: int, rows: int) -> np.ndarray:
-        """Reference rows k … k + rows − 1, (rows, 3, n), from a table evaluated a chunk at a time."""
+        """Reference rows k … k + rows − 1, (rows, 4, n), from a table evaluated a chunk at a time."""
         i = k - self._ref_k0
         if i < 0 or i + rows > len(self._ref):
             self._ref_k0 = k
             table = self.reference.evaluate(self.Ts * np.arange(k, k + max(_CHUNK, rows)))
-            self._ref = np.ascontiguousarray(table, dtype=float)  # (the flat path reads it from C)
+            self._ref = np.ascontiguousarray(table, dtype=float)
+            self._ref3 = np.ascontiguousarray(table[:, :3])  # (the flat path reads it from C)
             i = 0
         return self._ref[i : i + rows]
 

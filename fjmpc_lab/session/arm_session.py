@@ -521,8 +521,8 @@ class ArmSession:
         preview = int(getattr(ctrl, "preview", 0))
         k0 = self.k
         t_ref = (k0 + np.arange(n + preview)) * self.Ts
-        # (n + preview, 3, N): [q_d, q̇_d, q̈_d] of each joint over the chunk and its preview
-        ref = np.stack([r.evaluate(t_ref)[:, :3] for r in self.references], axis=-1)  # (without q⃛_d)
+        # (n + preview, 4, N): [q_d, q̇_d, q̈_d, q⃛_d] of each joint over the chunk and its preview
+        ref = np.stack([r.evaluate(t_ref) for r in self.references], axis=-1)
         Y = np.empty((n, 6, N))  # each step's measurement: q, q̇, θ, θ̇, τ, τ̇
         U = np.empty((n, 4, N))  # its command: τ_m, τ_m,slow, τ_m,fast, τ_m,cmd
         solve = np.empty(n)

@@ -1,7 +1,7 @@
 """The five controllers on the n-joint arm (``fjmpc_lab.engine.arm``), by name.
 
 ``arm_controller(name, arm, gains)`` builds one; ``ARM_CONTROLLERS`` lists the classes. Each
-takes the measurement y (6, n) and the reference window r (preview + 1, 3, n) and returns an
+takes the measurement y (6, n) and the reference window r (preview + 1, 4, n) and returns an
 ``ArmOutput``; the single joint's controllers (``fjmpc_lab.engine.controllers``) are reused,
 not rewritten, wherever the arm's law is the joint's one joint at a time.
 """

@@ -1,7 +1,7 @@
 """What every arm controller is: a name, a preview length, and ``compute`` once per period.
 
 The measurement y is (6, n): rows q, q̇, θ, θ̇, τ, τ̇ [rad, rad/s, N·m, N·m/s], one column per
-joint; the reference window r is (preview + 1, 3, n): r[j, :, i] = [q_d, q̇_d, q̈_d] of joint i
+joint; the reference window r is (preview + 1, 4, n): r[j, :, i] = [q_d, q̇_d, q̈_d, q⃛_d] of joint i
 at t_k + j·Ts. ``arm`` is anything with ``fjmpc_lab.engine.arm.Arm``'s methods and attributes
 (n, K, B, d_theta, tau_max, params); ``gains`` is the single joint's ``Gains``, one set for
 every joint (each joint's gains follow from it and that joint's own K_i, B_i, inertia).
@@ -63,4 +63,4 @@ class ArmController(ABC):
 
     @abstractmethod
     def compute(self, y: np.ndarray, r: np.ndarray) -> ArmOutput:
-        """Command for the measurement ``y`` (6, n) and reference window ``r`` (preview + 1, 3, n)."""
+        """Command for the measurement ``y`` (6, n) and reference window ``r`` (preview + 1, 4, n)."""

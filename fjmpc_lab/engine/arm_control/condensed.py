@@ -36,7 +36,8 @@ def prediction_matrices(Ad: np.ndarray, Bd: np.ndarray, N_P: int, N_C: int) -> t
 
 
 class MultiInputMPC(CondensedMPC):
-    """The QP of a model with m inputs (shapes: Ad (s, s), Bd (s, m), C (n_y, s), S (s, 3m) or None).
+    """The QP of a model with m inputs (shapes: Ad (s, s), Bd (s, m), C (n_y, s), S (s, w) or None,
+    w the width of a reference row: 3m for [q_d, q̇_d, q̈_d], s for a reference state).
 
     Args as ``CondensedMPC``'s; Q_u is one weight per input [1/(N·m)²] (m of them, or one for
     all), the same at every step of N_C; P: the terminal weight to use (with ``terminal``)

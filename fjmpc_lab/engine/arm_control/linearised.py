@@ -108,9 +108,13 @@ class LinearisedMPC(ArmController):
             self._P = (self.q_lin.copy(), mpc.P)
         return mpc
 
+    def rows(self, r: np.ndarray) -> np.ndarray:
+        """The reference rows the QP reads, (1 or N_P, 4, n): r_1 … r_{N_P}, or r_0 held."""
+        return r[self.first : self.first + (1 if self.hold else self.gains.N_P)]
+
     def reference(self, r: np.ndarray, q_offset: np.ndarray | None = None) -> np.ndarray:
         """The rows the QP reads, flattened ([q_d; q̇_d; q̈_d] per row), q_d less ``q_offset``."""
-        rows = np.array(r[self.first : self.first + (1 if self.hold else self.gains.N_P)], dtype=float)
+        rows = np.array(self.rows(r)[:, :3], dtype=float)
         if q_offset is not None:
             rows[:, 0] -= q_offset
         return rows.ravel()

@@ -93,7 +93,7 @@ class ArmMPCFast(ArmController):
         w2, c2, gamma, K_T, B_d, tau_max, Ts = self._c
         body, rng = self.law.body, range(self.n)
         q, dq, _, _, tau, dtau = y.tolist()
-        qd, dqd, ddqd = r[0].tolist()
+        qd, dqd, ddqd = r[0, :3].tolist()
         # the link-side law (10) with M(q), τ_slow = M(q)a_d + C q̇ + g (``ArmSPLaw.slow``, in floats)
         a = [ddqd[i] - w2 * (q[i] - qd[i]) - c2 * (dq[i] - dqd[i]) for i in rng]
         a_arr = np.array(a)

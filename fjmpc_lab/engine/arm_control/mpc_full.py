@@ -7,14 +7,19 @@ static equilibrium z* = (q*, 0, q* + K⁻¹g(q*), 0) with τ_m* = g(q*), and abo
 
 C(q, q̇)q̇ is quadratic in q̇ and drops out at q̇ = 0. M(q*)⁻¹ couples the joints, so the QP is
 one of n·N_C inputs. Outputs y = [q, q̇, τ] per joint (``full_outputs="dtheta"``: θ̇ for τ),
-weighted by the joint's Q_y; the reference state of a row, linearised likewise, is the link on
-q_d with the spring carrying g(q_d) + M q̈_d: θ_d = q_d + K⁻¹(g(q_d) + M(q*)q̈_d). The input is
-δτ_m = τ_m − g(q*), its bounds keep every τ_m,i within ±τ_max,i. For n = 1 without gravity it
-is the single joint's MPC-full (21); no slow/fast split, the command is reported as slow.
+weighted by the joint's Q_y. The input is δτ_m = τ_m − g(q*), its bounds keep every τ_m,i
+within ±τ_max,i. No slow/fast split: the command is reported as slow.
 
-``gains.full_ref`` is not read: this is the joint's ``full_ref="quasistatic"`` form (θ̇_d = q̇_d).
-The joint's consistent reference needs the rate of the arm's inverse dynamics along q_d (and the
-jerk q⃛_d, which the arm's reference rows do not carry): not on the arm yet.
+The reference state of a row (``full_ref``, as the joint's):
+- ``"consistent"`` (default): eq. (1) along q_d, exact. The links on q_d ask the springs for the
+  inverse dynamics τ_ref = M(q_d)q̈_d + C(q_d, q̇_d)q̇_d + g(q_d), so θ_ref = q_d + K⁻¹τ_ref and
+  θ̇_ref = q̇_d + K⁻¹τ̇_ref, τ̇_ref its rate along q_d (``RigidBody.rnea_rate`` with the jerk
+  q⃛_d). Nonlinear in the row, so each row's state is computed (``reference_states``) and the
+  QP reads the states (S = I); a row stays valid as the window slides, so a period computes one.
+- ``"quasistatic"``: the joint's old form, linearised about q*: θ_ref = q_d + K⁻¹(g(q*) +
+  G(q*)(q_d − q*) + M(q*)q̈_d), θ̇_ref = q̇_d. It drops C q̇_d and (M/K)q⃛_d, which outgrows q̇_d
+  past the joint's √(K/M)/2π.
+For n = 1 without gravity either form is the single joint's MPC-full (21) with that ``full_ref``.
 """
 
 from __future__ import annotations
@@ -55,6 +60,8 @@ class ArmMPCFull(LinearisedMPC):
 
     def __init__(self, arm: Any, gains: Gains) -> None:
         self.tau_out = gains.full_outputs == "tau"
+        self.consistent = gains.full_ref == "consistent"
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # the last window's rows and their states
         super().__init__(arm, gains)
 
     def build(self, q: np.ndarray) -> MultiInputMPC:
@@ -69,20 +76,48 @@ class ArmMPCFull(LinearisedMPC):
             C[b[2], b[0]], C[b[2], b[2]] = -K, K
         else:
             C[b[2], b[3]] = eye
+        self.g_lin = np.asarray(self.arm.gravity(q), float)
+        self.z_lin = np.concatenate([q, np.zeros(n), q + self.g_lin / self.K, np.zeros(n)])
+        if self.consistent:  # the rows are reference states already (``reference_states``), less z*
+            return self.condensed(Ad, Bd, C, np.eye(4 * n))
         iK = np.diag(1.0 / self.K)
         G = self.body.gravity_jacobian(q)
         # reference state of a row [q_d − q*, q̇_d, q̈_d]: (δq, q̇, δθ, θ̇) about z*
         S = np.zeros((4 * n, 3 * n))
         S[b[0], b[0]] = S[b[1], b[1]] = S[b[3], b[1]] = eye
         S[b[2], b[0]], S[b[2], b[2]] = eye + iK @ G, iK @ M
-        self.g_lin = np.asarray(self.arm.gravity(q), float)
-        self.z_lin = np.concatenate([q, np.zeros(n), q + self.g_lin / self.K, np.zeros(n)])
         return self.condensed(Ad, Bd, C, S)
+
+    def reference_states(self, rows: np.ndarray) -> np.ndarray:
+        """The consistent reference states of ``rows`` (m, 4, n) [q_d, q̇_d, q̈_d, q⃛_d]: (m, 4, n)
+        [q_d, q̇_d, θ_ref, θ̇_ref] [rad, rad/s] (module docstring)."""
+        body, iK = self.body, 1.0 / self.K
+        out = np.empty((len(rows), 4, self.n))
+        for j, (qd, dqd, ddqd, dddqd) in enumerate(np.asarray(rows, dtype=float)):
+            tau = body.rnea(qd, dqd, ddqd)
+            dtau = body.rnea_rate(qd, dqd, ddqd, ddqd, dddqd)
+            out[j] = qd, dqd, qd + iK * tau, dqd + iK * dtau
+        return out
+
+    def _consistent_reference(self, r: np.ndarray) -> np.ndarray:
+        """The QP's reference term: each row's state less z*, flattened; the rows the last window
+        shares with this one (shifted by one period) keep their states."""
+        rows = np.asarray(self.rows(r), dtype=float)
+        last = self._last
+        if last is not None and len(last[0]) == len(rows) > 1 and np.array_equal(last[0][1:], rows[:-1]):
+            states = np.concatenate((last[1][1:], self.reference_states(rows[-1:])))
+        elif last is not None and np.array_equal(last[0], rows):
+            states = last[1]
+        else:
+            states = self.reference_states(rows)
+        self._last = (rows.copy(), states)
+        return (states - self.z_lin.reshape(4, self.n)).ravel()
 
     def compute(self, y: np.ndarray, r: np.ndarray) -> ArmOutput:
         mpc = self.model_at(y[0])
         z = y[:4].ravel() - self.z_lin
-        f = mpc.linear_term(z, self.reference(r, self.q_lin))
+        ref = self._consistent_reference(r) if self.consistent else self.reference(r, self.q_lin)
+        f = mpc.linear_term(z, ref)
         lo, hi = -self.tau_max - self.g_lin, self.tau_max - self.g_lin
         mpc.lb[:] = np.tile(lo, mpc.N_C)
         mpc.ub[:] = np.tile(hi, mpc.N_C)

@@ -62,7 +62,7 @@ class ArmSPLaw:
         self.eps_K_S = 2.0 * gains.zeta_f * self.omega_f * B / K
 
     def acceleration(self, q: np.ndarray, dq: np.ndarray, r0: np.ndarray) -> np.ndarray:
-        """The slow loop's commanded acceleration a_d [rad/s²] for the reference row r0 (3, n)."""
+        """The slow loop's commanded acceleration a_d [rad/s²] for the reference row r0 (4, n)."""
         w, z = self.omega_n, self.zeta
         return r0[2] - w * w * (q - r0[0]) - 2.0 * z * w * (dq - r0[1])
 
