@@ -191,6 +191,7 @@ def test_bad_strikes_are_refused_in_one_line() -> None:
         (lambda: ArmStrike(point=float("nan")), "point"),
         (lambda: ArmStrike(PendulumImpact(m_p=-1.0)), "m_p"),
         (lambda: ArmRunner("arm-2", "sp", disturbance=PendulumImpact()), "disturbance"),
+        (lambda: ArmRunner("arm-3", "sp", disturbance=ArmStrike(point=0.16)), "point"),  # its last link is 0.15 m
     ):
         with pytest.raises(ParameterError) as info:
             make()

@@ -108,6 +108,7 @@ def test_compare_runs_every_arm_controller(tmp_path, capsys) -> None:  # noqa: A
         (["compare", "--robot", "arm-2", "--disturbance", "wall"], "--disturbance"),
         (["run", "--robot", "arm-2", "--set", "m_p=2"], "--disturbance"),
         (["run", "--robot", "arm-2", "--disturbance", "impact", "--set", "strike_point=-1"], "strike_point"),
+        (["run", "--robot", "arm-3", "--disturbance", "impact", "--set", "strike_point=0.2"], "strike_point"),  # 0.15 m
         (["run", "--robot", "arm-2", "--disturbance", "impact", "--set", "restitution=2"], "restitution"),
         (["run", "--robot", "arm-2", "--disturbance", "impact", "--set", "strike_form=hammer"], "strike_form"),
         (["run", "--urdf", "x.urdf"], "--urdf"),

@@ -145,6 +145,24 @@ class ArmStrike:
         return ArmCollision(self, arm) if self.form == "collision" else StrikeOnArm(self, arm)
 
 
+def on_last_link(urdf: Any, point: float | None, name: str = "point") -> float:
+    """The strike point's distance from the last joint [m]: ``point``, or the last link's far end
+    if None, checked to lie on the link (``ParameterError`` named ``name`` otherwise); a URDF
+    that gives the last link no length takes any ``point`` and needs one."""
+    from fjmpc_lab.engine.arm_urdf import chain
+
+    length = float(np.linalg.norm(chain(urdf)[-1].tip))
+    if length <= 0.0:
+        if point is None:
+            raise ParameterError(name, "a strike point on the last link (its URDF has no length)", point)
+        return float(point)
+    if point is None:
+        return length
+    if not 0.0 < point <= length * (1.0 + 1e-12):
+        raise ParameterError(name, f"a distance in (0, {length:g}] m, on the last link", point)
+    return float(point)
+
+
 class StrikeOnArm:
     """One run's strike: ``tau_ext(x, t)`` per period; P and q* are fixed at the first period of contact.
 
@@ -175,9 +193,7 @@ class StrikeOnArm:
         seg = chain(arm.params.urdf)[-1]
         norm = float(np.linalg.norm(seg.centre))
         d = seg.centre / norm if norm > 0 else np.array([0.0, 0.0, -1.0])
-        r = float(np.linalg.norm(seg.tip)) if self.strike.point is None else float(self.strike.point)
-        if r <= 0.0:
-            raise ParameterError("point", "a strike point on the last link (its URDF has no length)", r)
+        r = on_last_link(arm.params.urdf, self.strike.point)
         a = _axis(model.joints[jid])
         normal = np.cross(a, d)
         if float(np.linalg.norm(normal)) < 1e-9:

@@ -26,7 +26,7 @@ from fjmpc_lab.engine.arm import Arm, ArmParams, robot
 from fjmpc_lab.engine.arm_control.base import STATUS_OK, ArmOutput
 from fjmpc_lab.engine.arm_reference import ArmReference, make_arm_reference
 from fjmpc_lab.engine.arm_schema import ARM_CSV, ARM_LOG, blocks, columns
-from fjmpc_lab.engine.arm_strike import ArmStrike, StrikeOnArm
+from fjmpc_lab.engine.arm_strike import ArmStrike, StrikeOnArm, on_last_link
 from fjmpc_lab.engine.params import Gains
 from fjmpc_lab.engine.specs import check_number
 from fjmpc_lab.errors import ParameterError
@@ -109,6 +109,8 @@ class ArmRunner:
             raise ParameterError(
                 "disturbance", "an ArmStrike (the pendulum strike on the last link) or None", disturbance
             )
+        if disturbance is not None:  # refused here, not at the first step
+            on_last_link(params.urdf, disturbance.point)
         self.disturbance = disturbance
         self.strike: StrikeOnArm | None = None
         self.flat = bool(flat)

@@ -88,12 +88,15 @@ class ArmSetup:
             return None
         if kind != "impact":
             raise ParameterError("--disturbance", "none or impact on the arm (push and wall: not on the arm yet)", kind)
-        from fjmpc_lab.engine.arm_strike import ArmStrike
+        from fjmpc_lab.engine.arm_strike import ArmStrike, on_last_link
         from fjmpc_lab.engine.disturbances import PendulumImpact
 
         fields = {k: v for k, v in self.strike.items() if not k.startswith("strike_")}
         form = self.strike.get("strike_form", "pulse")
-        return ArmStrike(PendulumImpact(**fields), self.strike.get("strike_point"), form)
+        point = self.strike.get("strike_point")
+        if point is not None:
+            on_last_link(self.params.urdf, point, "strike_point")
+        return ArmStrike(PendulumImpact(**fields), point, form)
 
     def make_reference(self, arm: Any) -> ArmReference:
         """The per-joint reference, its default amplitudes fitted to ``arm`` (``arm_reference``)."""
