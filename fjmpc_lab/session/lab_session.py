@@ -72,6 +72,17 @@ class Script:
 ERRORS = ("K", "B", "M")
 #: the realism entries the lab sets directly (registry names); plant.K/B/M come from ``ERRORS``
 HARDWARE = tuple(n for n in REALISM_NAMES if n not in {f"plant.{p}" for p in ERRORS})
+#: what acts on the link, as the lab starts: the pendulum folder's and the Interaction folder's
+#: values (a ticked push or wall with them); the parameters file's ``environment`` entry
+ENVIRONMENT: dict[str, Any] = {
+    "m_p": 1.0,
+    "release_angle": 0.6,
+    "tau_push": SPECS["tau_push"].default,
+    "push": False,
+    "wall": False,
+    "q_wall": SPECS["q_wall"].default,
+    "k_wall": SPECS["k_wall"].default,
+}
 
 
 def _named(settings: dict[str, Any], names: tuple[str, ...]) -> dict[str, Any]:
@@ -112,12 +123,12 @@ class LabSession:
         self.torque_view = SPECS["torque_view"].default  # the torque plot: limits or components
         self.plot_window = SPECS["plot_window"].default  # seconds of history the time plots show [s]
         self.plot_back = SPECS["plot_back"].default  # how far before now the plots' window ends [s]
-        self.m_p = 1.0
-        self.release_angle = 0.6
+        env = ENVIRONMENT
+        self.m_p, self.release_angle = env["m_p"], env["release_angle"]
         self.pendulum_release_t: float | None = None  # simulated time of the last release [s]
         # the Interaction folder (Sec. IV-C): a push of τ_push held while ``push``, a wall while ``wall``
-        self.tau_push, self.pushing = SPECS["tau_push"].default, False
-        self.q_wall, self.k_wall, self.wall_on = SPECS["q_wall"].default, SPECS["k_wall"].default, False
+        self.tau_push, self.pushing = env["tau_push"], env["push"]
+        self.q_wall, self.k_wall, self.wall_on = env["q_wall"], env["k_wall"], env["wall"]
         self.solvers = available_solvers()
         self.realism_preset = "ideal"
         self.hardware: dict[str, Any] = {}  # realism entries set (registry names of HARDWARE)
@@ -339,11 +350,13 @@ class LabSession:
     # ---- JSON ----------------------------------------------------------------------------
 
     def to_json(self) -> str:
-        """The session's parameters as JSON (joint, every controller's gains, the run).
+        """The session's parameters as JSON (joint, every controller's gains, the run, what acts
+        on the link).
 
         The joint, the reference and each controller's gains are read off that controller's
         ``Scenario`` (``settings()``, the names ``load_json`` gives back to ``from_settings``);
-        the run's pace and the Hardware folder's preset and model errors are the lab's own."""
+        the run's pace, the Hardware folder's preset and model errors, and the pendulum's and
+        the Interaction folder's values (a ticked push or wall with them) are the lab's own."""
         with self.lock:
             sc = self.scenario
             each = {k: dataclasses.replace(sc, controller=k, gains=g) for k, g in self.gains_by_controller.items()}
@@ -365,6 +378,7 @@ class LabSession:
                     "errors": dict(self.model_error),
                     "settings": dict(self.hardware),
                 },
+                "environment": {name: self.value(name) for name in ENVIRONMENT},
             }
         return json.dumps(doc, indent=2)
 
@@ -400,6 +414,7 @@ class LabSession:
                     raise ParameterError(f"hardware.{k}"[:40], "one of " + ", ".join(HARDWARE))
                 hardware[k] = check_value(k, v)
             realism = self._realism(JointParams(**model), hardware, errors)  # every entry valid together
+            env = self._environment(doc.get("environment", {}), realism)
             # each controller the file names: one scenario (the shared settings, its gains), buildable
             shared = {
                 **model,
@@ -437,8 +452,29 @@ class LabSession:
             self.runner.safety = self._envelope()
             if self.compare is not None:
                 self.compare.share(safety=self.runner.safety)
+            self.m_p, self.release_angle = env["m_p"], env["release_angle"]
+            self.tau_push, self.q_wall, self.k_wall = env["tau_push"], env["q_wall"], env["k_wall"]
+            self.pushing = self.wall_on = False
+            self._set_interaction("wall" if env["wall"] else "push", env["wall"] or env["push"])
             self._rebase()
             self.version += 1
+
+    @staticmethod
+    def _environment(saved: Any, realism: Realism) -> dict[str, Any]:
+        """The ``environment`` entry of a file, checked (its defaults where absent, as in files
+        saved before it); a push and a wall together, or a wall the realism cannot carry, refused."""
+        if not isinstance(saved, dict):
+            raise ParameterError("environment", "an object of " + ", ".join(ENVIRONMENT), type(saved).__name__)
+        for k in saved:
+            if k not in ENVIRONMENT:
+                raise ParameterError(f"environment.{k}"[:40], "one of " + ", ".join(ENVIRONMENT))
+        env = {k: check_value(k, saved.get(k, default)) for k, default in ENVIRONMENT.items()}
+        if env["push"] and env["wall"]:
+            raise ParameterError("environment.wall", "false while push is true (one thing acts on the link)", True)
+        if env["wall"] and (realism.stiction or realism.link_mode):
+            effect = "plant.stiction" if realism.stiction else "plant.link_mode"
+            raise ParameterError("environment.wall", f"false while {effect} is on (the wall's stepper)", True)
+        return env
 
     # ---- running -------------------------------------------------------------------------
 
