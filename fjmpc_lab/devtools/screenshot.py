@@ -1,8 +1,9 @@
 """PNGs of the running lab, from headless Chromium (for the README).
 
-``python -m fjmpc_lab.devtools.screenshot assets/lab.png`` starts a server on a free port,
-opens the page, lets the septic reference run for a few seconds, releases the pendulum
-and captures the page as it strikes the link. ``... screenshot --lesson assets/lab-lesson.png``
+``python -m fjmpc_lab.devtools.screenshot assets/lab.png [WxH]`` (1600x1000 by default; the
+README's other is 1280x720) starts a server on a free port, opens the page, lets the septic
+reference run for a few seconds, releases the pendulum and captures the page 1.4 s later, the
+strike in the plots. ``... screenshot --lesson assets/lab-lesson.png``
 captures a lesson step after Set up, a prediction, Run and Check; ``... screenshot --lecturer
 assets/lab-lecturer.png`` a lecturer's tab with its Class panel after pushing a step to three
 raw-client students (two following, who answer); ``... screenshot --arm assets/lab-arm.png``
@@ -57,8 +58,8 @@ def take_screenshot(
     *,
     executable: str = "/usr/bin/chromium",
     width: int = 1600,
-    height: int = 1250,
-    settle_s: float = 6.0,
+    height: int = 1000,
+    settle_s: float = 8.0,
 ) -> Path:
     """Save a screenshot of a fresh lab page to ``path`` (PNG) and return the path."""
     path = Path(path)
@@ -68,7 +69,7 @@ def take_screenshot(
         lab_session = next(iter(lab.labs.values())).session
         lab_session.set_value("exaggeration", 25.0)
         lab_session.release_pendulum()
-        time.sleep(0.25)
+        time.sleep(1.4)  # the swing, the strike and the first of its ringing
         page.screenshot(path=str(path))
     return path
 
@@ -186,4 +187,5 @@ if __name__ == "__main__":
     elif sys.argv[1:2] == ["--lesson"]:
         print(take_lesson_screenshot(sys.argv[2] if len(sys.argv) > 2 else "assets/lab-lesson.png"))
     else:
-        print(take_screenshot(sys.argv[1] if len(sys.argv) > 1 else "assets/lab.png"))
+        w, h = (int(v) for v in sys.argv[2].split("x")) if len(sys.argv) > 2 else (1600, 1000)
+        print(take_screenshot(sys.argv[1] if len(sys.argv) > 1 else "assets/lab.png", width=w, height=h))
