@@ -75,14 +75,21 @@ HARDWARE = tuple(n for n in REALISM_NAMES if n not in {f"plant.{p}" for p in ERR
 #: what acts on the link, as the lab starts: the pendulum folder's and the Interaction folder's
 #: values (a ticked push or wall with them); the parameters file's ``environment`` entry
 ENVIRONMENT: dict[str, Any] = {
-    "m_p": 1.0,
-    "release_angle": 0.6,
+    "m_p": SPECS["m_p"].default,
+    "release_angle": SPECS["release_angle"].default,
     "tau_push": SPECS["tau_push"].default,
     "push": False,
     "wall": False,
     "q_wall": SPECS["q_wall"].default,
     "k_wall": SPECS["k_wall"].default,
 }
+#: the plant effects the wall's stepper carries no state for: the value that allows the wall, the state
+_NOT_BESIDE_WALL = {"plant.stiction": ("false", "bristle"), "plant.link_mode": ("0", "load")}
+
+
+def _wall_conflict(realism: Realism) -> str | None:
+    """The effect of ``realism`` a wall cannot stand beside (its registry name), or None."""
+    return "plant.stiction" if realism.stiction else "plant.link_mode" if realism.link_mode else None
 
 
 def _named(settings: dict[str, Any], names: tuple[str, ...]) -> dict[str, Any]:
@@ -239,10 +246,10 @@ class LabSession:
                 else:
                     errors[name[6:]] = v
                 realism = self._realism(self.joint, hardware, errors)  # checks every entry first
-                if realism.stiction and self.wall_on:
-                    raise ParameterError("plant.stiction", "false while the wall stands (no bristle state there)", True)
-                if realism.link_mode and self.wall_on:
-                    raise ParameterError("plant.link_mode", "0 while the wall stands (no load state there)", True)
+                effect = _wall_conflict(realism)
+                if effect and self.wall_on:
+                    off, state = _NOT_BESIDE_WALL[effect]
+                    raise ParameterError(effect, f"{off} while the wall stands (no {state} state there)", True)
                 with self.lock:
                     self.runner.set_realism(realism)
                     if self.compare is not None:
@@ -471,9 +478,12 @@ class LabSession:
         env = {k: check_value(k, saved.get(k, default)) for k, default in ENVIRONMENT.items()}
         if env["push"] and env["wall"]:
             raise ParameterError("environment.wall", "false while push is true (one thing acts on the link)", True)
-        if env["wall"] and (realism.stiction or realism.link_mode):
-            effect = "plant.stiction" if realism.stiction else "plant.link_mode"
-            raise ParameterError("environment.wall", f"false while {effect} is on (the wall's stepper)", True)
+        effect = _wall_conflict(realism) if env["wall"] else None
+        if effect:
+            state = _NOT_BESIDE_WALL[effect][1]
+            raise ParameterError(
+                "environment.wall", f"false while {effect} is on (the wall's stepper has no {state} state)", True
+            )
         return env
 
     # ---- running -------------------------------------------------------------------------
@@ -522,10 +532,10 @@ class LabSession:
     def _set_interaction(self, name: str, v: Any) -> None:
         """A push or the wall on or off, or their values (the caller holds ``lock``). One thing
         acts on the link at a time: the pendulum, a push or the wall; a new one replaces it."""
-        if name == "wall" and v and self.runner.realism.stiction:
-            raise ParameterError("wall", "off while plant.stiction is on (the wall's stepper has no bristle state)", v)
-        if name == "wall" and v and self.runner.realism.link_mode:
-            raise ParameterError("wall", "off while plant.link_mode is on (the wall's stepper has no load state)", v)
+        effect = _wall_conflict(self.runner.realism) if name == "wall" and v else None
+        if effect:
+            state = _NOT_BESIDE_WALL[effect][1]
+            raise ParameterError("wall", f"off while {effect} is on (the wall's stepper has no {state} state)", v)
         if name == "push":
             self.pushing, self.wall_on = v, self.wall_on and not v
         elif name == "wall":
