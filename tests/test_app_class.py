@@ -482,7 +482,8 @@ def test_a_burst_of_pause_clicks_toggles_by_their_count(server: LabServer) -> No
             rc.send_gui_value(pause, True)
         _wait(lambda: server.gate.passed >= passed + 40)  # all 40 clicks were handled (and queued)
         assert lab.mailbox.wait_idle() and not lab.session.paused
+        passed = server.gate.passed
         for _ in range(41):
             rc.send_gui_value(pause, True)
-        _wait(lambda: lab.session.paused)
+        _wait(lambda: server.gate.passed >= passed + 41)  # (the first click alone pauses: wait for all 41)
         assert lab.mailbox.wait_idle() and lab.session.paused

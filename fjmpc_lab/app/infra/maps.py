@@ -16,12 +16,11 @@ from __future__ import annotations
 
 import itertools
 import logging
-import multiprocessing
 import os
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
@@ -33,6 +32,7 @@ from matplotlib.figure import Figure
 from fjmpc_lab.analysis import live
 from fjmpc_lab.analysis.feasibility import FeasibilityMap, border_line, outside_veil
 from fjmpc_lab.analysis.validity import ValidityMap
+from fjmpc_lab.app.infra.worker import ProcessWorker
 from fjmpc_lab.engine.params import Gains, JointParams
 
 MAX_CACHED = 32  #: rendered maps kept (oldest dropped first)
@@ -83,12 +83,7 @@ class AnalysisMaps:
             if self._processes:
                 try:
                     start = (NICE.get(kind, 0), os.getpid())  # (its niceness, and the server it ends with)
-                    pool = ProcessPoolExecutor(
-                        max_workers=1,
-                        mp_context=multiprocessing.get_context("spawn"),
-                        initializer=_worker_start,
-                        initargs=start,
-                    )
+                    pool = ProcessWorker(_worker_start, start, name=f"fjmpc-{kind}-feeder")
                 except (OSError, ValueError):  # no process support here
                     pool = None
             if pool is None:
@@ -231,15 +226,7 @@ class AnalysisMaps:
             self._waiters.clear()
             self._asked.clear()
         for pool in pools:
-            procs = list((getattr(pool, "_processes", None) or {}).values())  # a running map blocks shutdown
-            pool.shutdown(wait=False, cancel_futures=True)
-            for proc in procs:
-                proc.terminate()
-            for proc in procs:
-                proc.join(timeout=5)
-            # the pool's queues (and their semaphores) closed now, not by the interpreter's exit,
-            # whose resource tracker then warned of a "leaked semaphore"
-            pool.shutdown(wait=True)
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _worker_start(nice: int, server: int) -> None:
