@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import argparse
+import gc
 import operator
 import os
 import signal
 import threading
 import time
+import weakref
 from concurrent.futures import CancelledError
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import resource_tracker
@@ -43,6 +46,19 @@ def test_jobs_run_in_turn_in_another_process_and_failures_come_back() -> None:
         with pytest.raises(TypeError):  # a job that does not pickle is the caller's error; the worker goes on
             w.submit(operator.add, threading.Lock(), 1).result(DEADLINE)
         assert w.submit(os.getpid).result(DEADLINE) == pid  # one process for all of them
+    finally:
+        w.shutdown()
+
+
+def test_the_worker_keeps_nothing_of_a_finished_job() -> None:
+    """A result (a rendered map, a sweep's picture) is the caller's alone once its future is dropped."""
+    w = _worker()
+    try:
+        fut = w.submit(argparse.Namespace, picture=bytes(1 << 20))
+        result = weakref.ref(fut.result(DEADLINE))
+        del fut
+        gc.collect()
+        assert result() is None
     finally:
         w.shutdown()
 

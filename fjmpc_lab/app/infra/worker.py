@@ -38,6 +38,7 @@ class ProcessWorker(Executor):
         self._jobs: queue.SimpleQueue = queue.SimpleQueue()
         self._lock = threading.Lock()
         self._proc: Any = None
+        self._conn: Connection | None = None  # the feeder's end of the pipe, once the process runs
         self._closed = False  # shut down, or broken
         self._why = "the worker is shut down"
         self._feeder = threading.Thread(target=self._feed, name=name, daemon=True)
@@ -76,16 +77,11 @@ class ProcessWorker(Executor):
                 job[0].cancel()
 
     def _feed(self) -> None:
-        conn: Connection | None = None
         try:
             while (job := self._jobs.get()) is not _STOP:
-                fut, fn, args, kwargs = job
-                if not fut.set_running_or_notify_cancel():
-                    continue
-                conn = conn or self._start()
-                if conn is None or not self._run(conn, fut, (fn, args, kwargs)):
-                    if conn is None:  # shut down before the process started
-                        fut.set_exception(BrokenProcessPool(self._why))
+                alive = self._one(*job)
+                job = None  # (nothing of a finished job, its result included, is kept while waiting)
+                if not alive:
                     break
         finally:
             with self._lock:
@@ -95,11 +91,22 @@ class ProcessWorker(Executor):
                 job = self._jobs.get_nowait()
                 if job is not _STOP and job[0].set_running_or_notify_cancel():
                     job[0].set_exception(BrokenProcessPool(self._why))
-            if conn is not None:
-                conn.close()
+            if self._conn is not None:
+                self._conn.close()
             if proc is not None:
                 proc.terminate()
                 proc.join()
+
+    def _one(self, fut: Future, fn: Callable[..., Any], args: tuple, kwargs: dict) -> bool:
+        """One job (skipped if cancelled); False if the process is gone or shut down."""
+        if not fut.set_running_or_notify_cancel():
+            return True
+        if self._conn is None:
+            self._conn = self._start()
+        if self._conn is None:  # shut down before the process started
+            fut.set_exception(BrokenProcessPool(self._why))
+            return False
+        return self._run(self._conn, fut, (fn, args, kwargs))
 
     def _start(self) -> Connection | None:
         ctx = multiprocessing.get_context("spawn")
