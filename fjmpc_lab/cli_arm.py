@@ -67,6 +67,7 @@ def _table(runs: dict[str, Any], n: int) -> str:
 
 def run_arm(a: argparse.Namespace, check_out: Any) -> int:
     """``fjmpc-lab run --robot arm-N``: one controller on the arm, per-joint metrics, the CSV."""
+    from fjmpc_lab.engine.arm_strike import ArmStrike
     from fjmpc_lab.runs.arm_run import ArmRunner
 
     _refuse_unsupported(a, ("realism",))
@@ -94,8 +95,10 @@ def run_arm(a: argparse.Namespace, check_out: Any) -> int:
         )
     for k in ("qp_solve_median_s", "qp_solve_p99_s"):
         print(f"  {k:<20} {'– (no QP)' if math.isnan(m[k]) else _metric(m[k], 's')}")
-    if strike is not None:
+    if isinstance(strike, ArmStrike):
         print("  " + _strike_line(runner.strike))
+    elif strike is not None:
+        print("  " + _push_line(runner.strike, tr))
     if out:
         tr.to_csv(out)
         print(f"wrote {out}")
@@ -105,6 +108,7 @@ def run_arm(a: argparse.Namespace, check_out: Any) -> int:
 def compare_arm(a: argparse.Namespace, check_out: Any) -> int:
     """``fjmpc-lab compare --robot arm-N``: the arm's controllers one after the other on one reference."""
     from fjmpc_lab.engine.arm_control.registry import ARM_CONTROLLERS
+    from fjmpc_lab.engine.arm_strike import ArmStrike
     from fjmpc_lab.runs.arm_run import ArmRunner
 
     _refuse_unsupported(a, ("realism", "repeat", "report"))
@@ -128,7 +132,8 @@ def compare_arm(a: argparse.Namespace, check_out: Any) -> int:
         runs[name] = runner.trajectory()
     print(f"The arm's controllers on the {first.reference} reference ({first.robot}, {first.n} joints; simulation)")
     if strike is not None:
-        print(f"  with a {strike.describe()} (the same pendulum for every controller)")
+        same = "pendulum" if isinstance(strike, ArmStrike) else "push"
+        print(f"  with a {strike.describe()} (the same {same} for every controller)")
     print()
     print(_table(runs, first.n))
     if out:
@@ -137,6 +142,19 @@ def compare_arm(a: argparse.Namespace, check_out: Any) -> int:
             tr.to_csv(out / f"{first.robot}_{first.reference}_{name}.csv")
         print(f"\nwrote {len(runs)} CSV files to {out}")
     return 0
+
+
+def _push_line(s: Any, tr: Any) -> str:
+    """What the push did: its force and point, the joints' share, and how far the joints yield at the end."""
+    if s is None or not s.received.any():
+        return "push: it did not begin within the run"
+    h = ", ".join(f"{v:.3g}" for v in s.received)
+    last = tr.joint("tau_ext")[-1]
+    dq = ", ".join(f"{v:.3g}" for v in tr.joint("q")[-1] - tr.joint("q_d")[-1])
+    return (
+        f"push of {s.F:.4g} N at {s.r:g} m on the last link: ∫τ_ext dt = ({h}) N·m·s; at the end "
+        f"τ_ext = ({', '.join(f'{v:.3g}' for v in last)}) N·m and q − q_d = ({dq}) rad"
+    )
 
 
 def _strike_line(s: Any) -> str:

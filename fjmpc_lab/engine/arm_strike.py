@@ -87,12 +87,7 @@ class ArmStrike:
             raise ParameterError("strike_form", " or ".join(FORMS), self.form)
         if not isinstance(self.pendulum, PendulumImpact):
             raise ParameterError("pendulum", "a PendulumImpact", type(self.pendulum).__name__)
-        if self.point is not None:
-            v = self.point
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            if not (ok and 0.0 < v <= 10.0):
-                raise ParameterError("point", "a distance in (0, 10] m along the last link", self.point)
-            object.__setattr__(self, "point", float(v))
+        object.__setattr__(self, "point", checked_point(self.point, "point"))
 
     def describe(self) -> str:
         """One line for a run's header."""
@@ -143,6 +138,17 @@ class ArmStrike:
     def on(self, arm: Any) -> StrikeOnArm:
         """This strike on ``arm`` (an ``Arm`` or ``FastArm``): ``StrikeOnArm`` (pulse) or ``ArmCollision``."""
         return ArmCollision(self, arm) if self.form == "collision" else StrikeOnArm(self, arm)
+
+
+def checked_point(point: Any, name: str) -> float | None:
+    """A point's distance along the last link [m], in (0, 10] (None stays None); else ParameterError ``name``.
+    (Whether it lies on the link is ``on_last_link``'s, once the arm is known.)"""
+    if point is None:
+        return None
+    ok = isinstance(point, (int, float)) and not isinstance(point, bool) and math.isfinite(point)
+    if not (ok and 0.0 < point <= 10.0):
+        raise ParameterError(name, "a distance in (0, 10] m along the last link", point)
+    return float(point)
 
 
 def on_last_link(urdf: Any, point: float | None, name: str = "point") -> float:

@@ -5,11 +5,12 @@ state x_k (per joint, as ``kernel.ideal_measurement`` for the single joint), the
 computes τ_m,cmd from y and the reference window from t_k, the drive clips it to each joint's
 ±τ_max, the log gets the row of ``arm_schema.ARM_LOG``, and the plant (``FastArm`` when it
 can be built, else ``Arm``) advances one period with τ_m held, and τ_ext of a pendulum strike
-(``engine.arm_strike``) when one acts.
+(``engine.arm_strike``) or of a known push (``engine.arm_push``) when one acts.
 
 MPC-fast on a compiled ``FastArm`` runs its periods in C (``FastArm.mpc_fast_periods``, without
-τ_ext); the periods a strike may act in (``ArmStrike.periods``: its pulse, a period either
-side) run in Python with τ_ext, the rest in C: the same numbers as the loop all in Python.
+τ_ext); the periods a strike or a push may act in (``ArmStrike.periods``: its pulse, a period
+either side; ``ArmPush.periods``: the push's) run in Python with τ_ext, the rest in C: the same
+numbers as the loop all in Python.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 
 from fjmpc_lab.engine.arm import Arm, ArmParams, robot
 from fjmpc_lab.engine.arm_control.base import STATUS_OK, ArmOutput
+from fjmpc_lab.engine.arm_push import ArmPush
 from fjmpc_lab.engine.arm_reference import ArmReference, make_arm_reference
 from fjmpc_lab.engine.arm_schema import ARM_CSV, ARM_LOG, blocks, columns
 from fjmpc_lab.engine.arm_strike import ArmStrike, StrikeOnArm, on_last_link
@@ -84,12 +86,14 @@ class ArmRunner:
         fast: step the compiled twin ``FastArm`` (False: Pinocchio's ``Arm``).
         flat: let MPC-fast on a compiled ``FastArm`` run its periods in C (``FastArm.mpc_fast_periods``:
             the same numbers to rounding; False: every period through ``compute`` in Python).
-        disturbance: a pendulum strike on the last link (``ArmStrike``), or None.
+        disturbance: a pendulum strike on the last link (``ArmStrike``), a known push on it
+            (``ArmPush``), or None.
 
     Attributes:
         t: the time of the next period [s]; x: its state (4n,); last: the last ``ArmOutput``.
         flat_periods: the periods since ``reset`` that ran in C (the others' QPs had a bound active).
-        disturbance: the strike (``ArmStrike``) or None; strike: this run's ``StrikeOnArm`` (its impulse).
+        disturbance: the strike or the push, or None; strike: this run's ``StrikeOnArm`` (the strike's
+            impulse) or ``PushOnArm``.
     """
 
     def __init__(
@@ -102,13 +106,11 @@ class ArmRunner:
         *,
         fast: bool = True,
         flat: bool = True,
-        disturbance: ArmStrike | None = None,
+        disturbance: ArmStrike | ArmPush | None = None,
     ) -> None:
         params = _params(robot)
-        if disturbance is not None and not isinstance(disturbance, ArmStrike):
-            raise ParameterError(
-                "disturbance", "an ArmStrike (the pendulum strike on the last link) or None", disturbance
-            )
+        if disturbance is not None and not isinstance(disturbance, (ArmStrike, ArmPush)):
+            raise ParameterError("disturbance", "an ArmStrike or an ArmPush (on the last link) or None", disturbance)
         if disturbance is not None:  # refused here, not at the first step
             on_last_link(params.urdf, disturbance.point)
         self.disturbance = disturbance
@@ -151,7 +153,7 @@ class ArmRunner:
         self.x = x0.copy()
         self.last: Any = None
         self._log = np.empty((1024, self._cols))
-        self._ext = np.zeros((1024, self.n))  # τ_ext per period [N·m] (the CSV's, zero without a strike)
+        self._ext = np.zeros((1024, self.n))  # τ_ext per period [N·m] (the CSV's, zero without a strike or push)
         self.strike = None
         self._ref_k0, self._ref = 0, self.reference.evaluate(np.zeros(0))
         self._ref3 = self._ref[:, :3]  # the same rows without q⃛_d, C-contiguous (the flat path's)
@@ -198,13 +200,13 @@ class ArmRunner:
                 self._flat_periods(end, flat)
 
     def _strike(self) -> StrikeOnArm | None:
-        """This run's strike on the arm (built at the first step after ``disturbance`` was set)."""
+        """This run's strike or push on the arm (built at the first step after ``disturbance`` was set)."""
         d = self.disturbance
         if d is None:
             self.strike = None
         elif self.strike is None or self.strike.strike is not d:
-            if not isinstance(d, ArmStrike):
-                raise ParameterError("disturbance", "an ArmStrike or None", type(d).__name__)
+            if not isinstance(d, (ArmStrike, ArmPush)):
+                raise ParameterError("disturbance", "an ArmStrike, an ArmPush or None", type(d).__name__)
             self.strike = d.on(self.arm)
         return self.strike
 
@@ -374,12 +376,12 @@ def simulate_arm(
     *,
     fast: bool = True,
     flat: bool = True,
-    disturbance: ArmStrike | None = None,
+    disturbance: ArmStrike | ArmPush | None = None,
 ) -> ArmTrajectory:
     """Run the arm loop for ``duration`` [s] (default: the reference's) and return the trajectory.
 
     ``reference`` may be a kind's name (``septic``, ``chirp``, …), fitted to the arm's limits;
-    ``disturbance`` a pendulum strike on the last link (``ArmStrike``)."""
+    ``disturbance`` a pendulum strike on the last link (``ArmStrike``) or a push on it (``ArmPush``)."""
     runner = ArmRunner(robot, controller, gains, None, fast=fast, flat=flat, disturbance=disturbance)
     if isinstance(reference, str):
         reference = make_arm_reference(reference, runner.n, arm=runner.arm)

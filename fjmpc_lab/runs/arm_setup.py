@@ -11,7 +11,9 @@ A setting is one of
 * a field of the pendulum strike (``m_p``, ``l_p``, ``release_angle``, ``restitution``,
   ``t_impact``, ``contact``, ``contact_stiffness``; ``strike_point``: its distance from the last
   joint along the last link [m]; ``strike_form``: ``pulse`` or ``collision``), read by
-  ``make_disturbance("impact")``.
+  ``make_disturbance("impact")``;
+* a field of the push (``tau_push`` [N·m] about the last joint, ``t_push``, ``t_release``;
+  ``push_point``: where on the last link [m]), read by ``make_disturbance("push")``.
 
 Every value is checked against the single joint's range of that name (``engine/specs.py``);
 the first bad one raises a ``ParameterError`` naming it (``K.4`` on a 3-joint arm: the index).
@@ -48,7 +50,9 @@ STRIKE = (
     "strike_point",
     "strike_form",
 )
-_SPEC_OF = {"offset": "amplitude", "T": "duration", "t0": "time", "strike_point": "l_p"}  # whose range a name takes
+PUSH = ("tau_push", "t_push", "t_release", "push_point")  #: the push's fields (``engine.arm_push``)
+#: whose range a name takes
+_SPEC_OF = {"offset": "amplitude", "T": "duration", "t0": "time", "strike_point": "l_p", "push_point": "l_p"}
 
 
 @dataclass(frozen=True)
@@ -65,6 +69,7 @@ class ArmSetup:
     offset: tuple[float, ...] | None = None
     ref_fields: dict[str, Any] = field(default_factory=dict)
     strike: dict[str, Any] = field(default_factory=dict)  # the pendulum strike's fields
+    push: dict[str, Any] = field(default_factory=dict)  # the push's fields
 
     @property
     def n(self) -> int:
@@ -81,13 +86,25 @@ class ArmSetup:
 
     def make_disturbance(self, kind: str | None) -> Any:
         """The disturbance ``kind`` on the arm: None ("none"), the pendulum strike ("impact": an
-        ``ArmStrike`` with this setup's fields); push and wall are refused (not on the arm yet)."""
-        if kind in (None, "none"):
-            if self.strike:
-                raise ParameterError("--disturbance", "impact for the strike's settings", "none")
+        ``ArmStrike`` with this setup's fields) or the push ("push": an ``ArmPush``); the wall is
+        refused (not on the arm yet), and so are the fields of a disturbance not asked for."""
+        kind = kind or "none"
+        if kind not in ("none", "impact", "push"):
+            raise ParameterError("--disturbance", "none, impact or push on the arm (a wall: not on the arm yet)", kind)
+        for given, wants in ((self.strike, "impact"), (self.push, "push")):
+            if given and kind != wants:
+                raise ParameterError("--disturbance", f"{wants} for the settings {', '.join(given)}", kind)
+        if kind == "none":
             return None
-        if kind != "impact":
-            raise ParameterError("--disturbance", "none or impact on the arm (push and wall: not on the arm yet)", kind)
+        if kind == "push":
+            from fjmpc_lab.engine.arm_push import ArmPush
+            from fjmpc_lab.engine.arm_strike import on_last_link
+            from fjmpc_lab.engine.environment import Push
+
+            point = self.push.get("push_point")
+            if point is not None:
+                on_last_link(self.params.urdf, point, "push_point")
+            return ArmPush(Push(**{k: v for k, v in self.push.items() if k != "push_point"}), point)
         from fjmpc_lab.engine.arm_strike import ArmStrike, on_last_link
         from fjmpc_lab.engine.disturbances import PendulumImpact
 
@@ -135,6 +152,7 @@ def arm_setup(
     gains: dict[str, Any] = {}
     ref_fields: dict[str, Any] = {}
     strike: dict[str, Any] = {}
+    push: dict[str, Any] = {}
     for key, value in (settings or {}).items():
         name, dot, index = str(key).partition(".")
         if name in DRIVE or name in REFERENCE_PER_JOINT:
@@ -156,12 +174,14 @@ def arm_setup(
             strike[name] = value
         elif name in STRIKE:
             strike[name] = _number(name, name, value)
+        elif name in PUSH:
+            push[name] = _number(name, name, value)
         elif name in GAINS:
             v = parse_value(name, value) if isinstance(value, str) else value
             gains[name] = v if SPECS[name].kind == "choice" else check(name, v)
         else:
             allowed = (
-                ", ".join((*DRIVE, *REFERENCE_PER_JOINT, *REFERENCE_FIELDS, *STRIKE))
+                ", ".join((*DRIVE, *REFERENCE_PER_JOINT, *REFERENCE_FIELDS, *STRIKE, *PUSH))
                 + " or a gain ("
                 + GAINS[0]
                 + ", …)"
@@ -179,7 +199,7 @@ def arm_setup(
     )
     amp = tuple(per_joint["amplitude"]) if "amplitude" in per_joint else None
     off = tuple(per_joint["offset"]) if "offset" in per_joint else None
-    setup = ArmSetup(robot_name, params, controller, reference, duration, gains, amp, off, ref_fields, strike)
+    setup = ArmSetup(robot_name, params, controller, reference, duration, gains, amp, off, ref_fields, strike, push)
     make_arm_reference(reference, n, amplitude=amp or 0.0, offset=off, **ref_fields)  # its fields checked now
     return setup
 
@@ -225,4 +245,4 @@ def _values(name: str, value: Any, n: int) -> list[float]:
     return [_number(name, name, value)] * n
 
 
-__all__ = ["DRIVE", "GAINS", "REFERENCE_FIELDS", "REFERENCE_PER_JOINT", "STRIKE", "ArmSetup", "arm_setup"]
+__all__ = ["DRIVE", "GAINS", "PUSH", "REFERENCE_FIELDS", "REFERENCE_PER_JOINT", "STRIKE", "ArmSetup", "arm_setup"]
