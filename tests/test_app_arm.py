@@ -250,6 +250,13 @@ def test_a_tab_chooses_arm_3_runs_refuses_a_bad_joint_value_and_is_freed(lab_ser
     pick(rc, lab.arm.inputs["tau_max.3"], 15.0)
     pick(rc, lab.arm.inputs["payload"], 0.5)
     _wait(lambda: arm.params.tau_max[2] == 15.0 and arm.payload == 0.5)
+    # a push on the tip: the wrist receives it from the next period on; a bad one is refused
+    pick(rc, lab.arm.inputs["push"], 3.0)
+    _wait(lambda: (row := arm.newest()) is not None and row[col("tau_ext", 3)] == pytest.approx(3.0, rel=1e-12))
+    n = len(lab.panel.refused)
+    pick(rc, lab.arm.inputs["push"], 1e6)
+    _wait(lambda: len(lab.panel.refused) > n)
+    assert "'push'" in lab.panel.refused[-1] and arm.push == 3.0
     rc.close()
     _wait(lambda: cid not in lab_server.labs and lab not in lab_server.scheduler.labs())
     _wait(lambda: arm.closed and lab.session.arm is None and cid not in lab_server.gate._inputs)
@@ -385,3 +392,63 @@ def test_the_labs_strike_with_the_pendulum_a_body_and_a_bad_form_refused(monkeyp
     with pytest.raises(ParameterError) as info:
         compiled.set_value("strike_form", "hammer")
     assert info.value.name == "strike_form" and compiled.strike_form == "collision"
+
+
+def test_the_labs_push_is_the_runners_in_its_c_loop_and_in_python_one_thing_at_a_time(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """*Push at the tip* from t = 0.15 s: the last joint receives τ_push every period from then on
+    (its lever is r at every q), the log is the Python loop's in the C loop's periods around it, and
+    τ_ext is ArmRunner's for the same push; 0 ends it; the pendulum and the push wait for each other."""
+    from fjmpc_lab.engine.arm_push import ArmPush, PushOnArm
+    from fjmpc_lab.engine.environment import Push
+    from fjmpc_lab.runs.arm_run import ArmRunner
+    from fjmpc_lab.session import arm_session as mod
+
+    can = mod.can_run_flat
+
+    def run(flat: bool) -> ArmSession:
+        monkeypatch.setattr(mod, "can_run_flat", can if flat else (lambda ctl, arm: False))
+        s = ArmSession("arm-3", "mpc-fast", "hold")
+        s.step(150)
+        s.set_value("push", 2.0)
+        for chunk in (17, 300, 83):
+            s.step(chunk)
+        s.set_value("push", 0.0)
+        s.step(250)
+        return s
+
+    python, compiled = run(False), run(True)
+    assert python.flat_periods == 0 and compiled.flat_periods >= 150
+    np.testing.assert_array_equal(compiled.history.last()[:, :-1], python.history.last()[:, :-1])
+    log = compiled.history.last()
+    ext = log[:, [col("tau_ext", i) for i in (1, 2, 3)]]
+    on = np.nonzero(ext.any(axis=1))[0]
+    assert on[0] == 150 and on[-1] == 549 and len(on) == 400  # from the push until it was set to 0
+    np.testing.assert_allclose(ext[on, 2], 2.0, rtol=1e-12)
+    assert np.abs(log[:, col("q", 3)]).max() > 0.02  # the wrist yields
+    runner = ArmRunner("arm-3", "mpc-fast", disturbance=ArmPush(Push(2.0, 0.15, 0.55)))
+    from fjmpc_lab.engine.arm_reference import make_arm_reference
+
+    runner.reference = make_arm_reference("hold", 3, amplitude=compiled.amplitudes)
+    runner.reset()
+    runner.step(len(log))
+    np.testing.assert_allclose(ext, runner.trajectory().joint("tau_ext"), rtol=1e-9, atol=1e-9)
+    # one thing on the link at a time, each refused in one line naming the push
+    s = compiled
+    s.set_value("push", 1.0)
+    assert isinstance(s.strike, PushOnArm) and s.value("push") == 1.0
+    with pytest.raises(ParameterError) as info:
+        s.release_pendulum()
+    assert info.value.name == "push" and s.pendulum_release_t is None
+    s.set_value("push", 0.0)
+    assert s.strike is None
+    s.release_pendulum()
+    with pytest.raises(ParameterError) as info:
+        s.set_value("push", 1.0)
+    assert info.value.name == "push" and s.value("push") == 0.0 and s.strike is not None
+    with pytest.raises(ParameterError) as info:
+        s.set_value("push", 1e6)
+    assert info.value.name == "push" and "[-50, 50]" in str(info.value)
+    s.reset()
+    assert s.value("push") == 0.0 and s.strike is None

@@ -60,28 +60,36 @@ class ArmPush:
         k0 = max(0, int(math.floor(p.t_push / Ts)) - 1)
         return k0, int(math.ceil(p.t_release / Ts)) + 1
 
-    def on(self, arm: Any) -> PushOnArm:
-        """This push on ``arm`` (an ``Arm`` or ``FastArm``)."""
-        return PushOnArm(self, arm)
+    def on(self, arm: Any, t0: float = 0.0) -> PushOnArm:
+        """This push on ``arm`` (an ``Arm`` or ``FastArm``), its times counted from ``t0`` [s]
+        (the lab's: a push from now on, at any hour of a session)."""
+        return PushOnArm(self, arm, t0)
 
 
 class PushOnArm(StrikeOnArm):
     """One run's push: ``tau_ext(x, t)`` per period, on the strike's point and lever.
 
     Attributes:
-        strike: the ``ArmPush``; r: its point's distance from the last joint [m]; F: the force [N].
+        strike: the ``ArmPush``; r: its point's distance from the last joint [m]; F: the force [N];
+        t0: the time its times count from [s].
         received: Σ τ_ext,k·Ts so far, per joint [N·m·s].
     """
 
-    def __init__(self, push: ArmPush, arm: Any) -> None:
-        self.push = push.push
+    def __init__(self, push: ArmPush, arm: Any, t0: float = 0.0) -> None:
+        self.push, self.t0 = push.push, float(t0)
         super().__init__(push, arm)  # type: ignore[arg-type]  # (the point, its normal and lever: the strike's)
         self.F = self.push.tau_push / self.r
+
+    def periods(self, Ts: float) -> tuple[int, int]:
+        """The periods k0 ≤ k < k1 this push may act in (the loops run them in Python)."""
+        k0, k1 = self.strike.periods(Ts)
+        shift = round(self.t0 / Ts)
+        return k0 + shift, k1 + shift
 
     def tau_ext(self, x: np.ndarray, t: float, Ts: float, arm: Any | None = None) -> np.ndarray | None:
         """τ_ext of the period [t, t + Ts) from the state x at t [N·m] (n,), None while nothing acts."""
         n = (self._arm if arm is None else arm).n
-        about_last = float(self.push.torque(np.array([t]), Ts, 1.0)[0])  # the period's mean τ_push share [N·m]
+        about_last = float(self.push.torque(np.array([t - self.t0]), Ts, 1.0)[0])  # the period's mean τ_push [N·m]
         if about_last == 0.0:
             return None
         tau = self.lever(np.asarray(x[:n], dtype=float)) * (about_last / self.r)

@@ -17,7 +17,8 @@ Controls (``set_value``), each checked raw and refused in one line naming it:
 [kg] (a point mass at the last link's tip: ``payload_urdf`` writes a copy of the URDF with
 the last link's mass, centre and inertia combined with it, so the plant and the
 controllers both carry it), ``paused``, ``plot_joint``, ``strike_form`` (the next strike's: ``pulse``
-or ``collision``). A change of the arm (K, B, τ_max,
+or ``collision``), ``push`` [N·m] (a known push on the last link's far end from now on, τ_push
+about the last joint, ``engine.arm_push``; 0 ends it). A change of the arm (K, B, τ_max,
 payload, controller) builds the new arm and controller off the loop and swaps them in
 between two steps, keeping the state x; a reference change starts the new references at
 the present time.
@@ -26,7 +27,8 @@ the present time.
 pendulum, striking the last link's far end one swing time later, its impulse fixed by the
 arm's effective mass there when it arrives); the periods its pulse may act in run in Python
 with τ_ext, the rest as before (MPC-fast's C loop has no τ_ext), and the log's ``tau_ext_i``
-columns carry it.
+columns carry it. One thing acts on the link at a time: a push is refused while the pendulum is
+on its way or striking, the pendulum while a push acts; ``reset`` ends a push.
 """
 
 from __future__ import annotations
@@ -45,9 +47,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from fjmpc_lab.engine.arm import ROBOTS, ArmParams, robot
+from fjmpc_lab.engine.arm_push import ArmPush, PushOnArm
 from fjmpc_lab.engine.arm_strike import FORMS, SWING, ArmCollision, ArmStrike, StrikeOnArm
 from fjmpc_lab.engine.arm_urdf import chain
 from fjmpc_lab.engine.disturbances import PendulumImpact
+from fjmpc_lab.engine.environment import Push
 from fjmpc_lab.engine.params import PRESETS, Gains
 from fjmpc_lab.engine.references import REFERENCES
 from fjmpc_lab.engine.specs import check
@@ -61,6 +65,7 @@ MAX_JOINTS = 3  #: the most joints of an arm the lab offers
 MAX_CHUNK = 200  # most steps per call (a tick at 1× is ≈17) [steps]
 MAX_LAG = 1.0  # behind real time by more than this [s of wall time]: the backlog is dropped
 PAYLOAD_STEP = 0.1  # the payload's grid [kg] (the slider's step)
+PUSH_FOR_S = 3600.0  # a push set in the lab acts this long at most [s] (or until set to 0)
 PAYLOAD_MAX = 5.0  # heaviest payload at the tip [kg]: arm-3 held horizontal needs 68, 32, 8 N·m of 100, 60, 20
 Q_LIMIT = 20.0  # |q|, |θ| beyond this [rad] or a non-finite state: the run diverged and stops
 #: per joint, in this order after t: the columns of the log (and of the arm's CSV)
@@ -224,8 +229,9 @@ class ArmSession:
         self.flat_periods = 0  #: periods run by the C loop (the rest in Python)
         self.pendulum = PendulumImpact()  #: the pendulum the strike releases (the single joint's default)
         self.strike_form = "pulse"  #: the next strike's form: the prescribed pulse or the pendulum a body
-        self.strike: StrikeOnArm | None = None  #: the last released strike (its impulse once it hit)
+        self.strike: StrikeOnArm | None = None  #: the last released strike (its impulse once it hit), or the push
         self.pendulum_release_t: float | None = None  #: when it was let go [s] (None: held aside)
+        self.push = 0.0  #: the push acting now, τ_push about the last joint [N·m] (0: none)
         self._set_references(0.0)
         self._rebase()
 
@@ -287,6 +293,7 @@ class ArmSession:
             "paused": self.paused,
             "plot_joint": self.plot_joint,
             "strike_form": self.strike_form,
+            "push": self.push,
         }[name]
 
     def _joint(self, digits: str, name: str) -> int:
@@ -322,6 +329,11 @@ class ArmSession:
             return round(round(steps) * PAYLOAD_STEP, 10)
         if name == "strike_form":
             return _strike_form(raw)
+        if name == "push":
+            try:
+                return check("tau_push", raw, lab=True)
+            except ParameterError as exc:
+                raise ParameterError("push", exc.allowed, exc.got) from None
         if name == "paused":
             if not isinstance(raw, bool):
                 raise ParameterError("paused", "true or false", str(raw)[:40])
@@ -331,7 +343,7 @@ class ArmSession:
                 raise ParameterError("plot_joint", f"a joint index in [1, {self.n}] for {self.name}", str(raw)[:40])
             return raw
         raise ParameterError(
-            name[:40], "one of controller, reference, amplitude.i, K.i, B.i, tau_max.i, payload, strike_form"
+            name[:40], "one of controller, reference, amplitude.i, K.i, B.i, tau_max.i, payload, strike_form, push"
         )
 
     def set_value(self, name: str, raw: Any) -> None:
@@ -357,6 +369,8 @@ class ArmSession:
                     self.params, self.payload, self.controller_name = params, payload, ctrl
                     self.version += 1
             return
+        if base == "push":
+            return self._set_push(v)
         with self.lock:
             if base == "amplitude":
                 self.amplitudes[int(m.group(2)) - 1 if m else 0] = v
@@ -376,6 +390,8 @@ class ArmSession:
         """Let the pendulum go now: it strikes the last link one swing time later. Returns t_impact [s]."""
         with self.lock:
             t, arm = self.t, self.arm
+            if isinstance(self.strike, PushOnArm):
+                raise ParameterError("push", "0 before the pendulum is let go (one at a time)", self.push)
         form = self.strike_form
         strike = ArmStrike(self.pendulum, form=form).released_at(t).on(arm)  # (built outside the loop's lock)
         with self.lock:
@@ -387,8 +403,25 @@ class ArmSession:
             self.version += 1
             return strike.strike.t_impact
 
+    def _set_push(self, tau_push: float) -> None:
+        """A push of ``tau_push`` about the last joint from the next period on (0: no push)."""
+        with self.lock:
+            s, k, arm = self.strike, self.k, self.arm
+            if tau_push and s is not None and not isinstance(s, PushOnArm) and k < s.periods(self.Ts)[1]:
+                raise ParameterError("push", "0 while the pendulum is on its way or striking (one at a time)", tau_push)
+        push = ArmPush(Push(tau_push, 0.0, PUSH_FOR_S)).on(arm, k * self.Ts) if tau_push else None  # (off the lock)
+        with self.lock:
+            if self.closed:
+                return
+            if push is not None and self.k != k:  # the loop ran meanwhile: from now
+                push = ArmPush(push.push).on(self.arm, self.t)
+            if push is not None or isinstance(self.strike, PushOnArm):
+                self.strike = push
+            self.push = tau_push
+            self.version += 1
+
     def reset(self) -> None:
-        """At rest at t = 0 again, the log cleared (the settings kept)."""
+        """At rest at t = 0 again, the log cleared (the settings kept; a push ends)."""
         with self._config_lock:
             arm, controller = self._build(self.params, self.payload, self.controller_name)
             with self.lock:
@@ -399,6 +432,7 @@ class ArmSession:
                 self.steps_total = self.deadline_misses = 0
                 self.stop_reason = None
                 self.strike = self.pendulum_release_t = None
+                self.push = 0.0
                 self._set_references(0.0)
                 self._rebase()
                 self.version += 1

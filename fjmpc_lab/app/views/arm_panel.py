@@ -57,9 +57,9 @@ JOINT_NAMES = tuple(f"joint {i}" for i in range(1, MAX_JOINTS + 1))
 FIVE = ("motor-pd", "sp", "mpc-fast", "mpc-slow", "mpc-full")
 NOT_YET = (
     "<small>On the arm: the controls below, the pendulum strike on the last link (*Release pendulum*), "
-    "the arm's own plots tab (*Arm joint*, with the eigenvalues of the arm linearised where it is) and "
-    "its CSV. Compare mode, lessons, the lab report, the Analysis tab, the push and the wall are the "
-    "single joint's, **not on the arm yet** (choose *joint* for them).</small>"
+    "a push on it (*Push at the tip*), the arm's own plots tab (*Arm joint*, with the eigenvalues of the "
+    "arm linearised where it is) and its CSV. Compare mode, lessons, the lab report, the Analysis tab and "
+    "the wall are the single joint's, **not on the arm yet** (choose *joint* for them).</small>"
 )
 
 
@@ -129,6 +129,16 @@ class ArmPanel:
                 STRIKE_FORMS,
                 "pulse",
                 "pulse: the impulse a free arm would receive, prescribed; collision: the pendulum a body",
+            )
+            lo, hi, step = SPECS["tau_push"].slider or (-50.0, 50.0, 0.5)
+            self._slider(
+                "push",
+                "Push at the tip [N·m]",
+                lo,
+                hi,
+                step,
+                0.0,
+                "a known force on the last link's far end, this torque about the last joint, from now on; 0: none",
             )
             self._choice("plot_joint", "Plot joint", JOINT_NAMES, JOINT_NAMES[1], "the joint the Arm joint plots show")
             self._slider(

@@ -70,9 +70,9 @@ class ArmPlots:
         gui.add_markdown(
             "<small>Choose the joint under *Arm → Plot joint*; the eigenvalues are below the plots (again: "
             "*Eigenvalues where the arm is now*). The "
-            "other plot tabs, the Analysis tab, compare mode, lessons, the lab report, the push and the wall "
-            "are the single joint's: **not on the arm yet**. *Arm → Release pendulum* strikes the last link: "
-            "its torque on this joint is τ_ext (red) beside τ.</small>"
+            "other plot tabs, the Analysis tab, compare mode, lessons, the lab report and the wall "
+            "are the single joint's: **not on the arm yet**. *Arm → Release pendulum* strikes the last link, "
+            "*Arm → Push at the tip* pushes it: their torque on this joint is τ_ext (red) beside τ.</small>"
         )
         t = _series("t [s]", "#000")
         self.plots: dict[str, Any] = {}
