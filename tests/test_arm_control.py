@@ -138,6 +138,7 @@ def _compare_to_joints(
 
 _VARIANTS = [(name, {}) for name in ARM_CONTROLLERS] + [
     ("mpc-fast", {"fast_rate": "literal"}),
+    ("mpc-fast", {"K_O": 50.0}),  # (the τ_ext observer: the joint's MPCFastObserved on each joint)
     ("mpc-slow", {"slow_inertia": "shaped"}),
     ("mpc-slow", {"preview": False}),
     ("mpc-full", {"full_outputs": "dtheta", "preview": False}),
@@ -169,14 +170,17 @@ def test_on_a_constant_diagonal_M_each_controller_is_n_single_joint_controllers(
         assert at_limit > 20  # the QPs' bounds were active, not only their unconstrained minimisers
 
 
-@pytest.mark.parametrize("name", ["motor-pd", "sp", "mpc-fast", "mpc-slow"])
-def test_on_the_one_link_arm_each_controller_is_the_single_joint_s(name: str) -> None:
+@pytest.mark.parametrize(
+    ("name", "changes"),
+    [("motor-pd", {}), ("sp", {}), ("mpc-fast", {}), ("mpc-fast", {"K_O": 50.0}), ("mpc-slow", {})],
+)
+def test_on_the_one_link_arm_each_controller_is_the_single_joint_s(name: str, changes: dict[str, object]) -> None:
     arm = Arm(robot("arm-1"))
     mgl = float(arm.gravity(np.array([math.pi / 2]))[0])  # g(q) = mgl·sin q
     M = float(arm.mass_matrix(np.zeros(1))[0, 0])
     p = arm.params
     joint = JointParams(M=M, B=p.B[0], K=p.K[0], tau_max=p.tau_max[0], Ts=p.Ts, mgl=mgl)
-    _compare_to_joints(arm, name, [joint], 400, np.array([0.5]))
+    _compare_to_joints(arm, name, [joint], 400, np.array([0.5]), **changes)
 
 
 @pytest.mark.parametrize(
@@ -307,3 +311,22 @@ def test_mpc_full_s_reference_states_kept_across_periods_are_the_ones_computed_a
         np.testing.assert_array_equal(a.tau_m, b.tau_m)
         x = arm3.step(x, arm3.clip(a.tau_m))
     assert np.abs(x[:3]).max() > 1e-3  # it moved
+
+
+def test_the_observers_momentum_terms_are_the_links_momentum_rate(arm3: Arm) -> None:
+    """ṗ = d(M q̇)/dt = τ + τ_ext + Cᵀq̇ − g: with Ṁ = C + Cᵀ, Cᵀq̇ = Ṁq̇ − Cq̇. Ṁq̇ from a central
+    difference of M along q̇, Cq̇ = bias − g from ``Arm`` (RNEA), against ``momentum_terms``."""
+    from fjmpc_lab.engine.arm_control.rigid import RigidBody
+
+    links = RigidBody(arm3.params.urdf)
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        q, dq = rng.uniform(-1.5, 1.5, 3), rng.uniform(-3.0, 3.0, 3)
+        M, h = links.momentum_terms(q, dq)
+        np.testing.assert_allclose(M, arm3.mass_matrix(q), atol=1e-12)
+        eps = 1e-6
+        dM = (arm3.mass_matrix(q + eps * dq) - arm3.mass_matrix(q - eps * dq)) / (2 * eps)
+        g = arm3.gravity(q)
+        want = dM @ dq - (arm3.bias(q, dq) - g) - g
+        np.testing.assert_allclose(h, want, atol=1e-7)
+        assert np.abs(dM @ dq).max() > 0.01  # the configuration's rate of M is there to be seen

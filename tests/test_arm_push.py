@@ -87,3 +87,39 @@ def test_run_with_the_push_prints_how_far_the_joints_yield_and_writes_tau_ext(tm
     header = out.read_text().splitlines()[0].split(",")
     data = np.loadtxt(out, delimiter=",", skiprows=1)
     assert data[199, header.index("tau_ext_2")] == 0.0 and data[200:, header.index("tau_ext_2")] == pytest.approx(1.5)
+
+
+def test_mpc_fast_with_its_observer_yields_with_the_asked_stiffness_and_without_it_does_not() -> None:
+    """With K_O > 0 the momentum observer's r converges to τ_ext and MPC-fast's (14) carries it: at
+    rest (M(q) + B_d)·ω_n²·(q − q_d) = τ_ext(q), as SP's. With K_O = 0 (eq. 14 as printed) the
+    shoulder yields against the push (the README's table)."""
+    import dataclasses
+
+    from fjmpc_lab.engine.arm_control.mpc_fast import ArmMPCFastObserved
+
+    push = ArmPush(Push(tau_push=2.0, t_push=0.5))
+    gains = dataclasses.replace(PRESETS["mpc-fast"], K_O=50.0)
+    run = _held("arm-3", "mpc-fast", push, gains=gains)
+    assert isinstance(run.controller, ArmMPCFastObserved) and run.flat_periods == 0
+    run.step(8000)
+    tr = run.trajectory()
+    q = tr.joint("q")[-1]
+    ext = run.strike.lever(q) * run.strike.F
+    np.testing.assert_allclose(run.controller.r, ext, rtol=1e-9)
+    K_q = (run.arm.mass_matrix(q) + np.diag(ArmSPLaw(run.arm, gains).B_d)) * gains.omega_n**2
+    np.testing.assert_allclose(K_q @ (q - tr.joint("q_d")[-1]), ext, rtol=1e-9)
+    plain = _held("arm-3", "mpc-fast", push)
+    plain.step(8000)
+    dq = plain.trajectory().joint("q")[-1] - plain.trajectory().joint("q_d")[-1]
+    assert dq[0] < 0.0 < ext[0]  # against the push
+
+
+def test_the_arms_eigenvalues_refuse_the_observer_in_one_line() -> None:
+    import dataclasses
+
+    from fjmpc_lab.analysis.arm_eigen import controller_separation
+    from fjmpc_lab.engine.arm import Arm, robot
+
+    gains = dataclasses.replace(PRESETS["mpc-fast"], K_O=50.0)
+    with pytest.raises(ParameterError, match="'K_O'"):
+        controller_separation(Arm(robot("arm-2")), "mpc-fast", gains)

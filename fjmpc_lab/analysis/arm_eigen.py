@@ -192,6 +192,9 @@ def controller_separation(
     the ZOH of the linearised arm, in s = ln(z)/Ts, against its ideal subsystems (module doc)."""
     q0 = np.zeros(arm.n) if q0 is None else np.asarray(q0, float)
     ctrl = arm_controller(name, arm, gains)
+    K_O = ctrl.gains.K_O if ctrl.name == "mpc-fast" else 0.0
+    if K_O > 0.0:  # (central differences of its compute would move the observer's state)
+        raise ParameterError("K_O", "0 for the arm's eigenvalues (its τ_ext observer is not linearised)", K_O)
     Ts = float(arm.params.Ts)
     A, E, _ = full_model(arm, RigidBody.of(arm), q0)
     Ad, Bd = zoh(A, E, Ts)

@@ -18,6 +18,9 @@ unconstrained check are one C call (``arm_fast.MPCFastLaw``, the same operations
 order: the same numbers, tests/test_arm_flat.py); only a joint whose U* leaves its bounds
 solves its QP in Python. ``ArmRunner`` goes further and runs whole periods in C
 (``flat_law``, ``FastArm.mpc_fast_periods``).
+
+With ``K_O > 0`` (``ArmMPCFastObserved``, as the joint's ``MPCFastObserved``) a momentum observer
+estimates τ_ext and puts it into (14); it runs in Python (the C law has no τ̂_ext).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from fjmpc_lab.engine.arm_control.base import STATUS_FALLBACK, STATUS_OK, ArmController, ArmOutput
+from fjmpc_lab.engine.arm_control.rigid import RigidBody
 from fjmpc_lab.engine.arm_control.sp import ArmSPLaw
 from fjmpc_lab.engine.controllers.mpc_fast import MPCFast
 from fjmpc_lab.engine.params import Gains, JointParams
@@ -50,6 +54,11 @@ class ArmMPCFast(ArmController):
 
     name = "mpc-fast"
     has_qp = True
+
+    @classmethod
+    def variant(cls, gains: Gains) -> type[ArmMPCFast]:
+        """``ArmMPCFastObserved`` when the τ_ext observer is on (``K_O > 0``), else this class."""
+        return ArmMPCFastObserved if gains.K_O > 0.0 and cls is ArmMPCFast else cls
 
     def __init__(self, arm: Any, gains: Gains) -> None:
         super().__init__(arm, gains)
@@ -134,3 +143,69 @@ class ArmMPCFast(ArmController):
                     status = STATUS_FALLBACK
         total = [slow[i] + fast[i] for i in range(n)]
         return ArmOutput(np.array(total), np.array(slow), np.array(fast), seconds, status)
+
+
+class ArmMPCFastObserved(ArmMPCFast):
+    """MPC-fast on the arm with τ_ext estimated and put into the quasi-steady torque (14).
+
+    The joint's ``MPCFastObserved`` on n links. τ̂_ext is the residual r of the links' momentum
+    p = M(q)q̇, whose rate is ṗ = τ + τ_ext + C(q, q̇)ᵀq̇ − g(q) (Ṁ = C + Cᵀ; De Luca and Mattone):
+    r = K_O·(p − p₀ − ∫(τ + Cᵀq̇ − g + r) dt), so ṙ = K_O·(τ_ext − r) joint by joint, integrated by
+    Euler at Ts as the joint's, p₀ the first period's momentum and r = 0 then.
+
+    On the slow manifold with τ_ext, B_d⁻¹(τ_d − τ) = M(q)⁻¹(τ + τ̂_ext − C q̇ − g) gives
+
+        τ_slow = M(q)a_d + C q̇ + g − (I + M(q)B_d⁻¹)⁻¹ τ̂_ext   [N·m]
+
+    (n = 1: the joint's n − τ̂_ext in (14), B_d/(M + B_d)·τ̂_ext), and τ̇_slow reads
+    q̈ = M(q)⁻¹(τ + τ̂_ext − C q̇ − g), with τ̂_ext and the factor held over the step (the joint's
+    dτ̂_ext/dt = 0). At rest with r = τ_ext the QPs leave τ = τ_d, and (10) gives
+    (M(q) + B_d)·ω_n²·(q − q_d) = τ_ext: the stiffness SP shows, where MPC-fast without the
+    observer yields with another (its shoulder against a push at the tip, README).
+    """
+
+    stateless = False
+
+    def __init__(self, arm: Any, gains: Gains) -> None:
+        super().__init__(arm, gains)
+        self._c_law = None  # (the compiled law has no τ̂_ext)
+        self.K_O = float(gains.K_O)  # [1/s]
+        self._links = RigidBody(arm.params.urdf)  # M(q) and Cᵀq̇ − g (a compiled twin has no C)
+        self.reset()
+
+    def reset(self) -> None:
+        """The observer as at the first period: r = 0, p₀ taken then."""
+        self.r = np.zeros(self.n)  # τ̂_ext [N·m]
+        self._p0: np.ndarray | None = None  # M q̇ at the first period [N·m·s]
+        self._integral = np.zeros(self.n)  # ∫(τ + Cᵀq̇ − g + r) dt [N·m·s]
+
+    def compute(self, y: np.ndarray, r: np.ndarray) -> ArmOutput:
+        w2, c2, gamma, K_T, B_d, tau_max, Ts = self._c
+        q, dq, tau, dtau = y[0], y[1], y[4], y[5]
+        M, h = self._links.momentum_terms(q, dq)
+        p = M @ dq
+        if self._p0 is None:
+            self._p0 = p.copy()
+        ext = self.r = self.K_O * (p - self._p0 - self._integral)
+        self._integral = self._integral + Ts * (tau + h + ext)
+        qd, dqd, ddqd = r[0, 0], r[0, 1], r[0, 2]
+        a = ddqd - w2 * (q - qd) - c2 * (dq - dqd)
+        body, b_d = self.law.body, np.asarray(B_d)
+        rigid = body.rnea(q, dq, a)  # M(q)a_d + C q̇ + g
+        ts = rigid - np.linalg.solve(np.eye(self.n) + M / b_d, ext)  # (M/b_d: M·B_d⁻¹, column j over B_d,j)
+        slow = gamma * (rigid + b_d * a) - K_T * ts  # (8) with τ_d = τ_slow,free + B_d a_d, (10)
+        if self.corrected:
+            ddq = body.forward(q, dq, tau + ext)
+            da = (r[1, 2] - ddqd) / Ts - w2 * (dq - dqd) - c2 * (ddq - ddqd)
+            rate = body.rnea_rate(q, dq, ddq, a, da)
+        else:
+            rate = np.zeros(self.n)
+        fast = np.zeros(self.n)
+        seconds, status = 0.0, STATUS_OK
+        for i, solve in enumerate(self._solve):
+            z = (float(tau[i] - ts[i]), float(dtau[i] - rate[i]))
+            fast[i], sec, st = solve(z, -tau_max[i] - slow[i], tau_max[i] - slow[i])
+            seconds += sec
+            if st != STATUS_OK:
+                status = STATUS_FALLBACK
+        return ArmOutput(slow + fast, slow, fast, seconds, status)

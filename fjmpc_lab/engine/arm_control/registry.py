@@ -40,4 +40,5 @@ def arm_controller(name: str, arm: Any, gains: Gains | None = None) -> ArmContro
         gains = PRESETS[name]
     elif not isinstance(gains, Gains):
         raise ParameterError("gains", "a Gains (fjmpc_lab.engine.params)", type(gains).__name__)
-    return cls(arm, gains)
+    variant = getattr(cls, "variant", None)  # (MPC-fast with its τ_ext observer when K_O > 0)
+    return (variant(gains) if variant is not None else cls)(arm, gains)

@@ -70,3 +70,13 @@ class RigidBody:
     def gravity_jacobian(self, q: np.ndarray) -> np.ndarray:
         """∂g/∂q [N·m/rad], n × n."""
         return np.array(self._pin.computeGeneralizedGravityDerivatives(self.model, self.data, q))
+
+    def momentum_terms(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """M(q) [kg·m²] and C(q, q̇)ᵀq̇ − g(q) [N·m], with Ṁ = C + Cᵀ (Pinocchio's C): the link
+        momentum p = M q̇ then obeys ṗ = τ + τ_ext + Cᵀq̇ − g (a momentum observer's terms)."""
+        pin, model, data = self._pin, self.model, self.data
+        M = np.array(pin.crba(model, data, q))
+        M = np.where(self._upper, M, M.T)  # Pinocchio fills the upper triangle
+        C = np.array(pin.computeCoriolisMatrix(model, data, q, dq))
+        g = np.array(pin.computeGeneralizedGravity(model, data, q))
+        return M, C.T @ dq - g
