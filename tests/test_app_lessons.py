@@ -36,13 +36,15 @@ def test_a_student_sets_up_predicts_runs_and_gets_the_verdict(lab) -> None:  # n
     assert lab.session.t >= step.duration - 1e-9 or lab.session.stop_event is not None
     pick(rc, tab.check_button, True)
     wait(lambda: "It did not" in tab.verdict.content)
-    assert f"*{step.prediction.answer}*" in tab.verdict.content and tab.progress[("torque-limits", 1)].held is False
+    key = ("torque-limits", 1)
+    wait(lambda: key in tab.progress)  # (the progress is written just after the verdict)
+    assert f"*{step.prediction.answer}*" in tab.verdict.content and tab.progress[key].held is False
     right = next(o for o in tab.choice.options if o.startswith(str(step.prediction.answer) + ":"))
     pick(rc, tab.choice, right)
     wait(lambda: tab.choice.value == right)
     pick(rc, tab.check_button, True)
     wait(lambda: "Your prediction held" in tab.verdict.content)
-    assert tab.progress[("torque-limits", 1)].held is True
+    wait(lambda: tab.progress[key].held is True)
     pick(rc, tab.choice, "z: forged")  # not an offered option: the gate refuses it
     wait(lambda: any("prediction" in m for m in lab.panel.refused))
     assert tab.choice.value == right
@@ -169,6 +171,7 @@ def test_raw_html_in_a_lesson_reaches_the_page_as_text(lab_server, html_lessons)
         pick(rc, tab.check_button, True)
         wait(lambda: "Your prediction held" in tab.verdict.content)
         assert not RAW_TAG.search(tab.verdict.content) and "&lt;script>alert(1)" in tab.verdict.content
+        wait(lambda: "1 steps checked" in tab.progress_md.content)  # (written just after the verdict)
         assert not RAW_TAG.search(tab.progress_md.content) and "&lt;style>" in tab.progress_md.content
 
 

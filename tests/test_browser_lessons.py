@@ -132,8 +132,10 @@ def _cases(chromium, server: LabServer, cases: list[tuple[str, int, float, float
             page.get_by_role("button", name="Run", exact=True).click()
             page.get_by_text("now Check", exact=False).first.wait_for(timeout=RUN_MS)
             page.wait_for_timeout(wait_s * 1000)
+            before = tab.progress.get((lesson, number))  # (an earlier case's entry, or None)
             page.get_by_role("button", name="Check my prediction", exact=True).click()
-            _wait(lambda: "now Check" not in tab.verdict.content)  # judged: this case's entry is in the progress
+            key = (lesson, number)
+            _wait(lambda k=key, b=before: tab.progress.get(k) is not b)  # judged: this case's entry is in
             text = _verdict_text(page)
             a = tab.progress[(lesson, number)]
             x = ref[(lesson, number)]
